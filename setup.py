@@ -29,10 +29,10 @@ setup(
     },
     entry_points={
         'console_scripts': [
-            'robot-dynamics = robot_dynamics_ros.cli:main',
-            'dynamics_node = robot_dynamics_ros.dynamics_node:main',
-            'sim_node = robot_dynamics_ros.sim_node:main',
-            'lifecycle_dynamics_node = robot_dynamics_ros.lifecycle_dynamics_node:main',
+            'robot-dynamics = robot_dynamics_ros.tools.cli:main',
+            'dynamics_node = robot_dynamics_ros.ros.dynamics_node:main',
+            'sim_node = robot_dynamics_ros.ros.sim_node:main',
+            'lifecycle_dynamics_node = robot_dynamics_ros.ros.lifecycle_dynamics_node:main',
         ],
     },
 )

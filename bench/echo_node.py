@@ -24,8 +24,8 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_dynamics_ros.qos import joint_states_qos, request_qos, stream_qos
-from robot_dynamics_ros.spinning import EXECUTORS, run_node
+from robot_dynamics_ros.ros.qos import joint_states_qos, request_qos, stream_qos
+from robot_dynamics_ros.ros.spinning import EXECUTORS, run_node
 
 
 class EchoNode(Node):

@@ -32,7 +32,7 @@ REPEATS = 5
 
 def stripped_urdfs(directory: Path) -> dict[str, Path]:
     """Write mesh-free copies of the UR5 and Panda URDFs to ``directory`` (needs the main venv)."""
-    from robot_dynamics_ros.model_loading import load_model
+    from robot_dynamics_ros.core.model_loading import load_model
 
     paths = {}
     for robot in ("ur5", "panda"):

@@ -263,7 +263,7 @@ def joint_state_message(robot: str, seed: int = 4):
     """A joint_states message with every movable joint of ``robot`` at a random in-limit pose."""
     from sensor_msgs.msg import JointState
 
-    from robot_dynamics_ros.model_loading import load_model
+    from robot_dynamics_ros.core.model_loading import load_model
 
     loaded = load_model(robot=robot)
     names = list(loaded.independent_joint_names) + [m.name for m in loaded.mimic_joints]
@@ -300,7 +300,7 @@ def trajectory_request(names: list[str], count: int, seed: int = 5):
     """
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from robot_dynamics_ros.ros_conversions import set_point_field
+    from robot_dynamics_ros.ros.messages import set_point_field
 
     generator = np.random.default_rng(seed)
     width = len(names)
@@ -397,7 +397,7 @@ def bench_streams(driver: Driver, robot: str, executor: str, messages: int, roun
             if startup[key] is None:
                 raise RuntimeError(f"{server.label} ({server.namespace}) never answered; see "
                                    f"{server.log}")
-        from robot_dynamics_ros.model_loading import load_model
+        from robot_dynamics_ros.core.model_loading import load_model
 
         model_joints = list(load_model(robot=robot, locked_joints=LOCKED_JOINTS[robot])
                             .independent_joint_names)
@@ -545,9 +545,9 @@ def bench_stage(names: list[str], sizes: list[int], repeats: int = 5) -> dict:
     import pinocchio as pin
     import rclpy
 
-    from robot_dynamics_ros.dynamics_node import DynamicsNode
-    from robot_dynamics_ros.parameters import PARAMETERS
-    from robot_dynamics_ros.ros_conversions import stack_point_field
+    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+    from robot_dynamics_ros.ros.messages import stack_point_field
+    from robot_dynamics_ros.server.parameters import PARAMETERS
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=_no_signals())

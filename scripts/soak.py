@@ -4,7 +4,7 @@
 Starts ``dynamics_node`` (``-p robot:=panda``) as a child process in its own session, then for
 ``--duration`` seconds publishes joint_states at ``--rate`` Hz from a bounded loop while
 ``--concurrent`` forward-dynamics batches of ``--batch-points`` states are kept in flight through
-:class:`~robot_dynamics_ros.forward_dynamics_client.ForwardDynamicsClient`. It reports messages
+:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`. It reports messages
 in and out, losses, latency percentiles (joint_states stamp → ``~/gravity`` arrival, and
 request → answer), the node's own compute latency from ``/diagnostics``, and the node's RSS
 growth after a warm-up. Writes the summary as JSON with ``--json PATH``.
@@ -66,7 +66,7 @@ def node_command(robot: str) -> list[str]:
     """The node's command line: the venv's console script, else ``python -m``."""
     script = Path(sys.executable).parent / "dynamics_node"
     base = [str(script)] if script.exists() else [sys.executable, "-m",
-                                                   "robot_dynamics_ros.dynamics_node"]
+                                                   "robot_dynamics_ros.ros.dynamics_node"]
     return base + ["--ros-args", "-p", f"robot:={robot}", "-p", "stale_timeout:=0.5"]
 
 
@@ -116,9 +116,9 @@ def run(options: argparse.Namespace) -> dict:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from robot_dynamics_ros.dynamics import RobotDynamics
-    from robot_dynamics_ros.forward_dynamics_client import ForwardDynamicsClient
-    from robot_dynamics_ros.model_loading import load_model
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+    from robot_dynamics_ros.ros.forward_dynamics_client import ForwardDynamicsClient
 
     dynamics = RobotDynamics(load_model(robot=options.robot), (0.0, 0.0, -9.81))
     names = list(dynamics.joint_names)

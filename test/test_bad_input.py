@@ -25,9 +25,9 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from urdf_factory import joint_xml, link_xml, planar_2r_point_masses, robot_xml
 
-from robot_dynamics_ros.dynamics import RobotDynamics, clamp_to_limits
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics, clamp_to_limits
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 

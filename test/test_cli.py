@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 import ros_test_utils
 
-from robot_dynamics_ros import cli
-from robot_dynamics_ros.dynamics import RobotDynamics, TipWrench
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.payload import Payload
+from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.payload import Payload
+from robot_dynamics_ros.tools import cli
 
 UR5_Q = [0.1, -1.2, 0.8, -0.4, 1.1, 0.3]
 UR5_V = [0.5, -0.2, 0.3, 0.1, -0.4, 0.2]

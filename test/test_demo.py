@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from robot_dynamics_ros.demo import FALL_MIN_DRIFT, HOLD_DRIFT_BOUND
+from robot_dynamics_ros.tools.demo import FALL_MIN_DRIFT, HOLD_DRIFT_BOUND
 
 pytestmark = pytest.mark.ros
 
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_demo_holds_the_pose_then_lets_it_fall(tmp_path, ros_env):
     plot = tmp_path / 'demo.png'
     result = subprocess.run(
-        [sys.executable, '-m', 'robot_dynamics_ros.demo', '--duration-scale', '0.3',
+        [sys.executable, '-m', 'robot_dynamics_ros.tools.demo', '--duration-scale', '0.3',
          '--plot', str(plot)],
         env=dict(ros_env, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=100,
         start_new_session=True, cwd=ROOT)

@@ -16,9 +16,9 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 

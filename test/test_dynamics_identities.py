@@ -28,9 +28,14 @@ import pytest
 import reference_dynamics as rd
 import urdf_factory as uf
 
-from robot_dynamics_ros.dynamics import DynamicsError, RobotDynamics, TipWrench, clamp_to_limits
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.payload import Payload, PayloadError
+from robot_dynamics_ros.core.dynamics import (
+    DynamicsError,
+    RobotDynamics,
+    TipWrench,
+    clamp_to_limits,
+)
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 TIGHT = 1e-10
 URDF_TOL = 1e-9

@@ -1,7 +1,7 @@
 """The node on the EventsExecutor (the default) starts, serves and stops cleanly on signals.
 
 rclpy 7.1's EventsExecutor, stopped by rclpy's own signal handler, never returns from ``spin()``
-and busy-loops; :mod:`robot_dynamics_ros.spinning` works around it. Here two ``dynamics_node``
+and busy-loops; :mod:`robot_dynamics_ros.ros.spinning` works around it. Here two ``dynamics_node``
 processes run at once (UR5, own namespaces; one per signal, to stay within the time budget):
 both must answer joint_states on ``~/gravity`` with the core's g(q) (callbacks really are
 dispatched), then exit with status 0 within a few seconds of SIGINT resp. SIGTERM sent to the
@@ -23,8 +23,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 

@@ -20,12 +20,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from urdf_factory import planar_2r_point_masses
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.forward_dynamics_client import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.forward_dynamics_client import (
     ForwardDynamicsClient,
     ForwardDynamicsTimeout,
 )
-from robot_dynamics_ros.model_loading import load_model
 
 pytestmark = pytest.mark.ros
 

@@ -17,18 +17,18 @@ import pytest
 import ros_test_utils
 import yaml
 
-from robot_dynamics_ros import cli
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.identification import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.identification import (
     IdentificationOptions,
     identify_payload,
     payload_parameters,
     payload_regressor,
 )
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.parameters import settings_from_values
-from robot_dynamics_ros.payload import Payload
-from robot_dynamics_ros.recording import JointRecording, read_recording
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.payload import Payload
+from robot_dynamics_ros.core.recording import JointRecording, read_recording
+from robot_dynamics_ros.server.parameters import settings_from_values
+from robot_dynamics_ros.tools import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 LOCK = ["--lock", "panda_finger_joint1=0.02"]
@@ -247,7 +247,7 @@ def test_still_poses_never_claim_an_inertia(panda):
 @pytest.mark.ros
 def test_identified_yaml_is_a_params_file_the_node_serves(recorded, tmp_path, capsys,
                                                           ros_context):
-    from robot_dynamics_ros.dynamics_node import DynamicsNode
+    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
     output = tmp_path / "payload.yaml"
     status, report = run_cli(capsys, recorded["mcap"], "--frame", FRAME, "-o", output)

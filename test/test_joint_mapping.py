@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import urdf_factory as uf
 
-from robot_dynamics_ros.joint_mapping import JointLayout, JointStateMerger
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.joint_mapping import JointLayout, JointStateMerger
+from robot_dynamics_ros.core.model_loading import load_model
 
 ANGLE_TOL = 1e-12
 MULTIPLIER, OFFSET = -1.5, 0.25

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 import urdf_factory as uf
 
-from robot_dynamics_ros.dynamics import RobotDynamics, TipWrench
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
+from robot_dynamics_ros.core.model_loading import load_model
 
 SEEDS = range(10)
 EXACT = 1e-12

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import ros_test_utils
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
 
 pytestmark = pytest.mark.ros
 
@@ -25,7 +25,7 @@ ARM = [f'panda_joint{i}' for i in range(1, 8)]
 
 def start_node(tmp_path, ros_env, *ros_args):
     return ros_test_utils.start_in_session(
-        [sys.executable, '-m', 'robot_dynamics_ros.lifecycle_dynamics_node', '--ros-args',
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.lifecycle_dynamics_node', '--ros-args',
          '--params-file', str(ROOT / 'config' / 'panda.yaml'), *ros_args],
         dict(ros_env, PYTHONPATH=str(ROOT)), tmp_path / 'node.log')
 

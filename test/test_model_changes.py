@@ -20,16 +20,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.forward_dynamics_client import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import find_example_robot_urdf, load_model
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+from robot_dynamics_ros.ros.forward_dynamics_client import (
     ForwardDynamicsClient,
     ForwardDynamicsError,
 )
-from robot_dynamics_ros.lifecycle_dynamics_node import LifecycleDynamicsNode
-from robot_dynamics_ros.model_loading import find_example_robot_urdf, load_model
-from robot_dynamics_ros.parameters import SettingsError
-from robot_dynamics_ros.qos import robot_description_qos
+from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
+from robot_dynamics_ros.ros.qos import robot_description_qos
+from robot_dynamics_ros.server.parameters import SettingsError
 
 pytestmark = pytest.mark.ros
 
@@ -102,7 +102,7 @@ def test_invalid_start_up_parameters_refuse_to_start(ros_context, ros_env, venv_
         DynamicsNode(context=ros_context,
                      parameter_overrides=[Parameter("robot", value="ur5"),
                                           Parameter("gravity", value=[0.0, 0.0])])
-    command = [sys.executable, "-m", "robot_dynamics_ros.dynamics_node", "--ros-args",
+    command = [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node", "--ros-args",
                "-p", "robot:=ur5", "-p", "gravity:=[0.0, 0.0]"]
     finished = subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=60)
     assert finished.returncode == 1

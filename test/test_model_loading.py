@@ -1,4 +1,6 @@
-"""Every way of loading a model, and every refusal, of :mod:`robot_dynamics_ros.model_loading`.
+"""Every way of loading a model, and every refusal, of the model loader.
+
+The loader is :mod:`robot_dynamics_ros.core.model_loading`.
 
 Small URDFs come from :mod:`urdf_factory` (the lecture notes' planar 2R and a random chain) and
 are edited as strings to produce the bad cases. Numbers compared between two loads of the same
@@ -14,8 +16,8 @@ import pinocchio as pin
 import pytest
 import urdf_factory as uf
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import (
     EXAMPLE_ROBOTS,
     ModelLoadError,
     available_robots,

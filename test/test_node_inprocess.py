@@ -32,15 +32,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.dynamics import RobotDynamics, TipWrench
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.forward_dynamics_client import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.payload import Payload
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+from robot_dynamics_ros.ros.forward_dynamics_client import (
     ForwardDynamicsClient,
     ForwardDynamicsError,
     ForwardDynamicsTimeout,
 )
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.payload import Payload
 
 pytestmark = pytest.mark.ros
 

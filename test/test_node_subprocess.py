@@ -27,12 +27,12 @@ import ros_test_utils
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.forward_dynamics_client import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.forward_dynamics_client import (
     ForwardDynamicsClient,
     ForwardDynamicsTimeout,
 )
-from robot_dynamics_ros.model_loading import load_model
 
 pytestmark = pytest.mark.ros
 
@@ -49,7 +49,7 @@ def node_command(venv_bin: Path) -> list[str]:
     script = venv_bin / "dynamics_node"
     if script.exists():
         return [str(script)]
-    return [sys.executable, "-m", "robot_dynamics_ros.dynamics_node"]
+    return [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node"]
 
 
 class Processes:

@@ -1,4 +1,4 @@
-"""Payload validation and inertia parsing (:mod:`robot_dynamics_ros.payload`).
+"""Payload validation and inertia parsing (:mod:`robot_dynamics_ros.core.payload`).
 
 Valid examples are the lecture notes' inertias of uniform solids about their centre of mass,
 axes along the body's symmetry axes (box of side lengths a, b, c along x, y, z):
@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from robot_dynamics_ros.payload import Payload, PayloadError, inertia_matrix
+from robot_dynamics_ros.core.payload import Payload, PayloadError, inertia_matrix
 
 
 def _box(m, a, b, c):

@@ -25,8 +25,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.ros_conversions import stack_point_field, to_float_array
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+from robot_dynamics_ros.ros.messages import stack_point_field, to_float_array
 
 pytestmark = pytest.mark.ros
 

@@ -29,8 +29,8 @@ import pytest
 import reference_dynamics as rd
 import urdf_factory as uf
 
-from robot_dynamics_ros.dynamics import RobotDynamics, TipWrench
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
+from robot_dynamics_ros.core.model_loading import load_model
 
 TOL = 1e-9
 FD_TOL = 1e-12  # times cond(M), see module docstring

@@ -20,15 +20,15 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from sensor_msgs.msg import JointState
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.identification import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.identification import (
     AccelerationFilter,
     payload_parameters,
     payload_regressor,
 )
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.payload import Payload
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.payload import Payload
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 

@@ -13,8 +13,8 @@ import pytest
 import ros_test_utils
 import yaml
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
 
 pytestmark = pytest.mark.ros
 
@@ -36,7 +36,7 @@ def sim_process(tmp_path, ros_env):
     log_path = tmp_path / 'sim.log'
     env = dict(ros_env, PYTHONPATH=str(ROOT))
     process = ros_test_utils.start_in_session(
-        [sys.executable, '-m', 'robot_dynamics_ros.sim_node', '--ros-args',
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.sim_node', '--ros-args',
          '--params-file', str(params_path)], env, log_path)
     try:
         yield process, log_path
@@ -128,7 +128,7 @@ def test_sim_node_holds_under_gravity_torque_and_falls_without(sim_process, ros_
 def test_sim_node_refuses_a_bad_configuration(tmp_path, ros_env):
     env = dict(ros_env, PYTHONPATH=str(ROOT))
     result = subprocess.run(
-        [sys.executable, '-m', 'robot_dynamics_ros.sim_node', '--ros-args',
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.sim_node', '--ros-args',
          '-p', 'robot:=panda', '-p', 'initial_positions:=[0.0, 1.0]'],
         env=env, capture_output=True, text=True, timeout=60, start_new_session=True)
     assert result.returncode == 1

@@ -1,4 +1,4 @@
-"""The ROS-free integrator (robot_dynamics_ros.simulation): invariants and closed forms."""
+"""The ROS-free integrator (robot_dynamics_ros.core.simulation): invariants and closed forms."""
 
 import math
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from urdf_factory import inertial_xml, joint_xml, link_xml, robot_xml
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import load_model
-from robot_dynamics_ros.simulation import SimState, Simulator, apply_end_stops
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.simulation import SimState, Simulator, apply_end_stops
 
 G = 9.81
 PANDA_POSE = np.array([0.3, -0.4, 0.2, -2.0, 0.4, 1.2, 0.5])  # rad, away from equilibrium

@@ -18,9 +18,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.dynamics_node import DynamicsNode
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 

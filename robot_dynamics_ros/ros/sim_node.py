@@ -1,6 +1,6 @@
 """``sim_node``: the ROS 2 node ``robot_sim``, a torque-driven simulation of one URDF robot.
 
-It integrates the forward dynamics of the model (:mod:`robot_dynamics_ros.simulation`, fixed
+It integrates the forward dynamics of the model (:mod:`robot_dynamics_ros.core.simulation`, fixed
 step ``1/rate``, 1 kHz by default) under the effort commands it receives, and publishes the
 state. It stands in for a robot with effort-controlled joints (what an
 ``effort_controllers/JointGroupEffortController`` drives), for demos and tests.
@@ -48,10 +48,13 @@ from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from robot_dynamics_ros.dynamics import DynamicsError, RobotDynamics, clamp_to_limits
-from robot_dynamics_ros.dynamics_node import declare_from_spec
-from robot_dynamics_ros.model_loading import ModelLoadError
-from robot_dynamics_ros.parameters import (
+from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, clamp_to_limits
+from robot_dynamics_ros.core.model_loading import ModelLoadError
+from robot_dynamics_ros.core.simulation import INTEGRATORS, SimState, Simulator
+from robot_dynamics_ros.ros.dynamics_node import declare_from_spec
+from robot_dynamics_ros.ros.messages import to_float_array
+from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.server.parameters import (
     SPEC_BY_NAME,
     ParamSpec,
     SettingsError,
@@ -59,11 +62,8 @@ from robot_dynamics_ros.parameters import (
     check_against_model,
     settings_from_values,
 )
-from robot_dynamics_ros.ros_conversions import to_float_array
-from robot_dynamics_ros.runtime_stats import RejectionLog
-from robot_dynamics_ros.serving import load_from_settings
-from robot_dynamics_ros.simulation import INTEGRATORS, SimState, Simulator
-from robot_dynamics_ros.spinning import main_with_executor
+from robot_dynamics_ros.server.runtime_stats import RejectionLog
+from robot_dynamics_ros.server.serving import load_from_settings
 
 NODE_NAME = "robot_sim"
 #: Longest stretch of simulated time one tick may catch up, s.

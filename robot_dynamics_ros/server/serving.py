@@ -11,11 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.joint_mapping import JointStateMerger
-from robot_dynamics_ros.model_loading import LoadedModel, load_model
-from robot_dynamics_ros.parameters import Settings, SettingsError, check_against_model
-from robot_dynamics_ros.payload import Payload
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.joint_mapping import JointStateMerger
+from robot_dynamics_ros.core.model_loading import LoadedModel, load_model
+from robot_dynamics_ros.core.payload import Payload
+from robot_dynamics_ros.server.parameters import Settings, SettingsError, check_against_model
 
 
 def load_from_settings(settings: Settings, robot_description: str | None = None) -> LoadedModel:

@@ -6,11 +6,11 @@ r"""``robot-dynamics identify``: fit a payload to recorded joint states and writ
         --frame panda_hand [--topic /joint_states] [--offsets] [--scales] [--inertia] \
         [-o payload.yaml] [--json]
 
-Reads the recording (rosbag2 sqlite3/MCAP or CSV, :mod:`robot_dynamics_ros.recording`), fits
-by :func:`robot_dynamics_ros.identification.identify_payload`, prints the report (samples used,
-rank, condition number, every parameter with its standard deviation or "not identifiable",
-residual RMS per joint before and after the fit) and, when the payload was identified, writes
-``-o`` in the node's params-file format::
+Reads the recording (rosbag2 sqlite3/MCAP or CSV, :mod:`robot_dynamics_ros.core.recording`),
+fits by :func:`robot_dynamics_ros.core.identification.identify_payload`, prints the report
+(samples used, rank, condition number, every parameter with its standard deviation or "not
+identifiable", residual RMS per joint before and after the fit) and, when the payload was
+identified, writes ``-o`` in the node's params-file format::
 
     robot_dynamics:
       ros__parameters:
@@ -34,13 +34,13 @@ import json
 import math
 from pathlib import Path
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.identification import (
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.identification import (
     IdentificationOptions,
     IdentificationResult,
     identify_payload,
 )
-from robot_dynamics_ros.recording import read_recording
+from robot_dynamics_ros.core.recording import read_recording
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -152,7 +152,7 @@ def _print_report(result: IdentificationResult, robot: str, options: Identificat
 
 def run_identify(args) -> int:
     """Run ``robot-dynamics identify``; return the exit status (see the module docstring)."""
-    from robot_dynamics_ros.cli import _load, _print_table
+    from robot_dynamics_ros.tools.cli import _load, _print_table
 
     loaded = _load(args)
     dynamics = RobotDynamics(loaded, gravity=args.gravity)

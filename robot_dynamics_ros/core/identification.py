@@ -57,9 +57,9 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robot_dynamics_ros.dynamics import DynamicsError, RobotDynamics
-from robot_dynamics_ros.payload import Payload, PayloadError
-from robot_dynamics_ros.recording import JointRecording, central_difference
+from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics
+from robot_dynamics_ros.core.payload import Payload, PayloadError
+from robot_dynamics_ros.core.recording import JointRecording, central_difference
 
 #: Names of the 10 payload parameters π about the frame origin (SI units, see module doc).
 PAYLOAD_PARAMETERS = (

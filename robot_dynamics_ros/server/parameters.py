@@ -17,7 +17,7 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.parameter import Parameter
 
-from robot_dynamics_ros.payload import Payload, PayloadError
+from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 T = Parameter.Type
 

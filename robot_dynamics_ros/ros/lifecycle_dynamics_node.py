@@ -1,6 +1,6 @@
 """``lifecycle_dynamics_node``: the dynamics node ``robot_dynamics`` as a managed (lifecycle) node.
 
-Same topics and parameters as :mod:`robot_dynamics_ros.dynamics_node`, plus ``activation_ramp``
+Same topics and parameters as :mod:`robot_dynamics_ros.ros.dynamics_node`, plus ``activation_ramp``
 and the standard lifecycle services (``~/change_state``, ``~/get_state``, ...), so it can be
 brought up by a lifecycle manager next to ros2_control:
 
@@ -35,9 +35,9 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from std_msgs.msg import String
 
-from robot_dynamics_ros.dynamics_node import NODE_NAME, DynamicsNode, declare_from_spec
-from robot_dynamics_ros.parameters import ParamSpec, T
-from robot_dynamics_ros.spinning import main_with_executor
+from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsNode, declare_from_spec
+from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.server.parameters import ParamSpec, T
 
 ACTIVATION_RAMP = ParamSpec(
     "activation_ramp", 1.0, T.DOUBLE,

@@ -1,8 +1,9 @@
 """The control-stack demo (``make demo``): gravity hold, fall, computed-torque tracking.
 
-Starts two nodes as subprocesses, the simulator ``robot_sim`` (:mod:`robot_dynamics_ros.sim_node`)
-and the dynamics node ``robot_dynamics``, both on the same URDF, and runs a small controller
-node in this process that closes the loop through ``/robot_sim/effort_command``:
+Starts two nodes as subprocesses, the simulator ``robot_sim``
+(:mod:`robot_dynamics_ros.ros.sim_node`) and the dynamics node ``robot_dynamics``, both on the
+same URDF, and runs a small controller node in this process that closes the loop through
+``/robot_sim/effort_command``:
 
 1. **hold**: forwards ``/robot_dynamics/gravity/command`` (``g(q)`` of the measured state) to
    the simulator. The arm must stay where it started: the printed drift (max over the phase and
@@ -15,7 +16,7 @@ node in this process that closes the loop through ``/robot_sim/effort_command``:
 
 It prints one line per phase with PASS/FAIL and writes a PNG (joint positions and applied
 torques over time, phases shaded). Every process it starts is stopped before it returns; each
-wait has a deadline. Run: ``python -m robot_dynamics_ros.demo [robot] [--duration-scale S]``.
+wait has a deadline. Run: ``python -m robot_dynamics_ros.tools.demo [robot] [--duration-scale S]``.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
 
-from robot_dynamics_ros.dynamics import RobotDynamics
-from robot_dynamics_ros.model_loading import load_model
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
 
 #: Max |q - q_start| over the hold phase, rad. The simulator integrates the very model the
 #: dynamics node compensates, and the arm starts at rest, so τ = g(q) gives q̈ = 0 up to
@@ -67,7 +68,7 @@ STATE_PERIOD = 1.0 / 250.0  # s, simulated time between two joint_states (publis
 STARTUP_TIMEOUT = 60.0  # s: both nodes up and the first gravity command seen
 
 PANDA_READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # rad, the Panda's "ready" pose
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -85,7 +86,7 @@ class RobotSetup:
 def robot_setup(robot: str) -> RobotSetup:
     """The demo configuration of ``robot``; the Panda uses ``config/panda.yaml`` (fingers locked).
 
-    :raises robot_dynamics_ros.model_loading.ModelLoadError: unknown robot.
+    :raises robot_dynamics_ros.core.model_loading.ModelLoadError: unknown robot.
     """
     dynamics_params: dict = {"robot": robot}
     config = REPO / "config" / f"{robot}.yaml"
@@ -450,8 +451,8 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
             controller = DemoController(context, setup, scale)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(controller.node)
-            for module, log in (("robot_dynamics_ros.sim_node", "sim.log"),
-                                ("robot_dynamics_ros.dynamics_node", "dynamics.log")):
+            for module, log in (("robot_dynamics_ros.ros.sim_node", "sim.log"),
+                                ("robot_dynamics_ros.ros.dynamics_node", "dynamics.log")):
                 processes.append(_start(module, params, directory / log, env))
             deadline = time.monotonic() + STARTUP_TIMEOUT
             while controller.phase == "startup":

@@ -80,7 +80,7 @@ class LoadedModel:
     """A Pinocchio model together with what the URDF says beyond Pinocchio's model.
 
     ``model`` is fixed-base, built with mimic joints as ordinary independent joints (their
-    coupling is applied by :class:`robot_dynamics_ros.joint_mapping.JointLayout`), locked
+    coupling is applied by :class:`robot_dynamics_ros.core.joint_mapping.JointLayout`), locked
     joints already removed. ``independent_joint_names`` lists the joints a user commands, in
     Pinocchio's (URDF depth-first) order: every movable joint that is neither locked nor a
     mimic follower.

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from robot_dynamics_ros.model_loading import LoadedModel
+from robot_dynamics_ros.core.model_loading import LoadedModel
 
 
 class JointLayout:

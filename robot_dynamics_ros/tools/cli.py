@@ -22,9 +22,9 @@ import sys
 
 import numpy as np
 
-from robot_dynamics_ros.dynamics import DynamicsError, RobotDynamics, TipWrench
-from robot_dynamics_ros.model_loading import LoadedModel, ModelLoadError, load_model
-from robot_dynamics_ros.payload import Payload, PayloadError
+from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, TipWrench
+from robot_dynamics_ros.core.model_loading import LoadedModel, ModelLoadError, load_model
+from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 
 def _load(args) -> LoadedModel:
@@ -107,7 +107,7 @@ def _print_table(headers: list[str], rows: list[list]) -> None:
 
 def _run(args) -> int:
     if args.command == "identify":
-        from robot_dynamics_ros.identification_cli import run_identify
+        from robot_dynamics_ros.tools.identification_cli import run_identify
 
         return run_identify(args)
     loaded = _load(args)
@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
                                   help="forward dynamics qdd = M^-1 (tau - h)")
     forward.add_argument("-t", "--efforts", type=float, nargs="+", help="N m / N")
     try:
-        from robot_dynamics_ros.identification_cli import add_identify_parser
+        from robot_dynamics_ros.tools.identification_cli import add_identify_parser
     except ImportError:
         add_identify_parser = None
     if add_identify_parser is not None:

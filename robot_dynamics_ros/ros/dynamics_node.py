@@ -1,7 +1,7 @@
 """``dynamics_node``: the ROS 2 node ``robot_dynamics`` (topics, parameters, diagnostics).
 
 Thin layer: it converts messages and parameters and hands the numbers to the ROS-free core
-(:mod:`robot_dynamics_ros.dynamics`). Interface (names relative to the node, ``~`` =
+(:mod:`robot_dynamics_ros.core.dynamics`). Interface (names relative to the node, ``~`` =
 ``/robot_dynamics`` by default; every name can be remapped):
 
 Subscriptions
@@ -39,32 +39,32 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_dynamics_ros.dynamics import DynamicsError, TipWrench, clamp_to_limits
-from robot_dynamics_ros.identification import AccelerationFilter, ResidualRms
-from robot_dynamics_ros.model_loading import ModelLoadError
-from robot_dynamics_ros.parameters import (
-    MODEL_SOURCE_PARAMETERS,
-    PARAMETERS,
-    Settings,
-    SettingsError,
-    settings_from_values,
-)
-from robot_dynamics_ros.qos import (
-    joint_states_qos,
-    request_qos,
-    robot_description_qos,
-    stream_qos,
-)
-from robot_dynamics_ros.ros_conversions import (
+from robot_dynamics_ros.core.dynamics import DynamicsError, TipWrench, clamp_to_limits
+from robot_dynamics_ros.core.identification import AccelerationFilter, ResidualRms
+from robot_dynamics_ros.core.model_loading import ModelLoadError
+from robot_dynamics_ros.ros.messages import (
     PointFieldError,
     matrix_message,
     set_point_field,
     stack_point_field,
     to_float_array,
 )
-from robot_dynamics_ros.runtime_stats import LatencyWindow, RateMeter, RejectionLog
-from robot_dynamics_ros.serving import ServingModel, build_serving_model, load_from_settings
-from robot_dynamics_ros.spinning import main_with_executor
+from robot_dynamics_ros.ros.qos import (
+    joint_states_qos,
+    request_qos,
+    robot_description_qos,
+    stream_qos,
+)
+from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.server.parameters import (
+    MODEL_SOURCE_PARAMETERS,
+    PARAMETERS,
+    Settings,
+    SettingsError,
+    settings_from_values,
+)
+from robot_dynamics_ros.server.runtime_stats import LatencyWindow, RateMeter, RejectionLog
+from robot_dynamics_ros.server.serving import ServingModel, build_serving_model, load_from_settings
 
 NODE_NAME = "robot_dynamics"
 
@@ -463,7 +463,7 @@ class DynamicsNode(Node):
         Model torque = inverse dynamics of the served model (payload and friction included, no
         tip wrench, no gravity subtraction, no clamping) at the measured ``q``, ``q̇`` and
         ``q̈ = 0``, or with ``residual.acceleration_filter`` the estimate of
-        :class:`~robot_dynamics_ros.identification.AccelerationFilter` (backward difference of
+        :class:`~robot_dynamics_ros.core.identification.AccelerationFilter` (backward difference of
         ``q̇`` between messages, header stamps as time, first-order low-pass with time constant
         ``residual.filter_time_constant``). Filter and RMS window restart with a new model or
         parameter change.
@@ -801,7 +801,7 @@ def main(args: list[str] | None = None) -> int:
     """Run the node until SIGINT/SIGTERM (``ros2 run robot_dynamics_ros dynamics_node``).
 
     ``--executor events`` (default) or ``--executor single`` before ``--ros-args`` chooses the
-    executor (:mod:`robot_dynamics_ros.spinning` says why events is the default).
+    executor (:mod:`robot_dynamics_ros.ros.spinning` says why events is the default).
     """
     return main_with_executor(DynamicsNode, "dynamics_node", args,
                               setup_errors=(SettingsError,))

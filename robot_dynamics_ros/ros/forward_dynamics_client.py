@@ -36,8 +36,8 @@ from rclpy.node import Node
 from rclpy.task import Future
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.qos import request_qos
-from robot_dynamics_ros.ros_conversions import PointFieldError, set_point_field, stack_point_field
+from robot_dynamics_ros.ros.messages import PointFieldError, set_point_field, stack_point_field
+from robot_dynamics_ros.ros.qos import request_qos
 
 #: QoS of the three forward-dynamics topics on the node: reliable, keep all, volatile.
 FORWARD_DYNAMICS_QOS = request_qos()

@@ -12,7 +12,7 @@ Frames follow REP-103; the world frame is the URDF root link and gravity is a ve
 
 * ``M(q)`` mass matrix (CRBA, rotor inertia/armature on the diagonal),
 * ``c(q, q̇)`` Coriolis and centrifugal torques, ``g(q)`` gravity torques, ``h = c + g`` (bias),
-* ``τ_f`` viscous and Coulomb joint friction (:mod:`robot_dynamics_ros.friction`),
+* ``τ_f`` viscous and Coulomb joint friction (:mod:`robot_dynamics_ros.core.friction`),
 * ``F_tip`` the wrench the end-effector applies to the environment, expressed in a named frame at
   its origin, ``[fx, fy, fz, τx, τy, τz]`` (N, N·m): the robot must supply ``J(q)ᵀ F_tip`` more.
 
@@ -29,10 +29,10 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from robot_dynamics_ros.friction import JointFriction
-from robot_dynamics_ros.joint_mapping import JointLayout
-from robot_dynamics_ros.model_loading import LoadedModel
-from robot_dynamics_ros.payload import Payload, PayloadError
+from robot_dynamics_ros.core.friction import JointFriction
+from robot_dynamics_ros.core.joint_mapping import JointLayout
+from robot_dynamics_ros.core.model_loading import LoadedModel
+from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
 
@@ -58,7 +58,7 @@ class RobotDynamics:
     Not thread-safe: one instance owns one Pinocchio ``Data``. Use one instance per thread, or
     swap whole instances (the node replaces its instance atomically on a new model).
 
-    :param loaded: the model from :func:`robot_dynamics_ros.model_loading.load_model`.
+    :param loaded: the model from :func:`robot_dynamics_ros.core.model_loading.load_model`.
     :param gravity: gravity vector in the world frame, m/s².
 
     Example (UR5 stretched out horizontally along its base x axis; the shoulder carries the most)::
@@ -241,7 +241,7 @@ class RobotDynamics:
         return coupling.T @ mass @ coupling
 
     def friction_torques(self, v) -> np.ndarray:
-        """Joint friction ``τ_f(q̇)`` (N·m / N), see :mod:`robot_dynamics_ros.friction`."""
+        """Joint friction ``τ_f(q̇)`` (N·m / N), see :mod:`robot_dynamics_ros.core.friction`."""
         v_full = self.layout.full_velocities(self._check(v, "velocities"))
         return np.array(self.layout.project_forces(self.friction.torques(v_full)))
 

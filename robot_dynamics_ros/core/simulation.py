@@ -3,7 +3,8 @@
 The simulated robot obeys ``M(q) q̈ + h(q, q̇) + τ_f(q̇) + D q̇ = τ`` where ``τ`` is the applied
 (motor) torque, held constant over a step (zero-order hold, like a drive between two commands),
 ``D = diag(damping)`` an extra viscous joint damping (N·m·s/rad or N·s/m) and everything else is
-:meth:`robot_dynamics_ros.dynamics.RobotDynamics.forward_dynamics` (ABA, URDF friction included).
+:meth:`robot_dynamics_ros.core.dynamics.RobotDynamics.forward_dynamics` (ABA, URDF friction
+included).
 
 State vectors are in :attr:`RobotDynamics.joint_names` order (independent joints): positions in
 rad / m, velocities in rad/s / m/s; the step ``dt`` is in s. Two integrators:
@@ -14,7 +15,7 @@ rad / m, velocities in rad/s / m/s; the step ``dt`` is in s. Two integrators:
   ``O(dt⁵)``, global ``O(dt⁴)``: at 1 kHz the energy of a swinging arm drifts by ~1e-9 relative
   per second.
 
-The ROS node :mod:`robot_dynamics_ros.sim_node` only feeds commands in and publishes the state.
+The ROS node :mod:`robot_dynamics_ros.ros.sim_node` only feeds commands in and publishes the state.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from robot_dynamics_ros.dynamics import RobotDynamics
+from robot_dynamics_ros.core.dynamics import RobotDynamics
 
 INTEGRATORS = ("semi_implicit", "rk4")
 
@@ -78,7 +79,7 @@ class Simulator:
     def step(self, state: SimState, tau, dt: float) -> SimState:
         """Return the state one step ``dt`` (s) later, ``tau`` (N·m / N) held over the step.
 
-        :raises robot_dynamics_ros.dynamics.DynamicsError: singular mass matrix.
+        :raises robot_dynamics_ros.core.dynamics.DynamicsError: singular mass matrix.
         :raises ValueError: ``tau`` or the result is not finite.
         """
         tau = np.asarray(tau, dtype=float)

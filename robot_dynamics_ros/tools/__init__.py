@@ -1,0 +1,1 @@
+"""Offline tools: the ``robot-dynamics`` CLI, identification front end and the demo."""
