@@ -386,13 +386,21 @@ class ReferenceRobot:
         return 0.0, 0.0, 0.0
 
     def _forward(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-                 gravity: Sequence[float]) -> tuple[list, list, list]:
-        """Forward iterations: ``T_{i,i-1}``, ``V_i``, ``Vd_i`` for every body."""
+                 gravity: Sequence[float], root_twist: Sequence[float] | None = None,
+                 root_acceleration: Sequence[float] | None = None) -> tuple[list, list, list]:
+        """Forward iterations: ``T_{i,i-1}``, ``V_i``, ``Vd_i`` for every body.
+
+        ``V_0 = root_twist`` (0 if None) and ``Vd_0 = root_acceleration + (0, -g)``.
+        """
         n = len(self._bodies)
         t_ip: list[np.ndarray] = [np.eye(4)] * n
         twists: list[np.ndarray] = [np.zeros(6)] * n
         accels: list[np.ndarray] = [np.zeros(6)] * n
+        if root_twist is not None:
+            twists[0] = np.asarray(root_twist, dtype=float).reshape(6)
         accels[0] = np.concatenate([np.zeros(3), -np.asarray(gravity, dtype=float)])
+        if root_acceleration is not None:
+            accels[0] = accels[0] + np.asarray(root_acceleration, dtype=float).reshape(6)
         for i in range(1, n):
             b = self._bodies[i]
             th, thd, thdd = self._joint_values(b, q, qd, qdd)
@@ -423,8 +431,16 @@ class ReferenceRobot:
         gravity: Sequence[float] = (0.0, 0.0, -9.81),
         tip_wrench: Sequence[float] | None = None,
         tip_frame: str | None = None,
+        root_twist: Sequence[float] | None = None,
+        root_acceleration: Sequence[float] | None = None,
     ) -> np.ndarray:
         """Joint torques/forces ``tau = M(q) qdd + c(q, qd) + g(q) + J_tip^T F_tip``.
+
+        A moving root (the robot on a moving base): ``root_twist = V_0 = (omega, v)`` and
+        ``root_acceleration = dV_0/dt`` (notes' order, angular first, both in the root frame
+        {0}; the linear part of ``dV_0/dt`` is the derivative of the body-frame ``v``, i.e. the
+        origin's classical acceleration minus ``omega x v``). Gravity is then added as
+        ``Vd_0 += (0, -g)`` as for a fixed root. Default: a fixed root (both zero).
 
         :param q: joint coordinates (rad / m), :attr:`joint_names` order.
         :param qd: joint velocities (rad/s, m/s).
@@ -437,7 +453,7 @@ class ReferenceRobot:
             ``m = 2``: ``inverse_dynamics([0.3], [0], [1.0]) == [2 * 1 + 2 * 9.81]``.
         """
         q, qd, qdd = self._check(q, 'q'), self._check(qd, 'qd'), self._check(qdd, 'qdd')
-        t_ip, twists, accels = self._forward(q, qd, qdd, gravity)
+        t_ip, twists, accels = self._forward(q, qd, qdd, gravity, root_twist, root_acceleration)
         n = len(self._bodies)
         wrenches = [np.zeros(6) for _ in range(n)]
         if tip_wrench is not None:
