@@ -33,6 +33,7 @@ from robot_dynamics_ros.core.base_motion import (
     AngularAccelerationFilter,
     BaseMotion,
     BaseMotionError,
+    ImuBaseMotion,
     ImuMount,
     MovingBaseDynamics,
     rotation_from_quaternion,
@@ -442,6 +443,53 @@ def test_imu_orientation_does_not_change_torques_on_panda():
         (None, (0.0, 0.0, 0.0, 1.0), _quaternion_xyzw(rd.rpy_matrix((0.3, -0.4, 1.0))))]
     _close(torques[1], torques[0])
     _close(torques[2], torques[0])
+
+
+@pytest.mark.parametrize('direction', [(0.3, -0.5, -0.8), (0.0, 0.0, 1.0), (0.0, 0.0, -2.0),
+                                       (1.0, 0.0, 0.0)])
+def test_gravity_direction_gives_a_still_base_with_that_gravity(direction):
+    """A plain gravity vector in a model frame: |g_W| along it, in the base frame R_BF d/|d|.
+
+    (0, 0, +1) is the upside-down (ceiling) mount, the opposite-vectors case of the rotation.
+    """
+    dynamics = RobotDynamics(_loaded('ur5'))
+    moving = MovingBaseDynamics(dynamics)
+    mount = ImuMount('sensor', rd.rpy_matrix((0.2, 0.5, -1.0)), (0.1, 0.0, 0.3))
+    base = BaseMotion.from_gravity_direction(mount, direction)
+    expected_gravity = 9.81 * mount.rotation @ np.asarray(direction) / np.linalg.norm(direction)
+    _close(base.gravity_in_base(), expected_gravity, rtol=1e-14)
+    _close(base.rotation.T @ base.rotation, np.eye(3), rtol=1e-14)
+    rotated = RobotDynamics(_loaded('ur5'), gravity=expected_gravity)
+    q = np.random.default_rng(13).uniform(-2.0, 2.0, 6)
+    _close(moving.gravity_torques(q, base), rotated.gravity_torques(q))
+    with pytest.raises(BaseMotionError, match='no direction'):
+        BaseMotion.from_gravity_direction(mount, (0.0, 0.0, 0.0))
+
+
+def test_imu_base_motion_filters_times_out_and_refuses_bad_readings():
+    mount = ImuMount('imu', rd.rpy_matrix((0.0, 0.0, math.pi / 2)))  # IMU x = base y
+    tracker = ImuBaseMotion(mount, G_WORLD, filter_time_constant=0.0, timeout=0.1)
+    assert tracker.base_motion(0.0) is None and tracker.age(0.0) == math.inf
+    level = (0.0, 0.0, math.sin(math.pi / 4), math.cos(math.pi / 4))  # R_WI = R_BI: level base
+    tracker.update(1.00, level, (0.0, 0.0, 1.0), (0.0, 0.0, 9.81))
+    motion = tracker.update(1.01, level, (0.0, 0.0, 1.5), (0.0, 0.0, 9.81))
+    _close(motion.angular_acceleration, [0.0, 0.0, 50.0])  # (1.5 - 1.0) / 0.01 s, raw
+    _close(motion.rotation, np.eye(3))
+    assert tracker.base_motion(1.05) is motion
+    assert tracker.base_motion(1.2) is None  # older than 0.1 s: stale, the caller falls back
+    with pytest.raises(BaseMotionError, match='older than the last'):
+        tracker.update(1.0, level, (0.0, 0.0, 1.0), (0.0, 0.0, 9.81))
+    with pytest.raises(BaseMotionError, match='angular_velocity'):
+        tracker.update(1.02, level, (0.0, math.nan, 1.0), (0.0, 0.0, 9.81))
+    with pytest.raises(BaseMotionError, match='unit quaternion'):
+        tracker.update(1.02, (0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 9.81))
+    assert tracker.base_motion(1.05) is motion  # bad readings left no trace
+    # the next good reading continues from the last good one: (2.0 - 1.5) / 0.02 s
+    _close(tracker.update(1.03, level, (0.0, 0.0, 2.0), (0.0, 0.0, 9.81)).angular_acceleration,
+           [0.0, 0.0, 25.0])
+    # after a gap longer than the timeout the derivative restarts instead of spanning it
+    _close(tracker.update(2.0, level, (0.0, 0.0, 9.0), (0.0, 0.0, 9.81)).angular_acceleration,
+           [0.0, 0.0, 0.0])
 
 
 # ------------------------------------------------------------------ angular acceleration filter

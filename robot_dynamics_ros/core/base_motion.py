@@ -25,7 +25,9 @@ has. On a still base (``ω = ω̇ = a = 0``) this is exactly :class:`RobotDynami
 An accelerometer measures the specific force ``f = a − g`` (a still, level IMU reads +9.81 m/s²
 along its z): exactly the linear root term the recursion needs. :meth:`BaseMotion.from_imu`
 turns one IMU reading into a :class:`BaseMotion`, moving the acceleration from the IMU point to
-the base origin with the lever-arm terms ``ω̇ × r + ω × (ω × r)``.
+the base origin with the lever-arm terms ``ω̇ × r + ω × (ω × r)``; :class:`ImuBaseMotion` keeps the
+latest reading with a filtered ``ω̇`` (:class:`AngularAccelerationFilter`) and a timeout, and
+:meth:`BaseMotion.from_gravity_direction` turns a plain gravity vector into a still, tilted base.
 
 Implementation: :class:`MovingBaseDynamics` appends the fixed-base Pinocchio model of a
 :class:`RobotDynamics` (locked joints removed, payload inertias, armature) to a free-flyer root
@@ -96,6 +98,21 @@ def rotation_from_quaternion(quaternion_xyzw: Sequence[float]) -> np.ndarray:
         [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
         [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
     ])
+
+
+def _rotation_between(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The smallest rotation R with ``R · source = target`` (unit vectors)."""
+    cosine = float(source @ target)
+    axis = _cross(source, target)
+    if cosine > -1.0 + 1e-12:
+        k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                      [-axis[1], axis[0], 0.0]])
+        return np.eye(3) + k + k @ k / (1.0 + cosine)
+    # opposite vectors: half a turn about any axis perpendicular to them
+    helper = np.eye(3)[int(np.argmin(np.abs(source)))]
+    perpendicular = _cross(source, helper)
+    perpendicular /= np.linalg.norm(perpendicular)
+    return 2.0 * np.outer(perpendicular, perpendicular) - np.eye(3)
 
 
 def _rotation(value) -> np.ndarray:
@@ -242,6 +259,28 @@ class BaseMotion:
                              - _cross(omega, _cross(omega, lever)))
         return cls(rotation_world_base, omega, omega_dot, base_acceleration)
 
+    @classmethod
+    def from_gravity_direction(cls, mount: ImuMount, gravity_vector: Sequence[float],
+                               world_gravity=DEFAULT_GRAVITY) -> BaseMotion:
+        """A still base whose gravity points along ``gravity_vector`` (given in ``mount``'s frame).
+
+        For a plain gravity direction (``~/gravity_vector``, geometry_msgs/Vector3Stamped in a
+        frame of the model): only the direction is used, the magnitude is ``|g_W|``. The
+        orientation returned is the smallest rotation that turns ``g_W`` into that direction;
+        the rotation about the vertical is arbitrary and does not change any torque.
+
+        :param mount: the frame the vector is expressed in (:meth:`ImuMount.from_model`; an
+            ``ImuMount(frame)`` with the defaults is the base frame itself).
+        :param gravity_vector: gravity (or any vector along it, e.g. unit "down") in that frame.
+        :raises BaseMotionError: a zero or non-finite vector.
+        """
+        direction_base = mount.rotation @ _vector(gravity_vector, "gravity vector")
+        world = _vector(world_gravity, "gravity")
+        norm_base, norm_world = np.linalg.norm(direction_base), np.linalg.norm(world)
+        if norm_base < 1e-9 or norm_world == 0.0:
+            raise BaseMotionError(f"gravity vector {list(gravity_vector)} has no direction")
+        return cls(rotation=_rotation_between(direction_base / norm_base, world / norm_world))
+
 
 class AngularAccelerationFilter(AccelerationFilter):
     """Online ``ω̇`` estimate (rad/s²): first-order low-pass of the backward difference of ``ω``.
@@ -276,6 +315,67 @@ class AngularAccelerationFilter(AccelerationFilter):
         self.accelerations = np.zeros(3)
         self._last_velocities = None
         self._last_time = None
+
+
+class ImuBaseMotion:
+    """The latest IMU reading as a :class:`BaseMotion`, with filtered ω̇ and a timeout.
+
+    Feed every IMU message to :meth:`update`; ask :meth:`base_motion` when computing torques.
+    It returns None when no reading arrived yet or the newest is older than ``timeout``: the
+    caller then falls back to the fixed base (the ``gravity`` parameter) or stops, as it is
+    configured. Times are in s on one clock (the node passes message stamps or its clock).
+
+    :param mount: the IMU's pose on the base (:meth:`ImuMount.from_model`).
+    :param world_gravity: ``g_W`` of the dynamics, m/s².
+    :param filter_time_constant: low-pass time constant of ω̇, s (0 = raw difference).
+    :param timeout: a reading older than this is stale, s (``inf``: never).
+    """
+
+    def __init__(self, mount: ImuMount, world_gravity=DEFAULT_GRAVITY,
+                 filter_time_constant: float = 0.02, timeout: float = 0.1):
+        if not timeout > 0.0:
+            raise BaseMotionError(f"IMU timeout must be > 0 s, got {timeout}")
+        self.mount = mount
+        self.world_gravity = _vector(world_gravity, "gravity")
+        self.timeout = float(timeout)
+        self.angular_acceleration = AngularAccelerationFilter(filter_time_constant,
+                                                              max_gap=self.timeout)
+        self._latest: BaseMotion | None = None
+        self._latest_time: float | None = None
+
+    def update(self, time_s: float, orientation_xyzw: Sequence[float] | None,
+               angular_velocity: Sequence[float],
+               linear_acceleration: Sequence[float]) -> BaseMotion:
+        """Take one reading (see :meth:`BaseMotion.from_imu` for the values and frames).
+
+        A reading older than the newest one is refused (out of order).
+
+        :raises BaseMotionError: a bad reading or a stamp going backwards; the state is kept.
+        """
+        if self._latest_time is not None and time_s < self._latest_time:
+            raise BaseMotionError(
+                f"IMU stamp {time_s} s is older than the last one ({self._latest_time} s)"
+            )
+        # check the whole reading before the filter sees it: a bad one leaves no trace
+        omega = _vector(angular_velocity, "IMU angular_velocity")
+        specific_force = _vector(linear_acceleration, "IMU linear_acceleration")
+        if orientation_xyzw is not None:
+            rotation_from_quaternion(orientation_xyzw)
+        omega_dot = self.angular_acceleration.update(time_s, omega)
+        motion = BaseMotion.from_imu(self.mount, orientation_xyzw, omega, specific_force,
+                                     omega_dot, self.world_gravity)
+        self._latest, self._latest_time = motion, float(time_s)
+        return motion
+
+    def age(self, now_s: float) -> float:
+        """Seconds since the newest reading (``inf`` before the first)."""
+        return math.inf if self._latest_time is None else now_s - self._latest_time
+
+    def base_motion(self, now_s: float) -> BaseMotion | None:
+        """The newest base motion, or None if there is none or it is stale at ``now_s``."""
+        if self._latest is None or self.age(now_s) > self.timeout:
+            return None
+        return self._latest
 
 
 class MovingBaseDynamics:
