@@ -60,6 +60,9 @@ ORTHONORMALITY_TOLERANCE = 1e-6
 QUATERNION_NORM_TOLERANCE = 1e-3
 
 
+_IDENTITY = np.eye(3)
+
+
 class BaseMotionError(ValueError):
     """A base motion or IMU reading is not usable; the message says which value and why."""
 
@@ -123,11 +126,12 @@ def _rotation(value) -> np.ndarray:
         raise BaseMotionError(
             f"orientation must be a 3x3 rotation matrix or a quaternion x y z w, got {value!r}"
         )
-    deviation = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
-    if deviation > ORTHONORMALITY_TOLERANCE or np.linalg.det(rotation) <= 0.0:
+    deviation = float(np.abs(rotation.T @ rotation - _IDENTITY).max())
+    determinant = float(rotation[:, 0] @ _cross(rotation[:, 1], rotation[:, 2]))
+    if deviation > ORTHONORMALITY_TOLERANCE or determinant <= 0.0:
         raise BaseMotionError(
             f"orientation is not a rotation matrix (max |RᵀR − 1| = {deviation:.3g}, "
-            f"det = {np.linalg.det(rotation):.6g})"
+            f"det = {determinant:.6g})"
         )
     return rotation
 
@@ -202,6 +206,18 @@ class BaseMotion:
                      "linear_velocity"):
             object.__setattr__(self, name, _vector(getattr(self, name), name))
 
+    @classmethod
+    def _checked_already(cls, rotation, angular_velocity, angular_acceleration,
+                         linear_acceleration, linear_velocity) -> BaseMotion:
+        """Build from float arrays that are already known valid, skipping the checks."""
+        motion = object.__new__(cls)
+        for name, value in (("rotation", rotation), ("angular_velocity", angular_velocity),
+                            ("angular_acceleration", angular_acceleration),
+                            ("linear_acceleration", linear_acceleration),
+                            ("linear_velocity", linear_velocity)):
+            object.__setattr__(motion, name, value)
+        return motion
+
     def gravity_in_base(self, world_gravity=DEFAULT_GRAVITY) -> np.ndarray:
         """Gravity ``Rᵀ_WB g_W`` in {B} (m/s²)."""
         return self.rotation.T @ _vector(world_gravity, "gravity")
@@ -257,7 +273,11 @@ class BaseMotion:
         lever = mount.position
         base_acceleration = (imu_acceleration - _cross(omega_dot, lever)
                              - _cross(omega, _cross(omega, lever)))
-        return cls(rotation_world_base, omega, omega_dot, base_acceleration)
+        if not np.isfinite(base_acceleration).all():  # e.g. an overflow in ω × (ω × r)
+            raise BaseMotionError(f"IMU reading gives a non-finite acceleration "
+                                  f"{base_acceleration}")
+        return cls._checked_already(rotation_world_base, omega, omega_dot, base_acceleration,
+                                    np.zeros(3))
 
     @classmethod
     def from_gravity_direction(cls, mount: ImuMount, gravity_vector: Sequence[float],
