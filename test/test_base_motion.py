@@ -46,7 +46,7 @@ TOL = 1e-9
 STILL_TOL = 1e-12
 G_WORLD = np.array([0.0, 0.0, -9.81])
 PANDA_LOCKED = {'panda_finger_joint1': 0.02}
-#: Oracle comparisons per robot: every case records its largest relative deviation here.
+#: Comparisons with a label record their largest relative deviation here (printed with -s).
 MAX_DEVIATION: dict[str, float] = {}
 
 
@@ -125,7 +125,9 @@ ROBOTS = {
 @pytest.fixture(scope='module', autouse=True)
 def _report_deviations():
     yield
-    print(f'\nmax deviation from the oracle, relative to 1 + max|tau|: {MAX_DEVIATION}')
+    print('\nmax deviation, relative to 1 + max|expected|:')
+    for label, deviation in sorted(MAX_DEVIATION.items()):
+        print(f'  {label}: {deviation:.2e}')
 
 
 def _pair(robot):
@@ -151,7 +153,8 @@ def test_still_level_base_is_robot_dynamics(robot):
         q, qd, qdd = (rng.uniform(-1.0, 1.0, dynamics.dof) for _ in range(3))
         wrench = TipWrench(tip, tuple(rng.normal(size=6) * 10.0))
         _close(moving.inverse_dynamics(q, qd, qdd, BaseMotion(), wrench),
-               dynamics.inverse_dynamics(q, qd, qdd, wrench), rtol=STILL_TOL)
+               dynamics.inverse_dynamics(q, qd, qdd, wrench), rtol=STILL_TOL,
+               label='still base vs RobotDynamics')
         _close(moving.gravity_torques(q, BaseMotion()), dynamics.gravity_torques(q),
                rtol=STILL_TOL)
 
@@ -169,7 +172,8 @@ def test_tilted_still_base_equals_gravity_rotated(robot):
         q, qd, qdd = pair.state(rng)
         qp, qdp, qddp = pair.to_pkg(q), pair.to_pkg(qd), pair.to_pkg(qdd)
         actual = moving.inverse_dynamics(qp, qdp, qddp, BaseMotion(rotation=rotation))
-        _close(actual, rotated.inverse_dynamics(qp, qdp, qddp), rtol=STILL_TOL)
+        _close(actual, rotated.inverse_dynamics(qp, qdp, qddp), rtol=STILL_TOL,
+               label='tilted base vs RobotDynamics(R^T g)')
         expected = pair.to_pkg(pair.ref.inverse_dynamics(q, qd, qdd, gravity=rotation.T @ G_WORLD))
         _close(actual, expected, label=robot)
         _close(moving.gravity_torques(qp, BaseMotion(rotation=rotation)),
@@ -337,7 +341,8 @@ def test_point_mass_on_a_spinning_base_centripetal_and_coriolis():
                           linear_velocity=rng.uniform(-2.0, 2.0, 3))
         actual = moving.inverse_dynamics([theta, r], [theta_d, r_d], [theta_dd, r_dd], base)
         _close(actual, polar_closed_form(mass, theta, r, theta_d, r_d, theta_dd, r_dd,
-                                         omega_z, omega_z_dot, acceleration))
+                                         omega_z, omega_z_dot, acceleration),
+               label='polar arm closed form')
 
 
 def _imu_reading(mount_rotation, mount_position, rotation_world_base, omega_z, omega_z_dot,
@@ -413,7 +418,7 @@ def test_imu_lever_arm_and_frame_rotation():
         # the tilt puts gravity into the arm's plane: it acts like a base acceleration of -g_B
         expected = polar_closed_form(mass, theta, r, 0.0, 0.0, 0.0, 0.0, omega_z, omega_z_dot,
                                      acceleration - tilt.T @ G_WORLD)
-        _close(moving.gravity_torques([theta, r], base), expected)
+        _close(moving.gravity_torques([theta, r], base), expected, label='IMU closed form')
         # Without an orientation the torques are the same: only f = a - g enters.
         blind = BaseMotion.from_imu(mount, None, gyro, force, gyro_dot, G_WORLD)
         _close(moving.gravity_torques([theta, r], blind), expected)
