@@ -16,9 +16,19 @@ Frames follow REP-103; the world frame is the URDF root link and gravity is a ve
 * ``F_tip`` the wrench the end-effector applies to the environment, expressed in a named frame at
   its origin, ``[fx, fy, fz, τx, τy, τz]`` (N, N·m): the robot must supply ``J(q)ᵀ F_tip`` more.
 
+``τ_f`` and ``Jᵀ F_tip`` (every torque beyond the rigid-body ``M q̈ + h``) are summed in ONE place,
+:meth:`RobotDynamics._extra_torques`; inverse and forward dynamics, single and batched, with and
+without mimic joints all take them from there, so a new joint-torque term is one edit.
+
 Inverse dynamics is the recursive Newton–Euler algorithm; forward dynamics is the
 articulated-body algorithm (never an explicit ``inv(M)``); models with mimic joints solve the
 reduced system ``(GᵀMG) q̈ = Gᵀ(τ_full…)`` by Cholesky instead.
+
+The examples are the lecture notes' planar 2R (Example 3: 1 kg point masses at the ends of two
+1 m links, moving in the vertical plane, :func:`~robot_dynamics_ros.core.example_models.
+planar_2r_urdf`), so every number can be checked by hand against the notes' closed form. They
+run as doctests (``test/test_doctests.py``) with ``np`` (numpy), ``load_model``
+(:mod:`~robot_dynamics_ros.core.model_loading`) and ``planar_2r_urdf`` in scope.
 """
 
 from __future__ import annotations
@@ -31,7 +41,7 @@ import pinocchio as pin
 
 from robot_dynamics_ros.core.friction import JointFriction
 from robot_dynamics_ros.core.joint_mapping import JointLayout
-from robot_dynamics_ros.core.model_loading import LoadedModel
+from robot_dynamics_ros.core.model_loading import JointLimits, LoadedModel
 from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 DEFAULT_GRAVITY = (0.0, 0.0, -9.81)
@@ -52,6 +62,26 @@ class TipWrench:
     wrench: tuple[float, float, float, float, float, float]
 
 
+@dataclass(frozen=True)
+class JointLimitArrays:
+    """URDF limits of the independent joints, each array in ``RobotDynamics.joint_names`` order.
+
+    ``inf`` means no limit: continuous joints have ``position_lower = −inf`` and
+    ``position_upper = +inf``; a URDF without an effort or velocity limit (or with 0) gives
+    ``inf``. The arrays are read-only.
+
+    :ivar position_lower: lowest position, rad (revolute) or m (prismatic).
+    :ivar position_upper: highest position, rad or m.
+    :ivar velocity: largest speed ``|q̇|``, rad/s or m/s.
+    :ivar effort: largest effort ``|τ|``, N·m or N.
+    """
+
+    position_lower: np.ndarray
+    position_upper: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
 class RobotDynamics:
     """Dynamics of one loaded robot model, with gravity, payload, friction and armature.
 
@@ -61,10 +91,15 @@ class RobotDynamics:
     :param loaded: the model from :func:`robot_dynamics_ros.core.model_loading.load_model`.
     :param gravity: gravity vector in the world frame, m/s².
 
-    Example (UR5 stretched out horizontally along its base x axis; the shoulder carries the most)::
+    Example (the planar 2R of the module docstring; joint limits from its URDF)::
 
-        >>> dyn = RobotDynamics(load_model(robot="ur5"))
-        >>> tau_g = dyn.gravity_torques(np.array([0, -np.pi / 2, 0, 0, 0, 0]))
+        >>> from robot_dynamics_ros.core.example_models import planar_2r_urdf
+        >>> from robot_dynamics_ros.core.model_loading import load_model
+        >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+        >>> dyn.joint_names, dyn.dof, dyn.nq, dyn.nv
+        (('joint1', 'joint2'), 2, 2, 2)
+        >>> dyn.joint_limits.position_upper.tolist(), dyn.joint_limits.effort.tolist()
+        ([3.0, 3.0], [100.0, 100.0])
     """
 
     def __init__(self, loaded: LoadedModel, gravity=DEFAULT_GRAVITY):
@@ -83,14 +118,38 @@ class RobotDynamics:
             [loaded.urdf_damping.get(name, 0.0) for name in velocity_names],
             [loaded.urdf_friction.get(name, 0.0) for name in velocity_names],
         )
-        self.effort_limits = np.array(
-            [loaded.limits[name].effort if name in loaded.limits else math.inf
-             for name in self.joint_names]
-        )
+        #: URDF joint limits in :attr:`joint_names` order.
+        self.joint_limits: JointLimitArrays = _joint_limit_arrays(loaded, self.joint_names)
+        #: Effort limits (N·m / N, inf = none), the same array as ``joint_limits.effort``.
+        self.effort_limits: np.ndarray = self.joint_limits.effort
         #: Attached payloads with their weights, see :meth:`set_payloads`.
         self.payloads: tuple[tuple[Payload, float], ...] = ()
         self._pool: pin.ModelPool | None = None
         self.set_gravity(gravity)
+
+    # ------------------------------------------------------------------ model facts
+    @property
+    def nq(self) -> int:
+        """Size of Pinocchio's configuration ``q`` (2 per continuous joint, mimic followers in)."""
+        return int(self.model.nq)
+
+    @property
+    def nv(self) -> int:
+        """Size of Pinocchio's velocity ``v`` (1 per movable joint, mimic followers included)."""
+        return int(self.model.nv)
+
+    def has_frame(self, name: str) -> bool:
+        """Whether ``name`` is a frame of the model (link, joint or fixed frame).
+
+        >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+        >>> dyn.has_frame("tool"), dyn.has_frame("no_such_link")
+        (True, False)
+        """
+        return bool(name) and bool(self.model.existFrame(name))
+
+    def frame_names(self) -> list[str]:
+        """Names of all model frames (links, joints, fixed frames) usable for wrenches/payloads."""
+        return [frame.name for frame in self.model.frames]
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -144,7 +203,7 @@ class RobotDynamics:
         weighted_payloads = tuple(weighted_payloads)
         for payload, weight in weighted_payloads:
             payload.validate()
-            if not payload.frame or not self.model.existFrame(payload.frame):
+            if not self.has_frame(payload.frame):
                 raise DynamicsError(f"payload frame {payload.frame!r} is not a frame of the model")
             if not 0.0 <= weight <= 1.0:
                 raise PayloadError(f"payload weight must be in [0, 1], got {weight}")
@@ -165,26 +224,58 @@ class RobotDynamics:
         self.payloads = weighted_payloads
         self._pool = None
 
-    def frame_names(self) -> list[str]:
-        """Names of all model frames (links, joints, fixed frames) usable for wrenches/payloads."""
-        return [frame.name for frame in self.model.frames]
-
     # ------------------------------------------------------------------ conversions
-    def _check(self, vector, label: str) -> np.ndarray:
-        array = np.asarray(vector, dtype=float)
+    def check_joint_vector(self, values, label: str = "values") -> np.ndarray:
+        """``values`` as a float array of shape ``(dof,)`` (one entry per joint of joint_names).
+
+        :param label: what the values are, for the error message (e.g. ``"positions"``).
+        :raises DynamicsError: any other shape. Finiteness is not checked here.
+
+        >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+        >>> dyn.check_joint_vector([0, 1], "positions")
+        array([0., 1.])
+        >>> try:
+        ...     dyn.check_joint_vector([0, 1, 2], "positions")
+        ... except DynamicsError as error:
+        ...     print(error)
+        positions must have 2 values, got shape (3,)
+        """
+        array = np.asarray(values, dtype=float)
         if array.shape != (self.dof,):
             raise DynamicsError(f"{label} must have {self.dof} values, got shape {array.shape}")
         return array
 
     def _state(self, q, v=None):
         layout = self.layout
-        q_full = layout.configuration(self._check(q, "positions"))
+        q_full = layout.configuration(self.check_joint_vector(q, "positions"))
         if v is None:
             return q_full, None
-        return q_full, layout.full_velocities(self._check(v, "velocities"))
+        return q_full, layout.full_velocities(self.check_joint_vector(v, "velocities"))
+
+    def _extra_torques(self, q_full: np.ndarray | None, v_full: np.ndarray,
+                       tip_wrench: TipWrench | None = None) -> np.ndarray | None:
+        """Every joint torque beyond the rigid-body terms, in Pinocchio velocity coordinates.
+
+        ``τ_extra = τ_f(q̇) + J(q)ᵀ F_tip`` (N·m / N): the torque the motors supply on top of
+        ``M q̈ + h``. THE one place for such terms: inverse dynamics adds it, forward dynamics
+        subtracts it, single and batched, with or without mimic joints (the callers fold it onto
+        the independent joints with the rest of the generalised forces). Armature is not here:
+        it is inertia, so it lives in ``model.armature`` where RNEA, CRBA and ABA all see it.
+
+        :param q_full: Pinocchio configuration (nq,), only needed with a tip wrench.
+        :param v_full: Pinocchio velocities, (nv,) for one state or (N, nv) for a batch.
+        :param tip_wrench: single states only (the batch API takes none).
+        :return: (nv,) or (N, nv) torques, or None when every term is zero (the fast paths
+            then skip the addition).
+        """
+        extra = None if self.friction.is_zero else self.friction.torques(v_full)
+        if tip_wrench is not None:
+            tip = self._tip_forces(q_full, tip_wrench)
+            extra = tip if extra is None else extra + tip
+        return extra
 
     def _tip_forces(self, q_full: np.ndarray, tip_wrench: TipWrench) -> np.ndarray:
-        if not self.model.existFrame(tip_wrench.frame):
+        if not self.has_frame(tip_wrench.frame):
             raise DynamicsError(
                 f"tip wrench frame {tip_wrench.frame!r} is not a frame of the model"
             )
@@ -200,7 +291,17 @@ class RobotDynamics:
     def gravity_torques(self, q) -> np.ndarray:
         """Gravity torques ``g(q)`` (N·m / N): the torques that hold the robot still at ``q``.
 
-        Example: a point mass m at distance L on a horizontal revolute arm gives ``m·9.81·L``.
+        :param q: positions (rad / m), :attr:`joint_names` order.
+        :return: ``g(q)``, same order.
+
+        Example (planar 2R, arm horizontal: ``g = [(m1 + m2) L1 g + m2 g L2, m2 g L2]``; then
+        link 2 pointing straight up, so it loads neither joint)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.gravity_torques([0.0, 0.0]).round(6).tolist()
+            [29.43, 9.81]
+            >>> dyn.gravity_torques([0.0, np.pi / 2]).round(6).tolist()
+            [19.62, 0.0]
         """
         if self._plain_coordinates:  # q is Pinocchio's q: no mapping, one copy of data.g
             q = np.asarray(q, dtype=float)
@@ -212,14 +313,29 @@ class RobotDynamics:
         return np.array(self.layout.project_forces(gravity_full))
 
     def coriolis_torques(self, q, v) -> np.ndarray:
-        """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N)."""
+        """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N).
+
+        Example (planar 2R at ``θ2 = 90°``, ``θ̇ = [1, 1]`` rad/s: the notes'
+        ``c = [−m2 L1 L2 sin θ2 (2 θ̇1 θ̇2 + θ̇2²), m2 L1 L2 θ̇1² sin θ2] = [−3, 1]``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.coriolis_torques([0.0, np.pi / 2], [1.0, 1.0]).round(6).tolist()
+            [-3.0, 1.0]
+        """
         q_full, v_full = self._state(q, v)
         bias_full = np.array(pin.nonLinearEffects(self.model, self.data, q_full, v_full))
         bias_full -= pin.computeGeneralizedGravity(self.model, self.data, q_full)
         return np.array(self.layout.project_forces(bias_full))
 
     def bias_torques(self, q, v) -> np.ndarray:
-        """Bias ``h(q, q̇) = c(q, q̇) + g(q)`` (N·m / N), friction not included."""
+        """Bias ``h(q, q̇) = c(q, q̇) + g(q)`` (N·m / N), friction not included.
+
+        Example (the Coriolis example's state: ``c = [−3, 1]`` plus ``g = [19.62, 0]``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.bias_torques([0.0, np.pi / 2], [1.0, 1.0]).round(6).tolist()
+            [16.62, 1.0]
+        """
         q_full, v_full = self._state(q, v)
         bias_full = pin.nonLinearEffects(self.model, self.data, q_full, v_full)
         return np.array(self.layout.project_forces(bias_full))
@@ -228,6 +344,15 @@ class RobotDynamics:
         """Joint-space mass matrix ``M(q)`` (dof × dof, kg·m² / kg), symmetric positive definite.
 
         Pinocchio's CRBA fills only the upper triangle; the lower one is mirrored here.
+
+        Example (planar 2R: ``M11 = m1 L1² + m2 (L1² + 2 L1 L2 cos θ2 + L2²)``,
+        ``M12 = m2 (L1 L2 cos θ2 + L2²)``, ``M22 = m2 L2²``; straight, then bent 90°)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.mass_matrix([0.0, 0.0]).round(6).tolist()
+            [[5.0, 2.0], [2.0, 1.0]]
+            >>> dyn.mass_matrix([0.0, np.pi / 2]).round(6).tolist()
+            [[3.0, 1.0], [1.0, 1.0]]
         """
         q_full, _ = self._state(q)
         return self._mass_matrix_full_to_independent(q_full)
@@ -241,28 +366,68 @@ class RobotDynamics:
         return coupling.T @ mass @ coupling
 
     def friction_torques(self, v) -> np.ndarray:
-        """Joint friction ``τ_f(q̇)`` (N·m / N), see :mod:`robot_dynamics_ros.core.friction`."""
-        v_full = self.layout.full_velocities(self._check(v, "velocities"))
+        """Joint friction ``τ_f(q̇)`` (N·m / N), see :mod:`robot_dynamics_ros.core.friction`.
+
+        Example (``b = 0.5`` N·m·s/rad and ``f_c = 2`` N·m on joint 1 only)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.set_friction("joint1", viscous=0.5, coulomb=2.0)
+            >>> dyn.friction_torques([-0.1, 0.3]).round(6).tolist()
+            [-2.05, 0.0]
+        """
+        v_full = self.layout.full_velocities(self.check_joint_vector(v, "velocities"))
         return np.array(self.layout.project_forces(self.friction.torques(v_full)))
 
     def kinetic_energy(self, q, v) -> float:
-        """Kinetic energy ``½ q̇ᵀ M q̇`` (J): links plus rotors (``½ armature·q̇²``, as in M)."""
+        """Kinetic energy ``½ q̇ᵀ M q̇`` (J): links plus rotors (``½ armature·q̇²``, as in M).
+
+        Example (planar 2R straight, joint 1 at 1 rad/s: ``½ · M11 · 1² = ½ · 5``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> round(dyn.kinetic_energy([0.0, 0.0], [1.0, 0.0]), 6)
+            2.5
+        """
         q_full, v_full = self._state(q, v)
         return float(pin.computeKineticEnergy(self.model, self.data, q_full, v_full))
+
+    def potential_energy(self, q) -> float:
+        """Gravitational potential energy ``−Σ m_i g·c_i`` (J) of the links at ``q``.
+
+        ``c_i`` are the link centres of mass in the world frame (payloads included), so the
+        value is relative to masses at the world origin: only differences are meaningful.
+
+        Example (planar 2R pointing straight up: masses at 1 m and 2 m, ``9.81 · (1 + 2)``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> round(dyn.potential_energy([np.pi / 2, 0.0]), 6)
+            29.43
+        """
+        q_full, _ = self._state(q)
+        return float(pin.computePotentialEnergy(self.model, self.data, q_full))
 
     def inverse_dynamics(self, q, v, a, tip_wrench: TipWrench | None = None) -> np.ndarray:
         """Joint torques ``τ = M q̈ + c + g + τ_f + Jᵀ F_tip`` (N·m / N) by recursive Newton–Euler.
 
         :param q: positions (rad / m); :param v: velocities; :param a: accelerations.
         :param tip_wrench: optional wrench the robot applies to the environment.
+
+        Example (planar 2R straight: accelerating joint 1 at 1 rad/s² costs the first column of
+        ``M`` on top of gravity; pressing 10 N down on a surface at the 2 m tip takes
+        ``Jᵀ F = [−20, −10]`` N·m, which the weight of the arm partly supplies)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.inverse_dynamics([0.0, 0.0], [0.0, 0.0], [1.0, 0.0]).round(6).tolist()
+            [34.43, 11.81]
+            >>> press = TipWrench("tool", (0.0, 0.0, -10.0, 0.0, 0.0, 0.0))
+            >>> dyn.inverse_dynamics([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], press).round(6).tolist()
+            [9.43, -0.19]
         """
         q_full, v_full = self._state(q, v)
-        a_full = self.layout.full_velocities(self._check(a, "accelerations"))
+        a_full = self.layout.full_velocities(self.check_joint_vector(a, "accelerations"))
         tau_full = np.array(pin.rnea(self.model, self.data, q_full, v_full, a_full))
-        if not self.friction.is_zero:
-            tau_full += self.friction.torques(v_full)
-        if tip_wrench is not None:
-            tau_full += self._tip_forces(q_full, tip_wrench)
+        extra = self._extra_torques(q_full, v_full, tip_wrench)
+        if extra is not None:
+            tau_full += extra
         return np.array(self.layout.project_forces(tau_full))
 
     def forward_dynamics(self, q, v, tau, tip_wrench: TipWrench | None = None) -> np.ndarray:
@@ -270,22 +435,32 @@ class RobotDynamics:
 
         Articulated-body algorithm (ABA) for models without mimic joints.
 
+        :param q: positions (rad / m); :param v: velocities; :param tau: applied efforts.
+        :param tip_wrench: optional wrench the robot applies to the environment.
         :raises DynamicsError: when the mass matrix is singular (e.g. a massless chain).
+
+        Example (planar 2R released from straight and still: ``q̈ = −M⁻¹ g`` with
+        ``M⁻¹ = [[1, −2], [−2, 5]]``; the torques of the inverse-dynamics example give back
+        ``q̈ = [1, 0]``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.forward_dynamics([0.0, 0.0], [0.0, 0.0], [0.0, 0.0]).round(6).tolist()
+            [-9.81, 9.81]
+            >>> dyn.forward_dynamics([0.0, 0.0], [0.0, 0.0], [34.43, 11.81]).round(6).tolist()
+            [1.0, 0.0]
         """
         q_full, v_full = self._state(q, v)
-        tau = self._check(tau, "efforts")
+        tau = self.check_joint_vector(tau, "efforts")
+        extra = self._extra_torques(q_full, v_full, tip_wrench)
         if self.layout.is_identity:
-            effective = tau - self.friction.torques(v_full) if not self.friction.is_zero else tau
-            if tip_wrench is not None:
-                effective = effective - self._tip_forces(q_full, tip_wrench)
+            effective = tau if extra is None else tau - extra
             accelerations = np.array(pin.aba(self.model, self.data, q_full, v_full, effective))
             if not np.isfinite(accelerations).all():
                 raise DynamicsError(self._singular_reason())
             return accelerations
         bias_full = np.array(pin.nonLinearEffects(self.model, self.data, q_full, v_full))
-        bias_full += self.friction.torques(v_full)
-        if tip_wrench is not None:
-            bias_full += self._tip_forces(q_full, tip_wrench)
+        if extra is not None:
+            bias_full += extra
         mass = self._mass_matrix_full_to_independent(q_full)
         return self._solve_spd(mass, tau - self.layout.project_forces(bias_full))
 
@@ -330,6 +505,15 @@ class RobotDynamics:
         ``GᵀMG q̈ = τ − Gᵀ(h + τ_f)`` solved all at once by batched Cholesky.
 
         :raises DynamicsError: wrong shapes, or a singular mass matrix at any point.
+
+        Example (the planar 2R released from rest with link 1 horizontal, link 2 straight or
+        bent 90°: either way both point masses fall freely, ``θ̈1 = −g / L1``, and link 2 keeps
+        its world orientation, ``θ̈2 = −θ̈1``; each row is :meth:`forward_dynamics` of that row)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> q, still = [[0.0, 0.0], [0.0, np.pi / 2]], np.zeros((2, 2))
+            >>> dyn.forward_dynamics_batch(q, still, still).round(6).tolist()
+            [[-9.81, 9.81], [-9.81, 9.81]]
         """
         positions, velocities, efforts = self._batch(positions, velocities, efforts)
         shape = positions.shape
@@ -337,8 +521,8 @@ class RobotDynamics:
             return np.zeros(shape)
         if not self.layout.is_identity:
             return self._forward_dynamics_batch_coupled(positions, velocities, efforts)
-        effective = efforts - self.friction.torques(velocities) if not self.friction.is_zero \
-            else efforts
+        extra = self._extra_torques(None, velocities)  # identity layout: v_full is velocities
+        effective = efforts if extra is None else efforts - extra
         accelerations = pin.abaInParallel(
             threads,
             self._model_pool(threads),
@@ -369,12 +553,25 @@ class RobotDynamics:
             mass[index] = pin.crba(model, data, q_full)
             bias[index] = pin.nonLinearEffects(model, data, q_full, velocities_full[index])
         mass = np.triu(mass) + np.swapaxes(np.triu(mass, 1), 1, 2)
+        extra = self._extra_torques(None, velocities_full)
+        if extra is not None:
+            bias += extra
         coupling = layout.coupling
-        rhs = efforts - (bias + self.friction.torques(velocities_full)) @ coupling
+        rhs = efforts - bias @ coupling
         return self._solve_spd(coupling.T @ mass @ coupling, rhs)
 
     def inverse_dynamics_batch(self, positions, velocities, accelerations, threads: int = 1):
-        """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out."""
+        """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out.
+
+        Friction included, no tip wrench; each row is :meth:`inverse_dynamics` of that row.
+
+        Example (planar 2R straight: holding still, then accelerating joint 1 at 1 rad/s²)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> q, v, a = np.zeros((2, 2)), np.zeros((2, 2)), [[0.0, 0.0], [1.0, 0.0]]
+            >>> dyn.inverse_dynamics_batch(q, v, a).round(6).tolist()
+            [[29.43, 9.81], [34.43, 11.81]]
+        """
         positions, velocities, accelerations = self._batch(positions, velocities, accelerations)
         shape = positions.shape
         if shape[0] == 0:
@@ -390,9 +587,23 @@ class RobotDynamics:
             np.ascontiguousarray(velocities_full.T),
             np.ascontiguousarray(accelerations_full.T),
         ).reshape(self.model.nv, shape[0]).T
-        if not self.friction.is_zero:
-            torques = torques + self.friction.torques(velocities_full)
+        extra = self._extra_torques(None, velocities_full)
+        if extra is not None:
+            torques = torques + extra
         return np.array(torques if layout.is_identity else torques @ layout.coupling)
+
+
+def _joint_limit_arrays(loaded: LoadedModel, joint_names) -> JointLimitArrays:
+    """Read-only limit arrays of ``joint_names`` from the URDF limits (continuous: ±inf)."""
+    rows = [loaded.limits.get(name, JointLimits()) for name in joint_names]
+    lower, upper, velocity, effort = (
+        np.array([getattr(row, field) for row in rows], dtype=float)
+        for field in ("lower", "upper", "velocity", "effort"))
+    continuous = [loaded.joint_types.get(name) == "continuous" for name in joint_names]
+    lower[continuous], upper[continuous] = -math.inf, math.inf
+    for array in (lower, upper, velocity, effort):
+        array.setflags(write=False)
+    return JointLimitArrays(lower, upper, velocity, effort)
 
 
 def clamp_to_limits(torques: np.ndarray, limits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -42,11 +42,24 @@ moving average (:func:`estimate_accelerations`) — that needs motion rich in ac
 **Live residuals** (used by the node): :class:`AccelerationFilter` (online ``q̈`` estimate) and
 :class:`ResidualRms` (windowed per-joint RMS).
 
-Example (1.5 kg 0.1 m below the Panda's hand, recorded at 30 still poses)::
+Example (the planar 2R of :mod:`robot_dynamics_ros.core.example_models`, with 0.5 kg at
+``(0.1, 0, 0.05)`` m in its ``tool`` frame, held still at 20 poses; exact torques, so the fit is
+exact. The arm moves in the x-z plane and ``y`` is along its joint axes, so gravity never acts
+on ``m·c_y``: the data cannot tell it, and it comes out as ``None``)::
 
-    >>> result = identify_payload(dynamics, "panda_hand", recording)
-    >>> result.mass, result.com
-    (1.5003, (0.0001, -0.0002, 0.1001))
+    >>> from robot_dynamics_ros.core.payload import Payload
+    >>> robot = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+    >>> loaded = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+    >>> loaded.set_payload(Payload(0.5, (0.1, 0.0, 0.05), frame="tool"))
+    >>> q = np.random.default_rng(0).uniform(-1.5, 1.5, (20, 2))
+    >>> still = np.zeros_like(q)
+    >>> recording = JointRecording(np.arange(20.0), robot.joint_names, q, still,
+    ...                            loaded.inverse_dynamics_batch(q, still, still), True, 0, "")
+    >>> result = identify_payload(robot, "tool", recording)
+    >>> round(result.mass, 6), [None if c is None else round(c, 6) for c in result.com]
+    (0.5, [0.1, None, 0.05])
+    >>> result.unidentifiable
+    ['first_moment.y']
 """
 
 from __future__ import annotations
@@ -82,12 +95,12 @@ def payload_regressor(dynamics: RobotDynamics, frame: str, q, v, a) -> np.ndarra
     Example: a 1 kg point mass on a horizontal arm 0.5 m out gives ``Y[:, 0] = 9.81·0.5``.
     """
     model, data, layout = dynamics.model, dynamics.data, dynamics.layout
-    if not model.existFrame(frame):
+    if not dynamics.has_frame(frame):
         raise DynamicsError(f"payload frame {frame!r} is not a frame of the model")
     frame_id = model.getFrameId(frame)
-    q_full = layout.configuration(dynamics._check(q, "positions"))
-    v_full = layout.full_velocities(dynamics._check(v, "velocities"))
-    a_full = layout.full_velocities(dynamics._check(a, "accelerations"))
+    q_full = layout.configuration(dynamics.check_joint_vector(q, "positions"))
+    v_full = layout.full_velocities(dynamics.check_joint_vector(v, "velocities"))
+    a_full = layout.full_velocities(dynamics.check_joint_vector(a, "accelerations"))
     pin.forwardKinematics(model, data, q_full, v_full, a_full)
     placement = pin.updateFramePlacement(model, data, frame_id)
     velocity = pin.getFrameVelocity(model, data, frame_id, pin.LOCAL)
@@ -298,7 +311,7 @@ def identify_payload(dynamics: RobotDynamics, frame: str, recording: JointRecord
     if tuple(recording.joint_names) != tuple(dynamics.joint_names):
         raise DynamicsError("recording joints differ from the model's: "
                             f"{recording.joint_names} vs {dynamics.joint_names}")
-    if not dynamics.model.existFrame(frame):
+    if not dynamics.has_frame(frame):
         raise DynamicsError(f"payload frame {frame!r} is not a frame of the model; frames: "
                             + ", ".join(dynamics.frame_names()))
     accelerations = estimate_accelerations(recording.times, recording.velocities,

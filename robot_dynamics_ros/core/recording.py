@@ -21,11 +21,21 @@ only, or without efforts, is skipped and counted in :attr:`JointRecording.skippe
 velocities and efforts come out as (N, dof) arrays in the order of the ``joint_names`` asked for,
 sorted by time.
 
-Example::
+Example (a CSV of one joint ``j1`` without velocities: they are estimated, one-sided at the
+ends, central inside: ``(0.1 − 0) / 0.1``, ``(0.3 − 0) / 0.2``, ``(0.3 − 0.1) / 0.1``)::
 
-    >>> recording = read_recording("calib.mcap", ("panda_joint1", ..., "panda_joint7"))
-    >>> recording.efforts.shape
-    (1200, 7)
+    >>> import csv, pathlib, tempfile
+    >>> folder = tempfile.TemporaryDirectory()
+    >>> path = pathlib.Path(folder.name) / "calib.csv"
+    >>> with open(path, "w", newline="") as stream:
+    ...     csv.writer(stream).writerows([["t", "j1.position", "j1.effort"],
+    ...                                   [0.0, 0.0, 1.0], [0.1, 0.1, 1.5], [0.2, 0.3, 2.0]])
+    >>> recording = read_recording(path, ("j1",))
+    >>> recording.efforts.shape, recording.velocities_recorded
+    ((3, 1), False)
+    >>> recording.velocities.ravel().round(6).tolist()
+    [1.0, 1.5, 2.0]
+    >>> folder.cleanup()
 """
 
 from __future__ import annotations

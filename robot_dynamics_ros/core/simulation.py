@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 
@@ -53,10 +52,18 @@ class Simulator:
         crosses a limit is put back on it and its velocity into the limit is removed (a
         perfectly inelastic end stop); None disables the stops.
 
-    Example (a 1-DoF pendulum hanging still stays still: ``τ = 0`` is its equilibrium)::
+    Example (the planar 2R of :mod:`robot_dynamics_ros.core.example_models` released from rest
+    with both links horizontal and no torque: after 1 ms, ``q̇ ≈ dt·q̈ = 1e-3·[−9.81, 9.81]``
+    rad/s (the free fall of :meth:`RobotDynamics.forward_dynamics_batch`); after 0.5 s of RK4 at
+    1 kHz the energy has drifted by less than 1e-9 J)::
 
-        >>> sim = Simulator(RobotDynamics(load_model(urdf_xml=pendulum_urdf)), "rk4")
-        >>> state = sim.step(SimState(np.array([-np.pi / 2]), np.zeros(1)), np.zeros(1), 1e-3)
+        >>> sim = Simulator(RobotDynamics(load_model(urdf_xml=planar_2r_urdf())), "rk4")
+        >>> start = SimState(np.zeros(2), np.zeros(2))
+        >>> sim.step(start, np.zeros(2), 1e-3).v.round(6).tolist()
+        [-0.00981, 0.00981]
+        >>> later = sim.run(start, np.zeros(2), 1e-3, 500)
+        >>> abs(sim.energy(later) - sim.energy(start)) < 1e-9
+        True
     """
 
     def __init__(self, dynamics: RobotDynamics, integrator: str = "semi_implicit",
@@ -117,10 +124,8 @@ class Simulator:
         The potential is ``-Σ m_i g·c_i`` (link centres of mass ``c_i`` in the world frame), so
         only differences are meaningful.
         """
-        dynamics = self.dynamics
-        q_full = dynamics.layout.configuration(state.q)
-        potential = pin.computePotentialEnergy(dynamics.model, dynamics.data, q_full)
-        return dynamics.kinetic_energy(state.q, state.v) + float(potential)
+        return (self.dynamics.kinetic_energy(state.q, state.v)
+                + self.dynamics.potential_energy(state.q))
 
 
 def apply_end_stops(q: np.ndarray, v: np.ndarray, lower: np.ndarray,

@@ -204,15 +204,8 @@ class SimNode(Node):
         damping = np.asarray(values["damping"], dtype=float)
         if damping.size not in (0, 1, dof):
             raise SimSetupError(f"damping needs 0, 1 or {dof} values, got {damping.size}")
-        limits = dynamics.loaded.limits
-        lower = np.array([limits[n].lower if n in limits else -math.inf
-                          for n in dynamics.joint_names])
-        upper = np.array([limits[n].upper if n in limits else math.inf
-                          for n in dynamics.joint_names])
-        if dynamics.model.nq != dynamics.model.nv:  # continuous joints have no limits
-            continuous = [dynamics.loaded.joint_types.get(n) == "continuous"
-                          for n in dynamics.joint_names]
-            lower[continuous], upper[continuous] = -math.inf, math.inf
+        lower = dynamics.joint_limits.position_lower  # continuous joints: ±inf
+        upper = dynamics.joint_limits.position_upper
         try:
             simulator = Simulator(dynamics, values["integrator"],
                                   damping if damping.size else 0.0,
