@@ -10,7 +10,9 @@ is still a dependency. The rules:
 * ``ros`` may import ``core``, ``server`` and ``ros``; ``tools`` may import anything.
 * no module outside ``tools`` imports ``tools``.
 * Pinocchio is imported only by the core modules that wrap it (:data:`PINOCCHIO_MODULES`);
-  every other layer goes through ``RobotDynamics``.
+  every other layer goes through ``RobotDynamics``, and no module outside ``core`` reads the
+  Pinocchio model behind it (an attribute named ``model``, as in ``dynamics.model.nq`` or
+  ``loaded.model``: ``RobotDynamics`` has ``nq``, ``nv``, ``has_frame``, ``joint_limits``).
 * no import cycle between modules.
 
 Known violations of the target design, each removed by the change that fixes it, are listed in
@@ -64,6 +66,13 @@ KNOWN_VIOLATIONS = {
     # module breaks the cycle.
     (f'{PACKAGE}.tools.identification_cli', f'{PACKAGE}.tools.cli'):
         'issue 10 item 6: the cli cycle broken by a shared helper module',
+}
+#: Modules outside core that still read the Pinocchio model (``.model``), with the fix.
+KNOWN_MODEL_READERS = {
+    # logs model.nq/nv and asks model.existFrame: RobotDynamics.nq/nv and has_frame replace them
+    f'{PACKAGE}.ros.dynamics_node': 'issue 10 items 2 and 4: the node rewritten as a transport',
+    # `robot-dynamics info` walks loaded.model (joints, body masses, nq/nv)
+    f'{PACKAGE}.tools.cli': 'issue 10 item 4: model facts for `info` from RobotDynamics',
 }
 
 
@@ -183,6 +192,31 @@ def test_only_the_wrapping_core_modules_import_pinocchio():
     importers = {found.module for found in ALL_IMPORTS
                  if found.target.split('.')[0] == 'pinocchio'}
     assert importers <= PINOCCHIO_MODULES, sorted(importers - PINOCCHIO_MODULES)
+
+
+def _model_readers() -> dict[str, list[int]]:
+    """Modules outside core with an attribute access named ``model``, and its lines."""
+    readers = {}
+    for module, path in MODULE_PATHS.items():
+        if _layer(module) == 'core':
+            continue
+        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
+        lines = [node.lineno for node in ast.walk(tree)
+                 if isinstance(node, ast.Attribute) and node.attr == 'model']
+        if lines:
+            readers[module] = sorted(lines)
+    return readers
+
+
+def test_only_the_core_reads_the_pinocchio_model():
+    unknown = {module: lines for module, lines in _model_readers().items()
+               if module not in KNOWN_MODEL_READERS}
+    assert unknown == {}, 'use RobotDynamics (nq, nv, has_frame, joint_limits, ...) instead'
+
+
+def test_known_model_readers_are_still_real():
+    stale = sorted(set(KNOWN_MODEL_READERS) - set(_model_readers()))
+    assert stale == [], 'fixed: remove from KNOWN_MODEL_READERS: ' + ', '.join(stale)
 
 
 def _cycles(edges: dict[str, set[str]]) -> list[list[str]]:
