@@ -44,11 +44,13 @@ ALLOWED_LAYERS = {
 #: Layers that must run without ROS (plain pytest, any Python program).
 ROS_FREE_LAYERS = {'root', 'core', 'server'}
 #: The only modules that talk to Pinocchio directly: loading the model, the joint-space
-#: dynamics, and the payload regressor (``pin.bodyRegressor``, identification only).
+#: dynamics, the payload regressor (``pin.bodyRegressor``, identification only) and the
+#: moving-base dynamics (the same model under a free-flyer root, ``pin.appendModel``).
 PINOCCHIO_MODULES = {
     f'{PACKAGE}.core.model_loading',
     f'{PACKAGE}.core.dynamics',
     f'{PACKAGE}.core.identification',
+    f'{PACKAGE}.core.base_motion',
 }
 ROS_PACKAGES = {'rclpy', 'rosidl_runtime_py', 'rosidl_parser', 'launch', 'launch_ros',
                 'ament_index_python', 'rosbag2_py', 'message_filters', 'tf2_ros'}

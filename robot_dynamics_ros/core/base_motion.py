@@ -188,9 +188,12 @@ class BaseMotion:
     :param linear_acceleration: classical acceleration ``p̈`` of the origin of {B}, m/s², in {B}.
     :param linear_velocity: velocity of the origin of {B}, m/s, in {B}; no effect on torques.
 
-    Example: a base pitched 10° nose-down, otherwise still::
+    Example: a base pitched 10° (a rotation of 0.1746 rad about its y axis), otherwise
+    still: gravity seen in {B} is ``R_WBᵀ g`` = 9.81·(sin 10°, 0, −cos 10°) m/s²::
 
-        >>> BaseMotion(rotation=(0.0, math.sin(0.0873), 0.0, math.cos(0.0873)))
+        >>> base = BaseMotion(rotation=(0.0, math.sin(0.0873), 0.0, math.cos(0.0873)))
+        >>> np.round(base.gravity_in_base((0.0, 0.0, -9.81)), 4)
+        array([ 1.7041,  0.    , -9.6608])
     """
 
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
