@@ -280,20 +280,21 @@ class RobotDynamics:
                 effective = effective - self._tip_forces(q_full, tip_wrench)
             accelerations = np.array(pin.aba(self.model, self.data, q_full, v_full, effective))
             if not np.isfinite(accelerations).all():
-                raise DynamicsError(self._singular_reason())
+                raise DynamicsError(self._singular_reason(q, v, tau))
             return accelerations
         bias_full = np.array(pin.nonLinearEffects(self.model, self.data, q_full, v_full))
         bias_full += self.friction.torques(v_full)
         if tip_wrench is not None:
             bias_full += self._tip_forces(q_full, tip_wrench)
         mass = self._mass_matrix_full_to_independent(q_full)
-        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full))
+        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full), q, v, tau)
 
-    def _solve_spd(self, mass: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    def _solve_spd(self, mass: np.ndarray, rhs: np.ndarray, *inputs) -> np.ndarray:
         """Solve ``mass · x = rhs`` for one (n, n) system or a stack (N, n, n).
 
         Cholesky proves each matrix positive definite (a tiny pivot relative to the largest
         means singular: a massless chain); the solve itself is one batched LAPACK call.
+        ``inputs`` (positions, velocities, efforts) only explain a non-finite solution.
         """
         try:
             lower = np.linalg.cholesky(mass)
@@ -304,10 +305,32 @@ class RobotDynamics:
             raise DynamicsError(self._singular_reason())
         solution = np.linalg.solve(mass, rhs[..., None])[..., 0]
         if not np.isfinite(solution).all():
-            raise DynamicsError(self._singular_reason())
+            raise DynamicsError(self._singular_reason(*inputs))
         return solution
 
-    def _singular_reason(self) -> str:
+    def _singular_reason(self, positions=None, *inputs) -> str:
+        """Why forward dynamics has no finite answer: the inputs, or a singular ``M(q)``.
+
+        ``positions`` ((dof,) or (N, dof)) and ``inputs`` (velocities, efforts) are the call's.
+        Non-finite inputs, or finite ones too large for float64 (e.g. q̇ = 1e308: c(q, q̇) is
+        quadratic in q̇) while ``M(q)`` is positive definite at every point, are reported as
+        such, not as a singular mass matrix.
+        """
+        if positions is not None:
+            arrays = [np.asarray(array, dtype=float) for array in (positions, *inputs)]
+            if not all(np.isfinite(array).all() for array in arrays):
+                return "forward dynamics input is not finite (NaN or inf)"
+            largest = max(float(np.abs(array).max(initial=0.0)) for array in arrays)
+            try:
+                for point in np.atleast_2d(arrays[0]):
+                    self._solve_spd(self.mass_matrix(point), np.zeros(self.dof))
+            except DynamicsError:
+                pass  # M(q) singular at some point: said below
+            else:
+                return (
+                    "forward dynamics result is not finite: an input is too large for float64 "
+                    f"arithmetic (largest |value| {largest:.3g}); M(q) is positive definite"
+                )
         massless = [
             self.model.names[joint_id]
             for joint_id in range(1, self.model.njoints)
@@ -347,7 +370,7 @@ class RobotDynamics:
             np.ascontiguousarray(effective.T),
         ).reshape(self.model.nv, shape[0]).T
         if not np.isfinite(accelerations).all():
-            raise DynamicsError(self._singular_reason())
+            raise DynamicsError(self._singular_reason(positions, velocities, efforts))
         return accelerations
 
     def _batch(self, *arrays) -> list[np.ndarray]:
@@ -371,7 +394,7 @@ class RobotDynamics:
         mass = np.triu(mass) + np.swapaxes(np.triu(mass, 1), 1, 2)
         coupling = layout.coupling
         rhs = efforts - (bias + self.friction.torques(velocities_full)) @ coupling
-        return self._solve_spd(coupling.T @ mass @ coupling, rhs)
+        return self._solve_spd(coupling.T @ mass @ coupling, rhs, positions, velocities, efforts)
 
     def inverse_dynamics_batch(self, positions, velocities, accelerations, threads: int = 1):
         """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out."""
