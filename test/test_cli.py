@@ -76,7 +76,7 @@ def test_info_table_lists_the_joints(capsys):
     assert 'nq=6 nv=6 dof=6' in out
     for name in load_model(robot='ur5').movable_joint_names:
         assert name in out
-    assert "warning: link 'tool0' has no inertia (massless)" in out
+    assert "warning:" not in out  # tool0, ee_link, base: frames on fixed joints
 
 
 def test_gravity_json_matches_the_core(capsys):

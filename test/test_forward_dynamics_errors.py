@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-from urdf_factory import joint_xml, link_xml, robot_xml
+from urdf_factory import inertial_xml, joint_xml, link_xml, robot_xml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
@@ -189,20 +189,24 @@ def test_request_at_the_point_limit_is_answered(client, panda_core):
     assert_answer(panda_core, client.responses["at-limit"], *states)
 
 
-def massless_chain() -> str:
-    """Two revolute joints carrying links without <inertial>: M(q) = 0, FD undefined."""
-    return robot_xml("massless", [
+def singular_chain() -> str:
+    """Two revolute joints; l1 has no <inertial>, l2 is a point mass on j2's own axis.
+
+    j2 moves a mass but no inertia about its axis: M(q) = diag(m·0.5², 0), FD undefined.
+    (A chain without any mass is refused when it is loaded.)
+    """
+    return robot_xml("singular", [
         link_xml("base_link"),
         joint_xml("j1", "revolute", "base_link", "l1", axis=(0.0, 0.0, 1.0)),
         link_xml("l1"),
         joint_xml("j2", "revolute", "l1", "l2", xyz=(0.5, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
-        link_xml("l2"),
+        link_xml("l2", inertial_xml(1.0)),
     ])
 
 
 def test_singular_mass_matrix_answered_with_error_node_keeps_serving(ros_context):
     node = DynamicsNode(context=ros_context, parameter_overrides=[
-        Parameter("robot_description", value=massless_chain())])
+        Parameter("robot_description", value=singular_chain())])
     client = Client(ros_context, node)
     try:
         assert node.serving_model is not None and node.serving_model.dynamics.dof == 2

@@ -103,7 +103,8 @@ def test_panda_structure():
         'panda_finger_joint2', 'panda_finger_joint1', 1.0, 0.0)
     assert loaded.joint_types['panda_finger_joint1'] == 'prismatic'
     assert loaded.limits['panda_joint1'].effort == 87.0
-    assert any('panda_link8' in warning for warning in loaded.warnings)
+    # panda_link8 (flange) and panda_hand_tcp are frames on fixed joints: no warning
+    assert not any('panda_link8' in warning for warning in loaded.warnings)
 
 
 def test_kinova_continuous_joints_have_no_position_limits():
@@ -204,7 +205,7 @@ def test_missing_file_names_the_path(tmp_path):
     with pytest.raises(ModelLoadError, match='not found') as error:
         load_model(urdf_path=missing)
     assert str(missing) in str(error.value)
-    with pytest.raises(ModelLoadError, match='not found'):
+    with pytest.raises(ModelLoadError, match='is a directory'):
         load_model(urdf_path=tmp_path)  # a directory is not a file
 
 
@@ -258,9 +259,13 @@ def test_non_numeric_attribute_is_refused():
 
 
 def test_link_without_inertia_warns():
-    """The planar 2R's ``tool`` link is massless; a massless moving link warns too."""
+    """A massless frame on a fixed joint does not warn, a moving link that carries no mass does.
+
+    The planar 2R's ``tool`` has no inertial but hangs on a fixed joint; link2 of mass 0 with
+    nothing massive below it leaves joint2 without inertia.
+    """
     loaded = load_model(urdf_xml=_two_link())
-    assert loaded.warnings == ["link 'tool' has no inertia (massless)"]
+    assert loaded.warnings == []
     zero_mass = _replace_once(_two_link(), '<mass value="0.8"/>', '<mass value="0.0"/>')
     warnings = load_model(urdf_xml=zero_mass).warnings
     assert any("'link2'" in warning for warning in warnings)

@@ -7,6 +7,21 @@ Conventions: SI units, REP-103 frames. The model is fixed-base: the URDF's root 
 world frame. Every movable joint must have one degree of freedom (revolute, continuous or
 prismatic); ``planar`` and ``floating`` joints are refused with a clear error.
 
+Physically invalid URDFs are refused (:class:`ModelLoadError` naming the link or joint): a
+negative or non-finite mass or inertia on any link; on a link that moves (one with a movable
+joint between it and the root) an inertia that is not positive semi-definite (see
+:func:`robot_dynamics_ros.core.payload.rigid_body_problem`, the same check as for payloads);
+no mass on any moving link; negative or NaN damping, friction, effort or velocity limits. Links
+rigidly fixed to the root are attached to the world by Pinocchio and never enter a torque, so
+their inertia is not checked beyond finiteness and sign. Loaded with a warning instead: a
+moving link's inertia that breaks the triangle inequality (vendors ship such placeholders, e.g.
+the PR2's sensor_mount_link; ``M(q)`` stays positive semi-definite), a movable joint that moves
+no mass, and ``effort="0"``, which example-robot-data writes (always with ``velocity="0"``)
+for "not specified" and which is taken as no limit.
+
+Size: at most :data:`MAX_JOINTS` movable joints and :data:`MAX_URDF_BYTES` of URDF text, both
+refused before anything big is built (the text before it is read or parsed).
+
 Example::
 
     >>> loaded = load_model(robot="ur5")
@@ -21,10 +36,13 @@ import importlib.metadata
 import math
 import os
 from pathlib import Path
+import stat
 import xml.etree.ElementTree as ET
 
 import numpy as np
 import pinocchio as pin
+
+from robot_dynamics_ros.core.payload import rigid_body_problem
 
 #: example-robot-data names → URDF path relative to the package's ``robots/`` directory.
 EXAMPLE_ROBOTS: dict[str, str] = {
@@ -46,6 +64,17 @@ EXAMPLE_ROBOTS: dict[str, str] = {
 }
 
 SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
+
+#: Most movable joints a URDF may have. Memory of a model grows with the cube of its joint
+#: count: every ``pinocchio.Data`` (one per :class:`~robot_dynamics_ros.core.dynamics.
+#: RobotDynamics`, one per batch thread) holds four nv×nv×nv tensors of second-order RNEA
+#: derivatives, 32·nv³ bytes: 103 MiB at 150, 864 MiB at 300, 30 GiB at 1000 joints
+#: (``bench/model_size.py``). 150 is 1.5 times the largest robot of example-robot-data (TIAGo
+#: dual, 101 movable joints). Counted on the URDF, before locking.
+MAX_JOINTS = 150
+#: Longest URDF text accepted (bytes of a file, characters of a string): 80 times the largest
+#: URDF of example-robot-data (tiago_dual.urdf, 206 KiB); a 150-joint chain is ~110 KiB.
+MAX_URDF_BYTES = 16 * 2**20
 
 
 class ModelLoadError(ValueError):
@@ -183,29 +212,70 @@ def load_model(
         from the model (Pinocchio ``buildReducedModel``). Followers of a locked mimic leader are
         locked with it.
     :return: the :class:`LoadedModel`.
-    :raises ModelLoadError: missing file, malformed XML, unknown robot name, unsupported joint
-        type, unknown locked joint.
+    :raises ModelLoadError: missing file, a directory or device instead of a file, a URDF
+        bigger than :data:`MAX_URDF_BYTES` or with more than :data:`MAX_JOINTS` movable joints,
+        malformed XML, unknown robot name, unsupported joint type, unknown locked joint, a
+        physically invalid link or joint (see the module docstring).
     """
     if urdf_xml:
         source = "robot_description string"
+        if len(urdf_xml) > MAX_URDF_BYTES:
+            raise ModelLoadError(
+                f"URDF text too big ({source}): {len(urdf_xml)} characters, more than "
+                f"MAX_URDF_BYTES = {MAX_URDF_BYTES}"
+            )
     elif urdf_path:
-        path = Path(urdf_path).expanduser()
-        if not path.is_file():
-            raise ModelLoadError(f"URDF file not found: {path}")
         try:
-            urdf_xml = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as error:
-            raise ModelLoadError(f"cannot read URDF file {path}: {error}") from error
+            path = Path(urdf_path).expanduser()
+        except RuntimeError as error:  # ~user of an unknown user
+            raise ModelLoadError(f"cannot expand URDF path {urdf_path}: {error}") from error
+        urdf_xml = read_urdf_file(path)
         source = str(path)
     elif robot:
         path = find_example_robot_urdf(robot)
-        urdf_xml = path.read_text(encoding="utf-8")
+        urdf_xml = read_urdf_file(path)
         source = f"example-robot-data:{robot} ({path})"
     else:
         raise ModelLoadError(
             "no robot model given: set a URDF string, a URDF path or a robot name"
         )
     return _load_from_xml(urdf_xml, source, dict(locked_joints or {}))
+
+
+def read_urdf_file(path: Path) -> str:
+    """Return the text of the URDF file ``path``, checked to be a regular file of sane size.
+
+    :raises ModelLoadError: the path does not exist, is a directory, is not a regular file (a
+        device such as ``/dev/zero``, a FIFO, a socket), is bigger than
+        :data:`MAX_URDF_BYTES` (checked before reading), or is not readable UTF-8.
+    """
+    try:
+        status = path.stat()
+    except FileNotFoundError:
+        raise ModelLoadError(f"URDF file not found: {path}") from None
+    except OSError as error:
+        raise ModelLoadError(f"cannot read URDF file {path}: {error}") from error
+    if stat.S_ISDIR(status.st_mode):
+        raise ModelLoadError(f"URDF path {path} is a directory, not a URDF file")
+    if not stat.S_ISREG(status.st_mode):
+        raise ModelLoadError(
+            f"URDF path {path} is not a regular file (a device, FIFO or socket)"
+        )
+    if status.st_size > MAX_URDF_BYTES:
+        raise ModelLoadError(
+            f"URDF file {path} is too big: {status.st_size} bytes, more than "
+            f"MAX_URDF_BYTES = {MAX_URDF_BYTES}"
+        )
+    try:
+        with path.open("rb") as handle:
+            data = handle.read(MAX_URDF_BYTES + 1)  # the file may have grown since stat
+        if len(data) > MAX_URDF_BYTES:
+            raise ModelLoadError(
+                f"URDF file {path} is too big: more than MAX_URDF_BYTES = {MAX_URDF_BYTES}"
+            )
+        return data.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ModelLoadError(f"cannot read URDF file {path}: {error}") from error
 
 
 def _float_attr(element: ET.Element | None, name: str, default: float) -> float:
@@ -219,6 +289,126 @@ def _float_attr(element: ET.Element | None, name: str, default: float) -> float:
         ) from error
 
 
+def _non_negative_attr(element: ET.Element | None, name: str, default: float, owner: str,
+                       unit: str) -> float:
+    value = _float_attr(element, name, default)
+    if math.isnan(value) or value < 0.0:
+        raise ModelLoadError(f"{owner}: {name} must be >= 0 {unit}, got {value}")
+    return value
+
+
+def link_inertials(root: ET.Element) -> dict[str, tuple[float, tuple[float, ...]] | None]:
+    """Per link of a parsed URDF: mass (kg) and ``(ixx, ixy, ixz, iyy, iyz, izz)`` (kg·m²).
+
+    The inertia is about the centre of mass in the ``<inertial>`` frame; None for a link
+    without ``<inertial>``.
+    """
+    inertials: dict[str, tuple[float, tuple[float, ...]] | None] = {}
+    for link in root.findall("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            inertials[link.get("name", "")] = None
+            continue
+        inertia = inertial.find("inertia")
+        inertials[link.get("name", "")] = (
+            _float_attr(inertial.find("mass"), "value", 0.0),
+            tuple(_float_attr(inertia, key, 0.0)
+                  for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")),
+        )
+    return inertials
+
+
+@dataclass
+class LinkTree:
+    """The links of a URDF in breadth-first order from the root(s).
+
+    ``moving[link]``: a movable joint lies between the link and the root; ``entering[link]``:
+    (name, type) of its parent joint; ``parent_of[link]``: its parent link.
+    """
+
+    order: list[str]
+    moving: dict[str, bool]
+    entering: dict[str, tuple[str, str]]
+    parent_of: dict[str, str]
+    #: link → [(joint name, joint type, child link)]
+    children: dict[str, list[tuple[str, str, str]]]
+
+
+def link_tree(root: ET.Element) -> LinkTree:
+    """Walk the link tree of a parsed URDF from its root link(s)."""
+    children: dict[str, list[tuple[str, str, str]]] = {}
+    child_links: set[str] = set()
+    for joint in root.findall("joint"):
+        parent, child = joint.find("parent"), joint.find("child")
+        if parent is not None and child is not None:
+            child_links.add(child.get("link", ""))
+            children.setdefault(parent.get("link", ""), []).append(
+                (joint.get("name", ""), joint.get("type", ""), child.get("link", "")))
+    links = [link.get("name", "") for link in root.findall("link")]
+    tree = LinkTree([name for name in links if name not in child_links], {}, {}, {}, children)
+    tree.moving = {name: False for name in tree.order}
+    for link_name in tree.order:  # grows while iterated: a breadth-first walk
+        for joint_name, joint_type, child in children.get(link_name, ()):
+            if child in tree.moving:
+                continue  # a second parent or a cycle: Pinocchio refuses it later
+            tree.moving[child] = tree.moving[link_name] or joint_type != "fixed"
+            tree.entering[child] = (joint_name, joint_type)
+            tree.parent_of[child] = link_name
+            tree.order.append(child)
+    return tree
+
+
+def _check_links(root: ET.Element, has_movable: bool, source: str) -> list[str]:
+    """Refuse physically invalid links; return the warnings about the others.
+
+    A link *moves* when a movable joint lies between it and the root. Refused: a negative or
+    non-finite mass or inertia on any link, an inertia that is not positive semi-definite on a
+    moving link, no mass on any moving link. Warned about: a moving link whose inertia breaks
+    the triangle inequality; a movable joint whose child subtree carries no mass (its row and
+    column of ``M(q)`` are zero). Links without ``<inertial>`` under fixed joints (tool0,
+    flange, optical frames) are plain frames: no warning.
+    """
+    inertials = link_inertials(root)
+    for link_name, inertial in inertials.items():
+        if inertial is None:
+            continue
+        problem = rigid_body_problem(inertial[0], inertial[1])
+        if problem is not None and problem[0] in ("mass", "non_finite_inertia"):
+            raise ModelLoadError(f"link {link_name!r} ({source}): {problem[1]}")
+    tree = link_tree(root)
+    order, moving, entering, parent_of = tree.order, tree.moving, tree.entering, tree.parent_of
+    warnings: list[str] = []
+    for link_name in order:
+        inertial = inertials.get(link_name)
+        if not moving[link_name] or inertial is None:
+            continue
+        problem = rigid_body_problem(inertial[0], inertial[1])
+        if problem is None:
+            continue
+        if problem[0] == "triangle":
+            warnings.append(f"link {link_name!r}: {problem[1]} (loaded as it is)")
+        else:
+            raise ModelLoadError(f"link {link_name!r} ({source}): {problem[1]}")
+    own_mass = {name: (inertials.get(name) or (0.0,))[0] for name in order}
+    if has_movable and not any(own_mass[name] > 0.0 for name in order if moving[name]):
+        raise ModelLoadError(
+            f"no link moved by a joint has mass ({source}): every torque would be zero; "
+            "give the moving links an <inertial>"
+        )
+    subtree_mass = dict(own_mass)
+    for link_name in reversed(order):  # children before parents
+        if link_name in parent_of:
+            subtree_mass[parent_of[link_name]] += subtree_mass[link_name]
+    for link_name in order:
+        joint = entering.get(link_name)
+        if joint is not None and joint[1] != "fixed" and subtree_mass[link_name] <= 0.0:
+            warnings.append(
+                f"joint {joint[0]!r} moves no mass: link {link_name!r} and the links below it "
+                "have no inertia (massless; forward dynamics will refuse this model)"
+            )
+    return warnings
+
+
 def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> LoadedModel:
     try:
         root = ET.fromstring(urdf_xml)
@@ -229,13 +419,21 @@ def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> Load
     robot_name = root.get("name", "robot")
     warnings: list[str] = []
 
+    joints = root.findall("joint")
+    movable_count = sum(1 for joint in joints if joint.get("type") != "fixed")
+    if movable_count > MAX_JOINTS:
+        raise ModelLoadError(
+            f"URDF ({source}) has {movable_count} movable joints, more than MAX_JOINTS = "
+            f"{MAX_JOINTS} (memory grows with the cube of the joint count)"
+        )
+
     joint_types: dict[str, str] = {}
     mimic_joints: list[MimicJoint] = []
     limits: dict[str, JointLimits] = {}
     damping: dict[str, float] = {}
     friction: dict[str, float] = {}
-    child_links: set[str] = set()
-    for joint in root.findall("joint"):
+    effort_unspecified: list[str] = []
+    for joint in joints:
         name, joint_type = joint.get("name"), joint.get("type")
         if not name or not joint_type:
             raise ModelLoadError(f"a <joint> without name or type in {source}")
@@ -245,9 +443,6 @@ def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> Load
                 f"{', '.join(SUPPORTED_JOINT_TYPES)}; the model is fixed-base)"
             )
         joint_types[name] = joint_type
-        child = joint.find("child")
-        if child is not None:
-            child_links.add(child.get("link", ""))
         if joint_type == "fixed":
             continue
         limit = joint.find("limit")
@@ -255,15 +450,18 @@ def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> Load
         upper = _float_attr(limit, "upper", math.inf)
         if joint_type == "continuous":
             lower, upper = -math.inf, math.inf
-        limits[name] = JointLimits(
-            lower,
-            upper,
-            _float_attr(limit, "velocity", math.inf) or math.inf,
-            _float_attr(limit, "effort", math.inf) or math.inf,
-        )
+        effort = _non_negative_attr(limit, "effort", math.inf, f"joint {name!r}", "N·m or N")
+        velocity = _non_negative_attr(limit, "velocity", math.inf, f"joint {name!r}",
+                                      "rad/s or m/s")
+        if limit is not None and effort == 0.0:
+            effort_unspecified.append(name)
+        # 0 is example-robot-data's "not specified" (always effort="0" velocity="0"): no limit.
+        limits[name] = JointLimits(lower, upper, velocity or math.inf, effort or math.inf)
         dynamics = joint.find("dynamics")
-        damping[name] = _float_attr(dynamics, "damping", 0.0)
-        friction[name] = _float_attr(dynamics, "friction", 0.0)
+        damping[name] = _non_negative_attr(dynamics, "damping", 0.0, f"joint {name!r}",
+                                           "N·m·s/rad or N·s/m")
+        friction[name] = _non_negative_attr(dynamics, "friction", 0.0, f"joint {name!r}",
+                                            "N·m or N")
         mimic = joint.find("mimic")
         if mimic is not None:
             mimic_joints.append(
@@ -283,12 +481,12 @@ def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> Load
             )
         if mimic.leader in {other.name for other in mimic_joints}:
             raise ModelLoadError(f"mimic joint {mimic.name!r} follows another mimic joint")
-    for link in root.findall("link"):
-        link_name = link.get("name", "")
-        inertial = link.find("inertial")
-        mass = _float_attr(inertial.find("mass") if inertial is not None else None, "value", 0.0)
-        if link_name in child_links and (inertial is None or mass <= 0.0):
-            warnings.append(f"link {link_name!r} has no inertia (massless)")
+    if effort_unspecified:
+        warnings.append(
+            f"effort=\"0\" in the URDF for {', '.join(effort_unspecified)}: taken as "
+            "\"not specified\", these torques are not clamped"
+        )
+    warnings += _check_links(root, bool(movable), source)
 
     try:
         model = pin.buildModelFromXML(urdf_xml)

@@ -58,29 +58,81 @@ class Payload:
     def validate(self) -> None:
         """Raise :class:`PayloadError` unless the payload is a physical rigid body.
 
-        Checks: finite non-negative mass; finite 3-vector com; inertia symmetric, positive
-        semi-definite and satisfying the triangle inequalities of principal moments
-        (λ1 + λ2 ≥ λ3), which every real mass distribution does.
+        Checks: finite 3-vector com and the rigid-body checks of :func:`rigid_body_problem`
+        (finite non-negative mass; inertia finite, symmetric, positive semi-definite and
+        satisfying the triangle inequalities of principal moments λ1 + λ2 ≥ λ3, which every
+        real mass distribution does).
         """
-        if not np.isfinite(self.mass) or self.mass < 0.0:
-            raise PayloadError(f"payload mass must be finite and >= 0 kg, got {self.mass}")
+        problem = rigid_body_problem(self.mass, self.inertia_about_com())
+        if problem is not None and problem[0] == "mass":
+            raise PayloadError(f"payload {problem[1]}")
         com = np.asarray(self.com, dtype=float)
         if com.shape != (3,) or not np.isfinite(com).all():
             raise PayloadError(f"payload com must be 3 finite values in m, got {list(self.com)}")
-        inertia = self.inertia_about_com()
-        if not np.isfinite(inertia).all():
-            raise PayloadError("payload inertia has non-finite values")
-        scale = max(1.0, float(np.abs(inertia).max()))
-        if not np.allclose(inertia, inertia.T, rtol=0.0, atol=1e-12 * scale):
-            raise PayloadError("payload inertia is not symmetric")
-        moments = np.linalg.eigvalsh(inertia)
-        tolerance = 1e-12 * scale
-        if moments[0] < -tolerance:
-            raise PayloadError(
-                f"payload inertia is not positive semi-definite (eigenvalues {moments.round(9)})"
-            )
-        if moments[0] + moments[1] < moments[2] - tolerance:
-            raise PayloadError(
-                "payload inertia violates the triangle inequality of principal moments "
-                f"({moments.round(9)}): no rigid body has it"
-            )
+        if problem is not None:
+            raise PayloadError(f"payload {problem[1]}")
+
+
+#: Rigid-body checks accept a smallest principal moment (or triangle sum λ1 + λ2 − λ3) this far
+#: below zero, relative to the largest principal moment: inertias written with 5 significant
+#: digits are off by at most ~1.5e-4 of it, while sign or unit mistakes are off by O(0.1–1).
+#: Measured on the moving links of all 69 example-robot-data URDFs
+#: (``bench/inertia_margins.py``): the negative PSD margins are either rounding noise (HyQ
+#: −7e-17, iCub's 1e-20 kg·m² "zeros") or −0.050 (Romeo LAAS hips, refused), 500 times this.
+INERTIA_RELATIVE_TOLERANCE = 1e-4
+#: ... plus this absolute slack in kg·m² (1 g at 0.03 mm from its centre of mass), so that
+#: "zero" moments written as 1e-20 (iCub) still count as a point mass.
+INERTIA_ABSOLUTE_TOLERANCE = 1e-12
+
+
+def principal_moment_margins(inertia) -> tuple[float, float]:
+    """Return ``(λ1 / λ3, (λ1 + λ2 − λ3) / λ3)`` for principal moments λ1 ≤ λ2 ≤ λ3.
+
+    The first is negative when the inertia is not positive semi-definite, the second when the
+    triangle inequality is violated; both lie in [−1, 1] for a PSD inertia (−2 .. 1 otherwise).
+    An all-zero inertia (point mass) gives ``(0, 0)``; ``inertia`` as for
+    :func:`inertia_matrix`.
+    """
+    moments = np.linalg.eigvalsh(inertia_matrix(inertia))
+    largest = float(np.abs(moments).max())
+    if largest == 0.0:
+        return 0.0, 0.0
+    return (float(moments[0]) / largest,
+            float(moments[0] + moments[1] - moments[2]) / largest)
+
+
+def rigid_body_problem(mass: float, inertia) -> tuple[str, str] | None:
+    """Return ``(kind, reason)`` for the first rigid-body law the body breaks, or None.
+
+    The one physical check of a body's inertial parameters, for payloads and URDF links alike.
+    ``mass`` in kg, ``inertia`` (kg·m², about the centre of mass, any axes: the checks are
+    rotation invariant) as for :func:`inertia_matrix`. ``kind`` is one of ``"mass"``
+    (negative or not finite), ``"non_finite_inertia"``, ``"asymmetric"``,
+    ``"not_psd"`` (a principal moment < 0: the spatial inertia is indefinite and so can
+    ``M(q)`` be) and ``"triangle"`` (λ1 + λ2 < λ3: no mass distribution has it, though
+    ``M(q)`` stays positive semi-definite). Tolerance: :data:`INERTIA_RELATIVE_TOLERANCE` of
+    the largest principal moment plus :data:`INERTIA_ABSOLUTE_TOLERANCE`.
+    """
+    if not np.isfinite(mass) or mass < 0.0:
+        return "mass", f"mass must be finite and >= 0 kg, got {mass}"
+    matrix = inertia_matrix(inertia)
+    if not np.isfinite(matrix).all():
+        return "non_finite_inertia", f"inertia has non-finite values {matrix.ravel().tolist()}"
+    largest_entry = float(np.abs(matrix).max())
+    tolerance = INERTIA_RELATIVE_TOLERANCE * largest_entry + INERTIA_ABSOLUTE_TOLERANCE
+    if not np.allclose(matrix, matrix.T, rtol=0.0, atol=tolerance):
+        return "asymmetric", "inertia is not symmetric"
+    moments = np.linalg.eigvalsh(matrix)
+    listed = ", ".join(f"{moment:.4g}" for moment in moments)
+    tolerance = INERTIA_RELATIVE_TOLERANCE * float(np.abs(moments).max()) \
+        + INERTIA_ABSOLUTE_TOLERANCE
+    if moments[0] < -tolerance:
+        return "not_psd", (
+            f"inertia is not positive semi-definite (principal moments {listed} kg·m²)"
+        )
+    if moments[0] + moments[1] < moments[2] - tolerance:
+        return "triangle", (
+            "inertia violates the triangle inequality of principal moments "
+            f"({listed} kg·m²): no rigid body has it"
+        )
+    return None
