@@ -343,6 +343,9 @@ class RobotDynamics:
     def _model_pool(self, threads: int) -> pin.ModelPool:
         if self._pool is None or self._pool.size() != threads:
             self._pool = pin.ModelPool(self.model, threads)
+            # Single-state calls use the pool's first Data: one Data per thread, not one more
+            # (each holds 32·nv³ bytes of derivative tensors, see model_loading.MAX_JOINTS).
+            self.data = self._pool.getData(0)
         return self._pool
 
     def forward_dynamics_batch(self, positions, velocities, efforts, threads: int = 1):
