@@ -139,9 +139,11 @@ def test_every_moving_link_massless_is_refused():
 
 
 @pytest.mark.parametrize("attribute", ["damping", "friction"])
-def test_negative_damping_or_friction_is_refused_naming_the_joint(attribute):
-    urdf = chain(joint2_extra=f'<dynamics {attribute}="-0.5"/>')
-    with pytest.raises(ModelLoadError, match=rf"joint 'joint2'.*{attribute}.*-0\.5"):
+@pytest.mark.parametrize("value", ["-0.5", "nan", "inf"])
+def test_negative_or_non_finite_damping_or_friction_is_refused_naming_the_joint(attribute,
+                                                                               value):
+    urdf = chain(joint2_extra=f'<dynamics {attribute}="{value}"/>')
+    with pytest.raises(ModelLoadError, match=rf"joint 'joint2'.*{attribute}.*{value}"):
         load_model(urdf_xml=urdf)
 
 

@@ -96,7 +96,11 @@ class MimicJoint:
 
 @dataclass(frozen=True)
 class JointLimits:
-    """URDF ``<limit>`` of one joint (rad or m, rad/s or m/s, N·m or N); inf when absent."""
+    """URDF ``<limit>`` of one joint (rad or m, rad/s or m/s, N·m or N).
+
+    inf when absent; also for ``effort="0"`` / ``velocity="0"``, which example-robot-data
+    writes for "not specified" (the loader adds a warning for the effort).
+    """
 
     lower: float = -math.inf
     upper: float = math.inf
@@ -290,10 +294,12 @@ def _float_attr(element: ET.Element | None, name: str, default: float) -> float:
 
 
 def _non_negative_attr(element: ET.Element | None, name: str, default: float, owner: str,
-                       unit: str) -> float:
+                       unit: str, allow_inf: bool = False) -> float:
+    """A numeric attribute that must be >= 0 (and finite unless ``allow_inf``: limits)."""
     value = _float_attr(element, name, default)
-    if math.isnan(value) or value < 0.0:
-        raise ModelLoadError(f"{owner}: {name} must be >= 0 {unit}, got {value}")
+    if math.isnan(value) or value < 0.0 or (math.isinf(value) and not allow_inf):
+        bound = ">= 0" if allow_inf else "finite and >= 0"
+        raise ModelLoadError(f"{owner}: {name} must be {bound} {unit}, got {value}")
     return value
 
 
@@ -450,9 +456,10 @@ def _load_from_xml(urdf_xml: str, source: str, locked: dict[str, float]) -> Load
         upper = _float_attr(limit, "upper", math.inf)
         if joint_type == "continuous":
             lower, upper = -math.inf, math.inf
-        effort = _non_negative_attr(limit, "effort", math.inf, f"joint {name!r}", "N·m or N")
+        effort = _non_negative_attr(limit, "effort", math.inf, f"joint {name!r}", "N·m or N",
+                                    allow_inf=True)
         velocity = _non_negative_attr(limit, "velocity", math.inf, f"joint {name!r}",
-                                      "rad/s or m/s")
+                                      "rad/s or m/s", allow_inf=True)
         if limit is not None and effort == 0.0:
             effort_unspecified.append(name)
         # 0 is example-robot-data's "not specified" (always effort="0" velocity="0"): no limit.
