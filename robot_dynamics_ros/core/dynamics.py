@@ -456,19 +456,20 @@ class RobotDynamics:
             effective = tau if extra is None else tau - extra
             accelerations = np.array(pin.aba(self.model, self.data, q_full, v_full, effective))
             if not np.isfinite(accelerations).all():
-                raise DynamicsError(self._singular_reason())
+                raise DynamicsError(self._singular_reason(q, v, tau))
             return accelerations
         bias_full = np.array(pin.nonLinearEffects(self.model, self.data, q_full, v_full))
         if extra is not None:
             bias_full += extra
         mass = self._mass_matrix_full_to_independent(q_full)
-        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full))
+        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full), q, v, tau)
 
-    def _solve_spd(self, mass: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    def _solve_spd(self, mass: np.ndarray, rhs: np.ndarray, *inputs) -> np.ndarray:
         """Solve ``mass · x = rhs`` for one (n, n) system or a stack (N, n, n).
 
         Cholesky proves each matrix positive definite (a tiny pivot relative to the largest
         means singular: a massless chain); the solve itself is one batched LAPACK call.
+        ``inputs`` (positions, velocities, efforts) only explain a non-finite solution.
         """
         try:
             lower = np.linalg.cholesky(mass)
@@ -479,10 +480,32 @@ class RobotDynamics:
             raise DynamicsError(self._singular_reason())
         solution = np.linalg.solve(mass, rhs[..., None])[..., 0]
         if not np.isfinite(solution).all():
-            raise DynamicsError(self._singular_reason())
+            raise DynamicsError(self._singular_reason(*inputs))
         return solution
 
-    def _singular_reason(self) -> str:
+    def _singular_reason(self, positions=None, *inputs) -> str:
+        """Why forward dynamics has no finite answer: the inputs, or a singular ``M(q)``.
+
+        ``positions`` ((dof,) or (N, dof)) and ``inputs`` (velocities, efforts) are the call's.
+        Non-finite inputs, or finite ones too large for float64 (e.g. q̇ = 1e308: c(q, q̇) is
+        quadratic in q̇) while ``M(q)`` is positive definite at every point, are reported as
+        such, not as a singular mass matrix.
+        """
+        if positions is not None:
+            arrays = [np.asarray(array, dtype=float) for array in (positions, *inputs)]
+            if not all(np.isfinite(array).all() for array in arrays):
+                return "forward dynamics input is not finite (NaN or inf)"
+            largest = max(float(np.abs(array).max(initial=0.0)) for array in arrays)
+            try:
+                for point in np.atleast_2d(arrays[0]):
+                    self._solve_spd(self.mass_matrix(point), np.zeros(self.dof))
+            except DynamicsError:
+                pass  # M(q) singular at some point: said below
+            else:
+                return (
+                    "forward dynamics result is not finite: an input is too large for float64 "
+                    f"arithmetic (largest |value| {largest:.3g}); M(q) is positive definite"
+                )
         massless = [
             self.model.names[joint_id]
             for joint_id in range(1, self.model.njoints)
@@ -495,6 +518,9 @@ class RobotDynamics:
     def _model_pool(self, threads: int) -> pin.ModelPool:
         if self._pool is None or self._pool.size() != threads:
             self._pool = pin.ModelPool(self.model, threads)
+            # Single-state calls use the pool's first Data: one Data per thread, not one more
+            # (each holds 32·nv³ bytes of derivative tensors, see model_loading.MAX_JOINTS).
+            self.data = self._pool.getData(0)
         return self._pool
 
     def forward_dynamics_batch(self, positions, velocities, efforts, threads: int = 1):
@@ -531,7 +557,7 @@ class RobotDynamics:
             np.ascontiguousarray(effective.T),
         ).reshape(self.model.nv, shape[0]).T
         if not np.isfinite(accelerations).all():
-            raise DynamicsError(self._singular_reason())
+            raise DynamicsError(self._singular_reason(positions, velocities, efforts))
         return accelerations
 
     def _batch(self, *arrays) -> list[np.ndarray]:
@@ -558,7 +584,7 @@ class RobotDynamics:
             bias += extra
         coupling = layout.coupling
         rhs = efforts - bias @ coupling
-        return self._solve_spd(coupling.T @ mass @ coupling, rhs)
+        return self._solve_spd(coupling.T @ mass @ coupling, rhs, positions, velocities, efforts)
 
     def inverse_dynamics_batch(self, positions, velocities, accelerations, threads: int = 1):
         """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out.
