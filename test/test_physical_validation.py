@@ -114,16 +114,24 @@ def test_rounding_level_negative_moment_is_accepted():
     assert loaded.warnings == []
 
 
-def test_triangle_inequality_violation_loads_with_a_warning_naming_the_link():
-    """Moments 0.1, 0.1, 0.5 (0.1 + 0.1 < 0.5): no rigid body has them, M(q) stays PD.
+def test_triangle_inequality_violation_is_refused_naming_the_link():
+    """Moments 0.1, 0.1, 0.5 (0.1 + 0.1 < 0.5): no rigid body has them (issue 11 item 3).
 
-    Real vendor URDFs carry such placeholders (pr2 sensor_mount_link diag(1e-3, 1e-3, 1e-2)),
-    so it is reported, not refused.
+    Real vendor URDFs carry such placeholders (pr2 sensor_mount_link diag(1e-3, 1e-3, 1e-2),
+    :data:`REFUSED_REAL_URDFS`): refused like a payload with those moments, with the link
+    named so that the URDF can be fixed.
     """
     inertia = (0.1, 0.0, 0.0, 0.1, 0.0, 0.5)
-    loaded = load_model(urdf_xml=chain(uf.inertial_xml(1.0, (1.0, 0.0, 0.0), inertia=inertia)))
-    assert len(loaded.warnings) == 1
-    assert "link 'link2'" in loaded.warnings[0] and "triangle" in loaded.warnings[0]
+    with pytest.raises(ModelLoadError, match=r"link 'link2'.*triangle inequality"):
+        load_model(urdf_xml=chain(uf.inertial_xml(1.0, (1.0, 0.0, 0.0), inertia=inertia)))
+
+
+def test_triangle_inequality_within_rounding_loads():
+    """A thin rod's moments (ε, I, I) sit on the boundary λ1 + λ2 = λ3; rounding may cross it."""
+    moment = 0.01
+    rod = (1e-7 * moment, 0.0, 0.0, moment, 0.0, moment * (1.0 + 2e-5))
+    loaded = load_model(urdf_xml=chain(uf.inertial_xml(1.0, (1.0, 0.0, 0.0), inertia=rod)))
+    assert loaded.warnings == []
 
 
 def test_every_moving_link_massless_is_refused():
@@ -206,7 +214,14 @@ NOT_LOADING_BEFORE = {
 }
 #: L/RHipPitch_link: principal moments (−0.0027, 0.040, 0.054) kg·m² on a 4.7 kg link.
 REFUSED_REAL_URDFS = {
-    "romeo_description/urdf/romeo_laas_small.urdf": "not positive semi-definite",
+    # a negative principal moment (−0.0027 kg·m² on 4.7 kg hip links) and triangle violations
+    "romeo_description/urdf/romeo_laas_small.urdf": "link 'LShoulderYaw_link'.*triangle",
+    # moments that no rigid body has (λ1 + λ2 < λ3 by 20–100 % of λ3): placeholders
+    "allegro_hand_description/urdf/allegro_left_hand.urdf": "link 'link_11.0'.*triangle",
+    "allegro_hand_description/urdf/allegro_right_hand.urdf": "link 'link_3.0'.*triangle",
+    "hyq_description/robots/hyq_no_sensors.urdf": "link 'lf_foot'.*triangle",
+    "pr2_description/urdf/pr2.urdf": "link 'sensor_mount_link'.*triangle",
+    "romeo_description/urdf/romeo_small.urdf": "link 'RShoulderYawLink'.*triangle",
 }
 REAL_URDFS = sorted(
     os.path.relpath(path, example_robot_data_dir())
@@ -221,7 +236,10 @@ def test_the_real_urdf_set_is_the_one_surveyed():
 
 @pytest.mark.parametrize("relative", REAL_URDFS)
 def test_real_urdfs_still_load(relative):
-    """Every example-robot-data URDF that loaded before still loads (and gives finite g)."""
+    """Every example-robot-data URDF that loaded before still loads (and gives finite g).
+
+    Except the physically impossible ones of :data:`REFUSED_REAL_URDFS`, refused by name.
+    """
     path = Path(example_robot_data_dir(), relative)
     expected_error = NOT_LOADING_BEFORE.get(relative) or REFUSED_REAL_URDFS.get(relative)
     if expected_error is not None:
@@ -240,7 +258,8 @@ def test_tolerance_separates_the_real_urdfs_from_the_refused_one():
     kg·m²). The rounding-level values (ICub's 1e-20 kg·m² "zeros", HyQ's −7e-17 relative) are
     far inside the tolerance; Romeo LAAS's −0.052 far outside.
     """
-    romeo = ET.parse(Path(example_robot_data_dir(), *REFUSED_REAL_URDFS)).getroot()
+    romeo = ET.parse(Path(example_robot_data_dir(),
+                          "romeo_description/urdf/romeo_laas_small.urdf")).getroot()
     for link in romeo.iter("link"):
         if link.get("name") == "RHipPitch_link":
             values = [float(link.find("inertial/inertia").get(key))

@@ -11,13 +11,13 @@ Physically invalid URDFs are refused (:class:`ModelLoadError` naming the link or
 negative or non-finite mass or inertia on any link; on a link that moves (one with a movable
 joint between it and the root) an inertia that is not positive semi-definite (see
 :func:`robot_dynamics_ros.core.payload.rigid_body_problem`, the same check as for payloads);
-no mass on any moving link; negative or NaN damping, friction, effort or velocity limits. Links
-rigidly fixed to the root are attached to the world by Pinocchio and never enter a torque, so
-their inertia is not checked beyond finiteness and sign. Loaded with a warning instead: a
-moving link's inertia that breaks the triangle inequality (vendors ship such placeholders, e.g.
-the PR2's sensor_mount_link; ``M(q)`` stays positive semi-definite), a movable joint that moves
-no mass, and ``effort="0"``, which example-robot-data writes (always with ``velocity="0"``)
-for "not specified" and which is taken as no limit.
+or breaks the triangle inequality of principal moments (no rigid body has such an inertia:
+a placeholder or a typo, e.g. the PR2's sensor_mount_link; fix the URDF); no mass on any
+moving link; negative or NaN damping, friction, effort or velocity limits. Links rigidly fixed
+to the root are attached to the world by Pinocchio and never enter a torque, so their inertia
+is not checked beyond finiteness and sign. Loaded with a warning instead: a movable joint that
+moves no mass, and ``effort="0"``, which example-robot-data writes (always with
+``velocity="0"``) for "not specified" and which is taken as no limit.
 
 Size: at most :data:`MAX_JOINTS` movable joints and :data:`MAX_URDF_BYTES` of URDF text, both
 refused before anything big is built (the text before it is read or parsed).
@@ -369,9 +369,9 @@ def _check_links(root: ET.Element, has_movable: bool, source: str) -> list[str]:
 
     A link *moves* when a movable joint lies between it and the root. Refused: a negative or
     non-finite mass or inertia on any link, an inertia that is not positive semi-definite on a
-    moving link, no mass on any moving link. Warned about: a moving link whose inertia breaks
-    the triangle inequality; a movable joint whose child subtree carries no mass (its row and
-    column of ``M(q)`` are zero). Links without ``<inertial>`` under fixed joints (tool0,
+    moving link or one that breaks the triangle inequality, no mass on any moving link. Warned
+    about: a movable joint whose child subtree carries no mass (its row and column of ``M(q)``
+    are zero). Links without ``<inertial>`` under fixed joints (tool0,
     flange, optical frames) are plain frames: no warning.
     """
     inertials = link_inertials(root)
@@ -391,10 +391,7 @@ def _check_links(root: ET.Element, has_movable: bool, source: str) -> list[str]:
         problem = rigid_body_problem(inertial[0], inertial[1])
         if problem is None:
             continue
-        if problem[0] == "triangle":
-            warnings.append(f"link {link_name!r}: {problem[1]} (loaded as it is)")
-        else:
-            raise ModelLoadError(f"link {link_name!r} ({source}): {problem[1]}")
+        raise ModelLoadError(f"link {link_name!r} ({source}): {problem[1]}")
     own_mass = {name: (inertials.get(name) or (0.0,))[0] for name in order}
     if has_movable and not any(own_mass[name] > 0.0 for name in order if moving[name]):
         raise ModelLoadError(
