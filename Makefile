@@ -6,11 +6,16 @@
 #   make bench   bench/run_bench.py $(BENCH_ARGS)
 #   make soak    scripts/soak.py --duration $(DURATION)
 #   make lint    ruff only
+#   make mutate  scripts/mutate.py: each listed mutant must make its tests fail
 #   make clean   build/test leftovers (keeps .venv);  make distclean also removes .venv
 
 # Every process started from here that may initialise rclpy keeps DDS discovery on this
 # machine: ':=' overrides whatever the calling shell had; ROS_DOMAIN_ID can be overridden
-# (make test ROS_DOMAIN_ID=12, or from the environment).
+# (make demo ROS_DOMAIN_ID=12, or from the environment).
+# ROS_DOMAIN_ID is the domain of demo, soak and your own tools. `make test` needs it set (the
+# suite refuses to run otherwise) but does NOT run on it: test/conftest.py locks a free id of
+# its own per run (ROS_TEST_DOMAIN_POOL, default 30-101, never this one), so concurrent runs
+# and anything publishing on this domain cannot meet the tests. ROS_TEST_DOMAIN_ID=<n> pins it.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 77
 export PYTHONUNBUFFERED := 1

@@ -1,18 +1,43 @@
 """Shared pytest configuration and fixtures for robot_dynamics_ros.
 
-The suite refuses to run (exit status 2, before collection) unless DDS discovery is
-confined to this machine: every rclpy process started by the tests (in-process or as
-a subprocess) must see ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and an explicit
-``ROS_DOMAIN_ID``.  ``make test`` and ``.ci/run`` export both.
+The first block (between the ``run isolation`` rulers) keeps every test run to itself:
+
+* The suite refuses to run (exit status 2, before collection) unless DDS discovery is
+  confined to this machine: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and an explicit
+  integer ``ROS_DOMAIN_ID`` (``make test`` and ``.ci/run`` export both).
+* That ``ROS_DOMAIN_ID`` is the caller's domain (the Makefile's default 77, a user's shell,
+  ``make demo``): the run does not use it. It takes a domain id of its own from
+  ``ROS_TEST_DOMAIN_POOL`` (default ``30-101``, never the caller's id), holding an exclusive
+  ``flock`` on ``<tmp>/ros-test-domains/<id>.lock`` for its whole life, and skipping ids whose
+  DDS ports are bound by a process outside the protocol. ``os.environ['ROS_DOMAIN_ID']`` is
+  replaced before any test module is imported, so in-process contexts and every subprocess
+  use it. ``ROS_TEST_DOMAIN_ID=<n>`` pins the id instead (e.g. to watch a run with ``ros2``).
+* ``ROS_HOME`` and ``ROS_LOG_DIR`` point into a temporary directory (removed after a passing
+  run, kept and named in the summary otherwise): no ``~/.ros/log``, no writable home needed.
+* :func:`ros_namespace` gives a test a namespace of its own for its nodes and topics.
 """
 
+# ============================== run isolation (issue 16) ==============================
+import atexit
+import fcntl
+import itertools
 import os
 from pathlib import Path
+import shutil
+import socket
 import sys
+import tempfile
 
 import pytest
 
 _REQUIRED_RANGE = 'LOCALHOST'
+#: Domain ids a run may take. Fast DDS ports are 7400 + 250·domain + offsets (participant p:
+#: unicast 7410 + 2p and 7411 + 2p); up to 101 they stay below Linux's ephemeral range
+#: (32768-60999), so no client socket of another program can sit on them.
+DEFAULT_DOMAIN_POOL = '30-101'
+_LOCK_DIRECTORY = Path(tempfile.gettempdir()) / 'ros-test-domains'
+#: Participants (per domain) whose unicast discovery ports are probed to see a domain in use.
+_PROBED_PARTICIPANTS = 4
 
 
 def _check_ros_network_env() -> str | None:
@@ -30,7 +55,91 @@ def _check_ros_network_env() -> str | None:
     return None
 
 
+def parse_domain_pool(text: str) -> list[int]:
+    """Domain ids of a pool written ``'30-101'`` or ``'30-40,50,60-70'`` (each 0..232)."""
+    ids: list[int] = []
+    for part in filter(None, (piece.strip() for piece in text.split(','))):
+        first, _, last = part.partition('-')
+        low, high = int(first), int(last or first)
+        if not 0 <= low <= high <= 232:
+            raise ValueError(f'domain ids must be 0..232, got {part!r}')
+        ids.extend(range(low, high + 1))
+    return ids
+
+
+def domain_ports_in_use(domain: int) -> bool:
+    """True when a DDS unicast discovery port of ``domain`` is bound on this machine.
+
+    Fast DDS binds 7410 + 250·domain + 2p (metatraffic) for participant p, without sharing it;
+    a bind that fails means another process (outside the lock protocol) works on that domain.
+    """
+    for participant in range(_PROBED_PARTICIPANTS):
+        port = 7410 + 250 * domain + 2 * participant
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(('127.0.0.1', port))
+            except OSError:
+                return True
+    return False
+
+
+def _try_lock(domain: int):
+    """Open and exclusively lock the domain's lock file; the open file, or None if taken."""
+    _LOCK_DIRECTORY.mkdir(mode=0o1777, exist_ok=True)
+    handle = open(_LOCK_DIRECTORY / f'{domain}.lock', 'a+')  # noqa: SIM115 - held for the run
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        return None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f'{os.getpid()} {" ".join(sys.argv)}\n')
+    handle.flush()
+    return handle
+
+
+def claim_domain(pool: list[int], avoid: set[int], start: int) -> tuple[int, object]:
+    """Lock the first free id of ``pool`` (not in ``avoid``), scanning from index ``start``.
+
+    :return: ``(domain id, lock file)``; the lock lasts while the file stays open.
+    :raises RuntimeError: every id of the pool is taken.
+    """
+    candidates = [domain for domain in pool if domain not in avoid]
+    for offset in range(len(candidates)):
+        domain = candidates[(start + offset) % len(candidates)]
+        handle = _try_lock(domain)
+        if handle is None:
+            continue
+        if domain_ports_in_use(domain):  # a process that does not take the lock
+            handle.close()
+            continue
+        return domain, handle
+    raise RuntimeError(f'no free ROS domain id in {pool[0]}..{pool[-1]} (all locked or in use)')
+
+
+def _isolate_run() -> tuple[dict[str, str], object]:
+    """Choose this run's domain id and ROS log directory; export both (see module doc).
+
+    :return: what was chosen (for the report header) and the open lock file.
+    """
+    callers_domain = os.environ['ROS_DOMAIN_ID'].strip()
+    pinned = os.environ.get('ROS_TEST_DOMAIN_ID', '').strip()
+    pool = parse_domain_pool(os.environ.get('ROS_TEST_DOMAIN_POOL', DEFAULT_DOMAIN_POOL))
+    if pinned:
+        domain, lock = int(pinned), _try_lock(int(pinned))
+    else:  # start where the pid says: concurrent runs rarely contend for the same lock
+        domain, lock = claim_domain(pool, {int(callers_domain)}, os.getpid())
+    ros_home = Path(tempfile.mkdtemp(prefix=f'ros-test-home-{domain}-'))
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_HOME=str(ros_home),
+                      ROS_LOG_DIR=str(ros_home / 'log'))
+    return {'callers_domain': callers_domain, 'domain': str(domain),
+            'pinned': pinned, 'ros_home': str(ros_home)}, lock
+
+
 _PROBLEM = _check_ros_network_env()  # evaluated when pytest imports this conftest
+# The lock file stays open (so locked) until this process exits.
+RUN, _DOMAIN_LOCK = _isolate_run() if _PROBLEM is None else ({}, None)
 
 
 def pytest_configure(config):
@@ -48,12 +157,46 @@ def pytest_configure(config):
         )
 
 
+def pytest_report_header(config):
+    """Say which domain id and log directory this run uses."""
+    if not RUN:
+        return None
+    how = 'pinned by ROS_TEST_DOMAIN_ID' if RUN['pinned'] else 'locked for this run'
+    return (f"ROS_DOMAIN_ID={RUN['domain']} ({how}; the caller's {RUN['callers_domain']} is "
+            f"not used), ROS_HOME={RUN['ros_home']}")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Remove the run's ROS logs after a passing run; keep them to read after a failure."""
+    if not RUN:
+        return
+    if exitstatus == 0:
+        shutil.rmtree(RUN['ros_home'], ignore_errors=True)
+    else:
+        atexit.register(print, f"ROS logs of this run: {RUN['ros_home']}")
+
+
+_namespaces = itertools.count(1)
+
+
+@pytest.fixture
+def ros_namespace() -> str:
+    """A namespace no other test of any run uses, e.g. ``/t12345_7`` (pid, test counter).
+
+    Give it to nodes (``namespace=``, ``-r __ns:=``): their relative and private topics
+    (``joint_states``, ``~/gravity``) then cannot meet another test's.
+    """
+    return f'/t{os.getpid()}_{next(_namespaces)}'
+# ======================================================================================
+
+
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     """Environment for subprocesses: a copy of os.environ with the ROS network pinned.
 
     Contains ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, the ``ROS_DOMAIN_ID`` of this
-    test run and ``PYTHONUNBUFFERED=1``.  Tests may modify the returned dict freely.
+    test run, its ``ROS_HOME``/``ROS_LOG_DIR`` and ``PYTHONUNBUFFERED=1``.  Tests may modify
+    the returned dict freely.
     """
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = _REQUIRED_RANGE
