@@ -28,12 +28,13 @@ export PATH := $(BIN):$(PATH)
 STAMP := $(VENV)/.robot_dynamics_ros.stamp
 
 PYTEST_ARGS ?=
+MUTATE_ARGS ?=
 BENCH_ARGS ?=
 DURATION ?= 30
 # make demo ROBOT=ur5 runs the demo on another example-robot-data robot (default: panda).
 ROBOT ?=
 
-.PHONY: all venv test lint demo bench soak clean distclean
+.PHONY: all venv test lint mutate demo bench soak clean distclean
 .DELETE_ON_ERROR:
 
 all: test
@@ -66,6 +67,10 @@ test: venv
 
 lint: venv
 	$(BIN)/ruff check .
+
+# Each mutant of scripts/mutate.py runs its tests in a temporary copy (own domain id each).
+mutate: venv
+	$(BIN)/python scripts/mutate.py $(MUTATE_ARGS)
 
 demo: venv
 	bash scripts/demo.sh $(ROBOT)

@@ -193,6 +193,8 @@ class _Body:
     com: np.ndarray  # centre of mass in {i}
     coord: int | None = None  # index into q for independent coordinates
     mimic: tuple[int, float, float] | None = None  # (leader coord, multiplier, offset)
+    damping: float = 0.0  # URDF <dynamics damping>: viscous, N m s/rad (N s/m)
+    friction: float = 0.0  # URDF <dynamics friction>: Coulomb, N m (N)
 
 
 class ReferenceRobot:
@@ -359,6 +361,10 @@ class ReferenceRobot:
             raise ValueError(f'unsupported joint type {jtype!r} ({joint.get("name")!r})')
         body = _Body(link.get('name'), parent, joint.get('name'), jtype, m_pc, screw, g_i, mass,
                      com_link)
+        dynamics = joint.find('dynamics')
+        if dynamics is not None and jtype in _MOVABLE:
+            body.damping = float(dynamics.get('damping', 0.0))
+            body.friction = float(dynamics.get('friction', 0.0))
         if body.joint in locked:
             if jtype not in _MOVABLE:
                 raise ValueError(f'cannot lock fixed joint {body.joint!r}')
@@ -494,3 +500,127 @@ class ReferenceRobot:
             t = poses[b.link]
             total -= b.mass * g @ (t[:3, :3] @ b.com + t[:3, 3])
         return float(total)
+
+    def friction_torques(self, qd: np.ndarray) -> np.ndarray:
+        """URDF ``<dynamics>`` friction ``b qd + f_c sign(qd)`` per joint (N m / N).
+
+        Not part of the notes' rigid-body model (the package adds it on top). A mimic follower
+        moves at ``multiplier * qd_leader`` and, by virtual work, its friction torque is added
+        to the leader's times the multiplier. Works on ``(dof,)`` and ``(N, dof)`` arrays.
+        """
+        qd = np.asarray(qd, dtype=float)
+        tau = np.zeros_like(qd)
+        for b in self._bodies:
+            if b.coord is not None:
+                k, mult = b.coord, 1.0
+            elif b.mimic is not None:
+                k, mult = b.mimic[0], b.mimic[1]
+            else:
+                continue
+            velocity = mult * qd[..., k]
+            tau[..., k] += mult * (b.damping * velocity + b.friction * np.sign(velocity))
+        return tau
+
+    def forward_dynamics(self, q: Sequence[float], qd: Sequence[float], tau: Sequence[float],
+                         gravity: Sequence[float] = (0.0, 0.0, -9.81),
+                         friction: bool = True) -> np.ndarray:
+        """``qdd = M(q)^-1 (tau - h(q, qd) - tau_f(qd))`` from the RNEA's own ``M`` and ``h``.
+
+        :param friction: include :meth:`friction_torques` (the package model does).
+        :return: accelerations (rad/s^2, m/s^2). E.g. Example 1 (``m = 2``, ``tau = 2 g``): 0.
+        """
+        zeros = np.zeros(self.dof)
+        rhs = self._check(tau, 'tau') - self.inverse_dynamics(q, qd, zeros, gravity=gravity)
+        if friction:
+            rhs = rhs - self.friction_torques(self._check(qd, 'qd'))
+        return np.linalg.solve(self.mass_matrix(q), rhs)
+
+    # ------------------------------------------------------------------ batches
+
+    def inverse_dynamics_batch(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                               gravity: Sequence[float] = (0.0, 0.0, -9.81)) -> np.ndarray:
+        """:meth:`inverse_dynamics` (no tip wrench) of ``N`` states at once: ``(N, dof)`` arrays.
+
+        The same recursion with a leading sample axis (every 6-vector becomes ``(N, 6)``, every
+        6x6 matrix ``(N, 6, 6)``), so thousands of states cost a few numpy calls per body.
+        """
+        q, qd, qdd = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd))
+        if not q.shape == qd.shape == qdd.shape or q.shape[1] != self.dof:
+            raise ValueError(f'batches must all have shape (N, {self.dof})')
+        count, n = q.shape[0], len(self._bodies)
+        zeros = np.zeros(count)
+        t_ip = [np.broadcast_to(np.eye(4), (count, 4, 4))] * n
+        twists = [np.zeros((count, 6))] * n
+        accels = [np.zeros((count, 6))] * n
+        accels[0] = np.tile(np.concatenate([np.zeros(3), -np.asarray(gravity, dtype=float)]),
+                            (count, 1))
+        for i in range(1, n):
+            b = self._bodies[i]
+            if b.coord is not None:
+                th, thd, thdd = q[:, b.coord], qd[:, b.coord], qdd[:, b.coord]
+            elif b.mimic is not None:
+                k, mult, off = b.mimic
+                th, thd, thdd = mult * q[:, k] + off, mult * qd[:, k], mult * qdd[:, k]
+            else:
+                th = thd = thdd = zeros
+            t_ip[i] = _screw_exp_batch(b.screw, -th) @ inverse_transform(b.m_parent_child)
+            ad_t = _adjoint_batch(t_ip[i])
+            twists[i] = (np.einsum('nij,nj->ni', ad_t, twists[b.parent])
+                         + np.outer(thd, b.screw))
+            accels[i] = (np.einsum('nij,nj->ni', ad_t, accels[b.parent])
+                         + np.einsum('nij,j->ni', _ad_matrix_batch(twists[i]), b.screw)
+                         * thd[:, None] + np.outer(thdd, b.screw))
+        wrenches = [np.zeros((count, 6)) for _ in range(n)]
+        tau = np.zeros((count, self.dof))
+        for i in range(n - 1, 0, -1):
+            b = self._bodies[i]
+            g_i, v_i = b.spatial_inertia, twists[i]
+            wrenches[i] += (accels[i] @ g_i.T
+                            - np.einsum('nji,nj->ni', _ad_matrix_batch(v_i), v_i @ g_i.T))
+            wrenches[b.parent] += np.einsum('nji,nj->ni', _adjoint_batch(t_ip[i]), wrenches[i])
+            if b.coord is not None:
+                tau[:, b.coord] += wrenches[i] @ b.screw
+            elif b.mimic is not None:
+                tau[:, b.mimic[0]] += b.mimic[1] * (wrenches[i] @ b.screw)
+        return tau
+
+
+def _skew_batch(w: np.ndarray) -> np.ndarray:
+    """``[w]`` of every row of an ``(N, 3)`` array: ``(N, 3, 3)``."""
+    out = np.zeros((w.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return out
+
+
+def _adjoint_batch(t: np.ndarray) -> np.ndarray:
+    """:func:`adjoint` of ``(N, 4, 4)`` transforms: ``(N, 6, 6)``."""
+    rot, pos = t[:, :3, :3], t[:, :3, 3]
+    ad = np.zeros((t.shape[0], 6, 6))
+    ad[:, :3, :3] = rot
+    ad[:, 3:, 3:] = rot
+    ad[:, 3:, :3] = _skew_batch(pos) @ rot
+    return ad
+
+
+def _ad_matrix_batch(twists: np.ndarray) -> np.ndarray:
+    """:func:`ad_matrix` of ``(N, 6)`` twists: ``(N, 6, 6)``."""
+    ad = np.zeros((twists.shape[0], 6, 6))
+    ad[:, :3, :3] = ad[:, 3:, 3:] = _skew_batch(twists[:, :3])
+    ad[:, 3:, :3] = _skew_batch(twists[:, 3:])
+    return ad
+
+
+def _screw_exp_batch(screw: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """:func:`screw_exp` for one screw and ``N`` angles: ``(N, 4, 4)``."""
+    omega, v = screw[:3], screw[3:]
+    out = np.tile(np.eye(4), (theta.shape[0], 1, 1))
+    if not np.any(omega):
+        out[:, :3, 3] = np.outer(theta, v)
+        return out
+    w = skew(omega)
+    ww = w @ w
+    s, c, th = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None], theta[:, None, None]
+    out[:, :3, :3] = np.eye(3) + s * w + (1.0 - c) * ww
+    out[:, :3, 3] = (np.eye(3) * th + (1.0 - c) * w + (th - s) * ww) @ v
+    return out

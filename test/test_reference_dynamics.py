@@ -394,3 +394,70 @@ def test_oracle_is_independent_of_pinocchio_and_the_package():
             'assert not bad, bad')
     subprocess.run([sys.executable, '-c', code], check=True,
                    cwd=pathlib.Path(__file__).parent, timeout=60)
+
+
+# ------------------------------------------------------------------------------------------
+# Batches, friction, forward dynamics: built on the RNEA above, checked against it
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_batch_inverse_dynamics_equals_one_state_at_a_time(seed):
+    """The batched recursion is the same arithmetic per row: equal to rounding (1e-12)."""
+    rng = np.random.default_rng(900 + seed)
+    urdf = uf.serial_chain(rng, ('revolute', 'prismatic', 'continuous', 'revolute'),
+                           branch=True, mimic=True)
+    robot = rd.ReferenceRobot.from_urdf(urdf, mimic=True)
+    q, qd, qdd = (rng.uniform(-2.0, 2.0, (40, robot.dof)) for _ in range(3))
+    gravity = rng.normal(size=3) * 5.0
+    batch = robot.inverse_dynamics_batch(q, qd, qdd, gravity=gravity)
+    rows = np.array([robot.inverse_dynamics(*state, gravity=gravity)
+                     for state in zip(q, qd, qdd, strict=True)])
+    _close(batch, rows)
+
+
+def test_friction_torques_closed_form_with_a_mimic_follower():
+    """Friction b qd + f sign(qd); a follower (multiplier k) adds k (b_f k qd + f_f sign(k qd))."""
+    elements = [uf.link_xml('base_link'), uf.link_xml('a', uf.inertial_xml(1.0, (0.1, 0, 0))),
+                uf.link_xml('b', uf.inertial_xml(1.0, (0.1, 0, 0))),
+                uf.joint_xml('leader', 'revolute', 'base_link', 'a', axis=(0, 0, 1)),
+                uf.joint_xml('follower', 'revolute', 'a', 'b', xyz=(0.2, 0, 0), axis=(0, 0, 1),
+                             mimic=('leader', -2.0, 0.0))]
+    urdf = uf.robot_xml('friction', elements)
+    urdf = urdf.replace('<mimic', '<dynamics damping="0.5" friction="0.25"/><mimic')
+    urdf = urdf.replace('<child link="a"/>', '<child link="a"/><dynamics damping="0.3" '
+                        'friction="1.5"/>')
+    robot = rd.ReferenceRobot.from_urdf(urdf, mimic=True)
+    assert robot.joint_names == ['leader']
+    for qd in (0.4, -0.7, 0.0):
+        follower = -2.0 * qd
+        expected = (0.3 * qd + 1.5 * np.sign(qd)
+                    - 2.0 * (0.5 * follower + 0.25 * np.sign(follower)))
+        _close(robot.friction_torques(np.array([qd])), [expected])
+
+
+@pytest.mark.parametrize('seed', range(3))
+def test_forward_dynamics_inverts_inverse_dynamics(seed):
+    """FD(q, qd, ID(q, qd, qdd) + tau_f(qd)) = qdd (cond(M) x 1e-12 relative)."""
+    rng = np.random.default_rng(950 + seed)
+    urdf = uf.serial_chain(rng, ('revolute', 'revolute', 'prismatic'), mimic=True)
+    urdf = urdf.replace('<limit', '<dynamics damping="0.2" friction="0.1"/><limit')
+    robot = rd.ReferenceRobot.from_urdf(urdf, mimic=True)
+    q, qd, qdd = _random_state(rng, robot.dof)
+    tau = robot.inverse_dynamics(q, qd, qdd) + robot.friction_torques(qd)
+    assert np.abs(robot.friction_torques(qd)).max() > 0.05  # the friction is really there
+    cond = np.linalg.cond(robot.mass_matrix(q))
+    _close(robot.forward_dynamics(q, qd, tau), qdd, rtol=1e-12 * cond)
+
+
+def test_attach_payload_adds_its_weight_at_its_centre_of_mass():
+    """2 kg welded 0.3 m out on Example 3's link 2: g += 2 g [L1 c1 + 0.3 c12, 0.3 c12]."""
+    urdf = uf.planar_2r_point_masses(1.0, 1.0, 1.0, 1.0)
+    robot = rd.ReferenceRobot.from_urdf(urdf)
+    heavy = rd.ReferenceRobot.from_urdf(uf.attach_payload(urdf, 'link2', 2.0, (0.3, 0.0, 0.0),
+                                                          (0.0,) * 6))
+    q = np.array([0.4, -0.9])
+    extra = heavy.gravity_torques(q) - robot.gravity_torques(q)
+    # link2's frame sits at the end of link 1 (L1 = 1 m); the payload 0.3 m along link 2.
+    lever = np.array([math.cos(q[0]) + 0.3 * math.cos(q.sum()), 0.3 * math.cos(q.sum())])
+    _close(extra, 2.0 * uf.G0 * lever)

@@ -449,3 +449,23 @@ def serial_chain(
             xyz=rng.uniform(-0.4, 0.4, 3), rpy=rng.uniform(-math.pi, math.pi, 3)))
         elements.append(link_xml('tool'))
     return robot_xml('random_chain', elements)
+
+
+def attach_payload(urdf_xml: str, parent_link: str, mass: float, com: Sequence[float],
+                   inertia: Sequence[float], name: str = 'payload') -> str:
+    """Return ``urdf_xml`` with a rigid payload welded to ``parent_link``.
+
+    The payload is a new link ``name`` on a fixed joint at the parent link's origin (same
+    axes), so ``com`` (m) is the centre of mass in ``parent_link``'s frame and ``inertia``
+    ``(ixx, ixy, ixz, iyy, iyz, izz)`` (kg m^2) is about the centre of mass in those axes:
+    the package's ``Payload(mass, com, inertia, frame=parent_link)`` written into the URDF.
+    """
+    import xml.etree.ElementTree as ET  # noqa: N817
+
+    root = ET.fromstring(urdf_xml)
+    if parent_link not in {link.get('name') for link in root.findall('link')}:
+        raise ValueError(f'no link {parent_link!r} in the URDF')
+    root.append(ET.fromstring(link_xml(name, inertial_xml(mass, com, (0.0, 0.0, 0.0),
+                                                          inertia))))
+    root.append(ET.fromstring(joint_xml(f'{name}_joint', 'fixed', parent_link, name)))
+    return ET.tostring(root, encoding='unicode')
