@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import json
 import os
 from pathlib import Path
+import re
 import shutil
 import subprocess
 import sys
@@ -163,6 +164,12 @@ CORE_MUTANTS = (
         "        self.payloads = weighted_payloads",
         ("test/test_payload_batch.py",),
         "batched dynamics keep using the model pool built before the payload changed"),
+    Mutant(
+        "coupled_batch_fd_without_friction", "robot_dynamics_ros/core/dynamics.py",
+        "rhs = efforts - (bias + self.friction.torques(velocities_full)) @ coupling",
+        "rhs = efforts - bias @ coupling",
+        ("test/test_soak.py",),
+        "batched FD of a mimic model (the soak's Panda) forgets the finger damping"),
 )
 
 MUTANTS = NODE_AND_SERVER_MUTANTS + CORE_MUTANTS
@@ -198,12 +205,26 @@ def anchor_problems(mutants) -> list[str]:
     return problems
 
 
+SKIPPED_DIRECTORIES = {".git", ".venv", "__pycache__", ".pytest_cache", ".ruff_cache",
+                       ".hypothesis", "build", "install", "log"}
+
+
 def repository_files() -> list[str]:
-    """The files of the work tree as git sees them (tracked + untracked, not ignored)."""
+    """The files of the work tree as git sees them (tracked + untracked, not ignored).
+
+    Outside a git checkout (e.g. an exported copy), every file except build and cache
+    directories (:data:`SKIPPED_DIRECTORIES`).
+    """
     listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others",
-                             "--exclude-standard"], cwd=REPO, check=True,
-                            capture_output=True).stdout.decode()
-    return [name for name in listed.split("\0") if name and (REPO / name).is_file()]
+                             "--exclude-standard"], cwd=REPO, capture_output=True)
+    if listed.returncode == 0 and (REPO / ".git").exists():
+        names = listed.stdout.decode().split("\0")
+        return [name for name in names if name and (REPO / name).is_file()]
+    files = []
+    for directory, subdirectories, filenames in os.walk(REPO):
+        subdirectories[:] = [d for d in subdirectories if d not in SKIPPED_DIRECTORIES]
+        files += [str(Path(directory, name).relative_to(REPO)) for name in filenames]
+    return files
 
 
 def make_copy(files: list[str], mutant: Mutant | None) -> Path:
@@ -224,8 +245,11 @@ def make_copy(files: list[str], mutant: Mutant | None) -> Path:
 
 def run_tests(copy: Path, tests, timeout: float) -> tuple[int | None, float, str]:
     """``pytest`` on ``tests`` inside ``copy``; (exit status or None on timeout, s, summary)."""
+    scratch = copy / ".tmp"  # pytest's tmp_path and the run's ROS_HOME: removed with the copy
+    scratch.mkdir()
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        filter(None, [str(copy), os.environ.get("PYTHONPATH")])), PYTHONDONTWRITEBYTECODE="1")
+        filter(None, [str(copy), os.environ.get("PYTHONPATH")])), PYTHONDONTWRITEBYTECODE="1",
+        TMPDIR=str(scratch))
     # Prove that the copy's package (not the editable install of the work tree) is imported.
     probe = subprocess.run([sys.executable, "-c", "import robot_dynamics_ros; "
                             "print(robot_dynamics_ros.__file__)"], cwd=copy, env=env,
@@ -241,8 +265,9 @@ def run_tests(copy: Path, tests, timeout: float) -> tuple[int | None, float, str
                                   timeout=timeout, start_new_session=True)
     except subprocess.TimeoutExpired:
         return None, time.monotonic() - started, "timeout"
-    lines = [line for line in finished.stdout.splitlines() if line.strip()]
-    return finished.returncode, time.monotonic() - started, lines[-1] if lines else ""
+    outcome = [line.strip(" =") for line in finished.stdout.splitlines()
+               if re.search(r"\b(passed|failed|errors?|no tests ran)\b", line)]
+    return finished.returncode, time.monotonic() - started, outcome[-1] if outcome else ""
 
 
 def main(argv=None) -> int:

@@ -10,7 +10,9 @@ request → answer), the node's own compute latency from ``/diagnostics``, and t
 growth after a warm-up. Writes the summary as JSON with ``--json PATH``.
 
 Exit status: 0 when every forward-dynamics request was answered correctly (no error, no
-timeout, right number of points) and the RSS growth stays within ``--max-rss-growth-mb``;
+timeout, right number of points, and every point's accelerations solve the equation of motion
+of the independent numpy oracle ``test/reference_dynamics.py``: ``ID(q, q̇, q̈) + τ_f(q̇) = τ``)
+and the RSS growth stays within ``--max-rss-growth-mb``;
 1 otherwise; 2 when the environment could let DDS traffic leave the machine.
 
 Usage: ``make soak DURATION=60`` or ``python scripts/soak.py --duration 60 --json soak.json``.
@@ -30,6 +32,11 @@ import threading
 import time
 
 import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+#: Relative tolerance of the oracle check: the residual τ − (ID(q, q̇, q̈) + τ_f) of a correct
+#: answer is rounding, ~1e-13 of 1 + |τ| + |q̈|; a wrong answer leaves O(1).
+ORACLE_TOLERANCE = 1e-8
 
 
 def parse_arguments(argv=None) -> argparse.Namespace:
@@ -116,13 +123,26 @@ def run(options: argparse.Namespace) -> dict:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from robot_dynamics_ros.core.dynamics import RobotDynamics
     from robot_dynamics_ros.core.model_loading import load_model
     from robot_dynamics_ros.ros.forward_dynamics_client import ForwardDynamicsClient
 
-    dynamics = RobotDynamics(load_model(robot=options.robot), (0.0, 0.0, -9.81))
-    names = list(dynamics.joint_names)
-    dof = dynamics.dof
+    sys.path.insert(0, str(REPO / "test"))
+    import reference_dynamics  # numpy + xml only: the oracle the answers are checked with
+
+    # The raw URDF (load_model only finds and reads it), mimic joints honoured like the node.
+    oracle = reference_dynamics.ReferenceRobot.from_urdf(load_model(robot=options.robot).urdf_xml,
+                                                         mimic=True)
+    names = list(oracle.joint_names)
+    dof = oracle.dof
+
+    def answer_is_right(q, v, tau, accelerations) -> bool:
+        """The answered q̈ satisfies the oracle's τ = M q̈ + h + τ_f at every point."""
+        if accelerations.shape != tau.shape:
+            return False
+        torques = (oracle.inverse_dynamics_batch(q, v, accelerations)
+                   + oracle.friction_torques(v))
+        scale = 1.0 + np.abs(tau) + np.abs(accelerations)
+        return bool((np.abs(torques - tau) <= ORACLE_TOLERANCE * scale).all())
     warmup = options.warmup if options.warmup is not None else min(10.0,
                                                                     0.25 * options.duration)
     log = tempfile.NamedTemporaryFile(prefix="soak_node_", suffix=".log", delete=False)
@@ -200,7 +220,7 @@ def run(options: argparse.Namespace) -> dict:
                 elif delay < -0.1:
                     next_tick = time.monotonic()  # overloaded: do not burst to catch up
 
-        in_flight: dict = {}  # future → (sent time, expected accelerations)
+        in_flight: dict = {}  # future → (sent time, q, q̇, τ)
         answered, errors, timeouts, wrong = 0, [], 0, 0
         request_latencies: list[float] = []
 
@@ -209,7 +229,7 @@ def run(options: argparse.Namespace) -> dict:
             v = rng.uniform(-1.0, 1.0, (options.batch_points, dof))
             tau = rng.uniform(-5.0, 5.0, (options.batch_points, dof))
             future = client.call_async(names, q, v, tau, timeout_sec=options.request_timeout)
-            in_flight[future] = (time.monotonic(), dynamics.forward_dynamics_batch(q, v, tau))
+            in_flight[future] = (time.monotonic(), q, v, tau)
 
         rss_start = node_rss(node_process.pid)
         rss_after_warmup = None
@@ -229,13 +249,10 @@ def run(options: argparse.Namespace) -> dict:
                 break
             executor.spin_once(timeout_sec=0.01)
             for future in [f for f in in_flight if f.done()]:
-                sent, expected = in_flight.pop(future)
+                sent, q, v, tau = in_flight.pop(future)
                 error = future.exception()
                 if error is None:
-                    result = future.result().accelerations
-                    # Same ABA in the node and here: 1e-8 relative is summation-order noise.
-                    if result.shape != expected.shape or not np.allclose(
-                            result, expected, rtol=1e-8, atol=1e-8):
+                    if not answer_is_right(q, v, tau, future.result().accelerations):
                         wrong += 1
                     else:
                         answered += 1

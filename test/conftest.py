@@ -8,7 +8,7 @@ The first block (between the ``run isolation`` rulers) keeps every test run to i
 * That ``ROS_DOMAIN_ID`` is the caller's domain (the Makefile's default 77, a user's shell,
   ``make demo``): the run does not use it. It takes a domain id of its own from
   ``ROS_TEST_DOMAIN_POOL`` (default ``30-101``, never the caller's id), holding an exclusive
-  ``flock`` on ``<tmp>/ros-test-domains/<id>.lock`` for its whole life, and skipping ids whose
+  ``flock`` on ``/tmp/ros-test-domains/<id>.lock`` for its whole life, and skipping ids whose
   DDS ports are bound by a process outside the protocol. ``os.environ['ROS_DOMAIN_ID']`` is
   replaced before any test module is imported, so in-process contexts and every subprocess
   use it. ``ROS_TEST_DOMAIN_ID=<n>`` pins the id instead (e.g. to watch a run with ``ros2``).
@@ -35,7 +35,8 @@ _REQUIRED_RANGE = 'LOCALHOST'
 #: unicast 7410 + 2p and 7411 + 2p); up to 101 they stay below Linux's ephemeral range
 #: (32768-60999), so no client socket of another program can sit on them.
 DEFAULT_DOMAIN_POOL = '30-101'
-_LOCK_DIRECTORY = Path(tempfile.gettempdir()) / 'ros-test-domains'
+#: Machine-wide (not $TMPDIR, which differs between sessions): every run must see the same locks.
+_LOCK_DIRECTORY = Path(os.environ.get('ROS_TEST_LOCK_DIR', '/tmp/ros-test-domains'))
 #: Participants (per domain) whose unicast discovery ports are probed to see a domain in use.
 _PROBED_PARTICIPANTS = 4
 

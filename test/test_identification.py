@@ -2,10 +2,12 @@
 
 Joint states are synthesised on the Panda (fingers locked) with a known payload on panda_hand:
 30 still poses (0.4 s each at 50 Hz) joined by quintic moves (true q, qd, qdd), efforts =
-inverse dynamics of the robot WITH the payload, then noise (position 1e-4 rad, velocity
-1e-3 rad/s, effort 0.05 N m, a typical joint-torque sensor). The messages are written as real
-rosbag2 files (sqlite3 and MCAP, ``rosbags.rosbag2.Writer``) and ``robot-dynamics identify`` runs
-on them.
+inverse dynamics of the robot WITH the payload, computed by the independent numpy oracle
+(``reference_dynamics``) on the URDF with the payload welded to the hand as a link
+(``urdf_factory.attach_payload``), never by the package under test, then noise (position
+1e-4 rad, velocity 1e-3 rad/s, effort 0.05 N m, a typical joint-torque sensor). The messages
+are written as real rosbag2 files (sqlite3 and MCAP, ``rosbags.rosbag2.Writer``) and
+``robot-dynamics identify`` runs on them.
 """
 
 import json
@@ -14,7 +16,9 @@ import subprocess
 
 import numpy as np
 import pytest
+import reference_dynamics as rd
 import ros_test_utils
+from urdf_factory import attach_payload
 import yaml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
@@ -36,18 +40,27 @@ FRAME = "panda_hand"
 TRUE_PAYLOAD = Payload(1.5, (0.02, -0.01, 0.09), (0.004, 0.0, 0.0, 0.005, 0.0, 0.003), FRAME)
 EFFORT_NOISE = 0.05  # N m
 FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
+LOCKED = {"panda_finger_joint1": 0.02}
+
+
+def oracle(loaded, payload: Payload | None = None) -> rd.ReferenceRobot:
+    """The numpy RNEA of the raw Panda URDF (fingers locked), ``payload`` welded on as a link."""
+    urdf = loaded.urdf_xml if payload is None else attach_payload(
+        loaded.urdf_xml, payload.frame, payload.mass, payload.com, payload.inertia)
+    reference = rd.ReferenceRobot.from_urdf(urdf, mimic=True, locked_joints=LOCKED)
+    assert tuple(reference.joint_names) == RobotDynamics(loaded).joint_names
+    return reference
 
 
 @pytest.fixture(scope="module")
 def panda():
-    return load_model(robot="panda", locked_joints={"panda_finger_joint1": 0.02})
+    return load_model(robot="panda", locked_joints=LOCKED)
 
 
 def synthesise(loaded, poses, hold=20, move=25, rate=50.0, offsets=0.0, seed=1):
     """(t, q, qd, effort) with noise, the robot carrying TRUE_PAYLOAD; arrays (N, 7)."""
     rng = np.random.default_rng(seed)
-    truth = RobotDynamics(loaded)
-    truth.set_payload(TRUE_PAYLOAD)
+    truth = oracle(loaded, TRUE_PAYLOAD)
     q_rows, v_rows, a_rows = [], [], []
     duration = move / rate
     for index, pose in enumerate(poses):
@@ -61,7 +74,7 @@ def synthesise(loaded, poses, hold=20, move=25, rate=50.0, offsets=0.0, seed=1):
                 v_rows.append(step * (30 * s**2 - 60 * s**3 + 30 * s**4) / duration)
                 a_rows.append(step * (60 * s - 180 * s**2 + 120 * s**3) / duration**2)
     q, v, a = np.array(q_rows), np.array(v_rows), np.array(a_rows)
-    effort = truth.inverse_dynamics_batch(q, v, a) + offsets
+    effort = truth.inverse_dynamics_batch(q, v, a) + truth.friction_torques(v) + offsets
     times = np.arange(len(q)) / rate
     return (times, q + rng.normal(0, 1e-4, q.shape), v + rng.normal(0, 1e-3, v.shape),
             effort + rng.normal(0, EFFORT_NOISE, effort.shape))
@@ -123,14 +136,16 @@ def run_cli(capsys, *argv):
 
 
 def test_regressor_equals_the_torque_difference_the_payload_makes(panda):
-    plain, loaded_robot = RobotDynamics(panda), RobotDynamics(panda)
-    loaded_robot.set_payload(TRUE_PAYLOAD)
+    plain = RobotDynamics(panda)
+    without, with_payload = oracle(panda), oracle(panda, TRUE_PAYLOAD)
     rng = np.random.default_rng(4)
     parameters = payload_parameters(TRUE_PAYLOAD)
     for _ in range(5):
         q, v, a = rng.uniform(-1.5, 1.5, (3, 7))
-        difference = loaded_robot.inverse_dynamics(q, v, a) - plain.inverse_dynamics(q, v, a)
-        # Same rigid-body algebra in two orders: agreement to rounding (torques ~10 N m).
+        difference = with_payload.inverse_dynamics(q, v, a) - without.inverse_dynamics(q, v, a)
+        assert np.abs(difference).max() > 1.0  # 1.5 kg on the hand: visible
+        # Regressor (pinocchio) and oracle (numpy RNEA): exact algorithms, agreement to
+        # rounding (torques ~10 N m).
         np.testing.assert_allclose(payload_regressor(plain, FRAME, q, v, a) @ parameters,
                                    difference, rtol=0, atol=1e-10)
 

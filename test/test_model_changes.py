@@ -127,7 +127,13 @@ def test_a_new_model_drops_the_old_reference(rig):
     answer = node_rig.send_until(node_rig.joint_states, _state(names, [*q, 0.02]), gravity,
                                  "gravity on the Panda")
     np.testing.assert_allclose(answer.effort, panda.gravity_torques(q), rtol=0, atol=EXACT)
+    ros_test_utils.spin_until(node_rig.executor, lambda: False, 0.3)  # UR5 answers in flight
     count = len(inverse)
+    # joint_states keep arriving (measured mode: each would carry τ_ff if a reference were
+    # kept; reference_timeout 0 never expires it): gravity answers them, inverse stays silent.
+    for _ in range(5):
+        node_rig.send_until(node_rig.joint_states, _state(names, [*q, 0.02]), gravity,
+                            "gravity on the Panda")
     ros_test_utils.spin_until(node_rig.executor, lambda: False, 0.3)
     assert len(inverse) == count, "the UR5 reference must not drive the Panda"
     assert "internal_error" not in node_rig.node.rejection_counts

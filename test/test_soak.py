@@ -37,8 +37,8 @@ def test_short_soak_loses_no_answered_request_and_memory_stays_bounded(
     summary = json.loads(summary_path.read_text())
     assert process.returncode == 0, text
     assert summary["ok"] and summary["failures"] == []
-    # Every forward-dynamics request sent was answered, and answered right (checked per point
-    # against the core's ABA inside the script).
+    # Every forward-dynamics request sent was answered, and answered right (every point's q̈
+    # checked inside the script against the numpy oracle: ID(q, q̇, q̈) + τ_f(q̇) = τ).
     assert summary["fd_requests_answered"] > 0
     assert summary["fd_requests_lost"] == 0 and summary["fd_wrong_answers"] == 0
     assert summary["fd_points_answered"] == summary["fd_requests_answered"] * BATCH_POINTS
