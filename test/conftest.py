@@ -86,7 +86,12 @@ def domain_ports_in_use(domain: int) -> bool:
 
 def _try_lock(domain: int):
     """Open and exclusively lock the domain's lock file; the open file, or None if taken."""
-    _LOCK_DIRECTORY.mkdir(mode=0o1777, exist_ok=True)
+    if not _LOCK_DIRECTORY.is_dir():
+        _LOCK_DIRECTORY.mkdir(exist_ok=True)
+        try:  # shared by every user's runs, like /tmp itself
+            _LOCK_DIRECTORY.chmod(0o1777)
+        except OSError:
+            pass
     handle = open(_LOCK_DIRECTORY / f'{domain}.lock', 'a+')  # noqa: SIM115 - held for the run
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -162,9 +167,11 @@ def pytest_report_header(config):
     """Say which domain id and log directory this run uses."""
     if not RUN:
         return None
-    how = 'pinned by ROS_TEST_DOMAIN_ID' if RUN['pinned'] else 'locked for this run'
-    return (f"ROS_DOMAIN_ID={RUN['domain']} ({how}; the caller's {RUN['callers_domain']} is "
-            f"not used), ROS_HOME={RUN['ros_home']}")
+    if RUN['pinned']:
+        how = 'pinned by ROS_TEST_DOMAIN_ID' + ('' if _DOMAIN_LOCK else ', locked by another run!')
+    else:
+        how = f"locked for this run; the caller's {RUN['callers_domain']} is not used"
+    return f"ROS_DOMAIN_ID={RUN['domain']} ({how}), ROS_HOME={RUN['ros_home']}"
 
 
 def pytest_sessionfinish(session, exitstatus):
