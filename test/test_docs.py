@@ -10,7 +10,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from param_table import TABLES, markers, param_table  # noqa: E402
 
-from robot_dynamics_ros.server.parameters import SPEC_BY_NAME  # noqa: E402
+from robot_dynamics_ros.server.settings import SPEC_BY_NAME  # noqa: E402
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 

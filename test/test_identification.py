@@ -27,7 +27,7 @@ from robot_dynamics_ros.core.identification import (
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
 from robot_dynamics_ros.core.recording import JointRecording, read_recording
-from robot_dynamics_ros.server.parameters import settings_from_values
+from robot_dynamics_ros.server.settings import settings_from_values
 from robot_dynamics_ros.tools import cli
 
 ROOT = Path(__file__).resolve().parents[1]

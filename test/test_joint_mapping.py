@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import urdf_factory as uf
 
-from robot_dynamics_ros.core.joint_mapping import JointLayout, JointStateMerger
+from robot_dynamics_ros.core.joint_mapping import JointLayout
+from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.model_loading import load_model
 
 ANGLE_TOL = 1e-12

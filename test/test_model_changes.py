@@ -29,7 +29,7 @@ from robot_dynamics_ros.ros.forward_dynamics_client import (
 )
 from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
 from robot_dynamics_ros.ros.qos import robot_description_qos
-from robot_dynamics_ros.server.parameters import SettingsError
+from robot_dynamics_ros.server.settings import SettingsError
 
 pytestmark = pytest.mark.ros
 
@@ -139,7 +139,7 @@ def test_refused_description_is_retried_when_the_parameters_are_fixed(rig):
     latched = node_rig.peer.create_publisher(String, "robot_description",
                                              robot_description_qos())
     latched.publish(String(data=find_example_robot_urdf("ur5").read_text()))
-    node_rig.until(lambda: "robot_description" in node_rig.node._model_error,
+    node_rig.until(lambda: "robot_description" in node_rig.node.model_error,
                    "the refusal of the description")
     assert node_rig.node.serving_model is None
     fixed = node_rig.node.set_parameters([Parameter("locked_joints", value=["wrist_3_joint"])])

@@ -1,8 +1,10 @@
 """``lifecycle_dynamics_node``: the dynamics node ``robot_dynamics`` as a managed (lifecycle) node.
 
-Same topics and parameters as :mod:`robot_dynamics_ros.ros.dynamics_node`, plus ``activation_ramp``
-and the standard lifecycle services (``~/change_state``, ``~/get_state``, ...), so it can be
-brought up by a lifecycle manager next to ros2_control:
+Same topics and parameters as :mod:`robot_dynamics_ros.ros.dynamics_node` (the same
+:class:`~robot_dynamics_ros.ros.dynamics_node.DynamicsTransport` and serving core, created on
+an rclpy ``LifecycleNode``), plus ``activation_ramp`` and the standard lifecycle services
+(``~/change_state``, ``~/get_state``, ...), so it can be brought up by a lifecycle manager next
+to ros2_control:
 
 ``unconfigured`` → **configure**
     loads and checks the model the parameters name (or, with no model parameter, the latest
@@ -11,16 +13,15 @@ brought up by a lifecycle manager next to ros2_control:
     ``unconfigured``; fix the parameters and configure again. While unconfigured, parameter
     changes are validated and stored but load nothing.
 ``inactive`` → **activate**
-    starts the torque outputs with a linear ramp-in: every torque output is multiplied by
-    ``min(1, (t - t_activate) / activation_ramp)``, so an effort controller that was holding
-    zero sees no torque step.
+    starts the torque outputs with a linear ramp-in (the server's output gain): every torque
+    output is multiplied by ``min(1, (t - t_activate) / activation_ramp)``, so an effort
+    controller that was holding zero sees no torque step.
 ``active`` → **deactivate**
-    stops every torque output (``~/gravity``, ``~/inverse_dynamics``, ``~/*/command``; the
-    forward-dynamics service and ``~/trajectory_with_effort`` keep answering). What a downstream
-    ``effort_controllers/JointGroupEffortController`` then does: it has no command timeout, so
-    it keeps writing the **last command it received** (the last ``g(q)``) for as long as it is
-    itself active; only deactivating that controller writes 0. Deactivate or switch the
-    controller first if the arm must not keep that torque.
+    stops every output (the server's gate; forward-dynamics requests are answered "not
+    active"). A downstream ``effort_controllers/JointGroupEffortController`` has no command
+    timeout: it keeps writing the **last command it received** (the last ``g(q)``) for as long
+    as it is itself active; only deactivating that controller writes 0. Deactivate or switch
+    the controller first if the arm must not keep that torque.
 **cleanup** / **shutdown**
     release the model and every stored input (joint state, reference, tip wrench). After
     shutdown (state ``finalized``) the process exits by itself.
@@ -33,11 +34,10 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from std_msgs.msg import String
 
-from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsNode, declare_from_spec
+from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsFacade, DynamicsTransport
 from robot_dynamics_ros.ros.spinning import main_with_executor
-from robot_dynamics_ros.server.parameters import ParamSpec, T
+from robot_dynamics_ros.server.settings import ParamSpec, T
 
 ACTIVATION_RAMP = ParamSpec(
     "activation_ramp", 1.0, T.DOUBLE,
@@ -48,133 +48,92 @@ ACTIVATION_RAMP = ParamSpec(
 _FINAL_SPIN = 0.5
 
 
-class LifecycleDynamicsNode(DynamicsNode, LifecycleNode):
-    """:class:`DynamicsNode` under the lifecycle state machine (see the module docstring).
+class LifecycleDynamicsNode(DynamicsFacade, LifecycleNode):
+    """An rclpy ``LifecycleNode`` carrying a :class:`DynamicsTransport` (module docstring).
 
-    MRO: ``DynamicsNode.__init__`` calls ``super().__init__(node_name, **kwargs)``, which is
-    ``LifecycleNode.__init__``: it builds the plain ``Node`` and then the lifecycle state machine
-    and services, before DynamicsNode declares its parameters and topics.
+    The lifecycle state is tracked here from the transitions that succeeded (rclpy has no
+    public accessor for it).
     """
 
-    load_model_at_start = False
-
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
-        # Set first: the parameter callbacks installed by DynamicsNode.__init__ read them.
-        self._configured = False
-        self._finalized = False
-        self._activated_at: float | None = None
-        self._activation_ramp = 0.0
-        self._description: str | None = None  # latest robot_description received
         super().__init__(node_name, **kwargs)
-        self._outputs_enabled = False
-        declare_from_spec(self, ACTIVATION_RAMP)
+        self._finalized = False
+        self._state_label = "unconfigured"
+        self.transport = DynamicsTransport(self, active=False, configured=False,
+                                           extra_specs=(ACTIVATION_RAMP,))
+        self._server = self.transport.server
+        self.transport.on_parameters_applied = self._parameters_applied
+        self.transport.decorate_status = self._decorate_status
 
-    # ------------------------------------------------------------------ lifecycle transitions
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Load and check the model; FAILURE (stay unconfigured) with the reason logged."""
-        if self._settings.has_model_source:
-            loaded = self.load_initial_model()
-        elif self._description is not None:
-            DynamicsNode.robot_description_callback(self, String(data=self._description))
-            loaded = self._serving is not None
+        server, now = self._server, time.monotonic()
+        server.loading = True
+        if server.settings.has_model_source:
+            server.load_initial(now)
+        elif server.description is not None:
+            server.set_robot_description(server.description, now)
         else:
-            self._model_error = "no model parameter set and no robot_description received"
-            self._logger.error(f"configure failed: {self._model_error}")
-            loaded = False
-        if not loaded:
+            server.model_error = "no model parameter set and no robot_description received"
+            self.get_logger().error(f"configure failed: {server.model_error}")
+        if server.serving is None:
             self._release()
             return TransitionCallbackReturn.FAILURE
-        self._configured = True
-        return super().on_configure(state)
+        return self._entered("inactive", super().on_configure(state))
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Start the torque outputs, ramped in over ``activation_ramp``."""
-        self._activation_ramp = float(self.get_parameter(ACTIVATION_RAMP.name).value)
-        self._activated_at = time.monotonic()
-        self._outputs_enabled = True
-        self._logger.info(f"active: torque outputs ramp in over {self._activation_ramp} s")
-        return super().on_activate(state)
+        ramp = float(self.get_parameter(ACTIVATION_RAMP.name).value)
+        self._server.activate(time.monotonic(), ramp)
+        self.get_logger().info(f"active: torque outputs ramp in over {ramp} s")
+        return self._entered("active", super().on_activate(state))
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Stop the torque outputs (a JointGroupEffortController then holds its last command)."""
-        self._outputs_enabled = False
-        self._activated_at = None
-        self._logger.info("inactive: torque outputs stopped")
-        return super().on_deactivate(state)
+        self._server.deactivate()
+        self.get_logger().info("inactive: torque outputs stopped")
+        return self._entered("inactive", super().on_deactivate(state))
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release the model and the stored inputs."""
         self._release()
-        return super().on_cleanup(state)
+        return self._entered("unconfigured", super().on_cleanup(state))
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Release everything; :func:`main` exits once the node is finalized."""
         self._release()
         self._finalized = True
-        return super().on_shutdown(state)
+        return self._entered("finalized", super().on_shutdown(state))
 
     def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Recover to unconfigured with nothing loaded."""
         self._release()
-        return TransitionCallbackReturn.SUCCESS
+        return self._entered("unconfigured", TransitionCallbackReturn.SUCCESS)
+
+    def _entered(self, label: str, result: TransitionCallbackReturn) -> TransitionCallbackReturn:
+        if result == TransitionCallbackReturn.SUCCESS:
+            self._state_label = label
+        return result
 
     def _release(self) -> None:
-        self._outputs_enabled = False
-        self._configured = False
-        self._activated_at = None
-        self._serving = None
-        self._pending = None
-        self._reference = None
-        self._tip_wrench = None
-        self._last_joint_state_time = None
-        self._stale = False
+        self._server.release()
+        self._server.loading = False
 
     @property
     def finalized(self) -> bool:
         """True after the shutdown transition."""
         return self._finalized
 
-    # ------------------------------------------------------------------ DynamicsNode hooks
-    def output_gain(self, now: float) -> float:
-        """Linear ramp 0 → 1 over ``activation_ramp`` s from the activation time ``now`` (s)."""
-        if self._activated_at is None:
-            return 0.0
-        if self._activation_ramp <= 0.0:
-            return 1.0
-        return min(1.0, max(0.0, (now - self._activated_at) / self._activation_ramp))
-
-    def apply_parameters_callback(self, parameters) -> None:
-        """Apply accepted parameters; while unconfigured store them without loading a model."""
-        if not self._configured and self._pending is not None:
-            self._pending = (self._pending[0], None)
+    def _parameters_applied(self, parameters) -> None:
         for parameter in parameters:  # applies to a ramp in progress too
             if parameter.name == ACTIVATION_RAMP.name:
-                self._activation_ramp = float(parameter.value)
-        super().apply_parameters_callback(parameters)
+                self._server.set_ramp(float(parameter.value))
 
-    def robot_description_callback(self, message: String) -> None:
-        """Keep the URDF for configure while unconfigured; afterwards replace the model.
-
-        The latest URDF is kept in every state, so a cleanup + configure uses the newest one.
-        """
-        self._description = message.data
-        if not self._configured:
-            return
-        super().robot_description_callback(message)
-
-    def stale_check_callback(self) -> None:
-        """Stale handling only while active (an inactive node publishes nothing, not even 0)."""
-        if self._outputs_enabled:
-            super().stale_check_callback()
-
-    def diagnostics_status(self) -> DiagnosticStatus:
-        """The dynamics node's status plus the lifecycle state."""
-        status = super().diagnostics_status()
-        label = self._state_machine.current_state[1]
+    def _decorate_status(self, status: DiagnosticStatus) -> None:
+        label = self._state_label
         if label != "active" and status.level == DiagnosticStatus.OK:
             status.message = f"{label}: torque outputs off"
         status.values.append(KeyValue(key="lifecycle_state", value=label))
-        return status
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,18 +1,26 @@
-"""Bulk conversions between ROS messages and numpy arrays (no dynamics, no node state).
+"""Conversions between ROS messages and numpy arrays (no dynamics, no node state, no rclpy).
 
 Message arrays of ``float64[]`` are ``array.array('d')`` in rclpy; these helpers move them to and
 from numpy through the buffer protocol (``np.frombuffer``/``tobytes``) instead of per-element
-Python loops, which is what keeps 10 000-point trajectories cheap.
+Python loops, which is what keeps 10 000-point trajectories cheap. :func:`trajectory_arrays`
+validates a JointTrajectory against a model's joints and reorders it into model order;
+:func:`set_joint_columns` writes model-order results back in the message's joint order (mimic
+followers filled from their leaders on request).
 """
 
 from __future__ import annotations
 
 from array import array
+from dataclasses import dataclass
 from operator import attrgetter
 from types import MemberDescriptorType
+from typing import TYPE_CHECKING
 
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+if TYPE_CHECKING:
+    from robot_dynamics_ros.server.serving import ServingModel
 
 
 def to_float_array(values: np.ndarray) -> array:
@@ -88,3 +96,113 @@ def matrix_message(matrix: np.ndarray, row_label: str = "rows",
     ]
     message.data = to_float_array(matrix.ravel())
     return message
+
+
+class RequestError(ValueError):
+    """A request or trajectory that cannot be answered; the message is the reason."""
+
+
+def stamp_ns(stamp) -> int:
+    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def wrench_values(wrench) -> tuple[float, float, float, float, float, float]:
+    """``[fx fy fz τx τy τz]`` (N, N·m) of a ``geometry_msgs/Wrench``."""
+    force, torque = wrench.force, wrench.torque
+    return (force.x, force.y, force.z, torque.x, torque.y, torque.z)
+
+
+@dataclass(frozen=True)
+class TrajectoryArrays:
+    """A JointTrajectory in model order: ``arrays[field]`` is (N, dof).
+
+    ``columns``: the message's columns that are model joints, ``targets`` their model indices;
+    ``mask``: the model joints the message gives (the others are 0 in every array).
+    """
+
+    columns: list[int]
+    targets: np.ndarray
+    arrays: dict[str, np.ndarray]
+    mask: np.ndarray
+
+
+def trajectory_arrays(message, serving: ServingModel, require_all: bool,
+                      effort_required: bool = False,
+                      fields=("positions", "velocities", "accelerations")) -> TrajectoryArrays:
+    """Validate a JointTrajectory and stack the wanted point ``fields`` in model order.
+
+    Names of mimic followers and locked joints are accepted and skipped. A field empty in every
+    point is zeros (``positions``, and ``effort`` when ``effort_required``, must be given).
+
+    :raises RequestError: no points, no or duplicate or unknown names, missing joints (with
+        ``require_all``), a point field of the wrong length, a non-finite value.
+    """
+    points = message.points
+    names = list(message.joint_names)
+    if not points:
+        raise RequestError("no points")
+    if not names:
+        raise RequestError("no joint_names")
+    if len(set(names)) != len(names):
+        raise RequestError("duplicate joint_names")
+    index_of, ignored = serving.index_of, serving.ignored_names
+    unknown = [name for name in names if name not in index_of and name not in ignored]
+    if unknown:
+        raise RequestError("unknown joint names: " + ", ".join(unknown))
+    columns = [i for i, name in enumerate(names) if name in index_of]
+    targets = np.array([index_of[names[i]] for i in columns], dtype=np.intp)
+    dof = len(serving.joint_names)
+    mask = np.zeros(dof, dtype=bool)
+    mask[targets] = True
+    if require_all and not mask.all():
+        missing = [n for n, known in zip(serving.joint_names, mask, strict=True) if not known]
+        raise RequestError("missing joints: " + ", ".join(missing))
+    width, count = len(names), len(points)
+    # The common case: exactly the model's joints in the model's order. The stacked arrays
+    # are then used as they are, without a reordering copy.
+    model_order = width == dof and np.array_equal(targets, np.arange(dof))
+    arrays = {}
+    for field in fields:
+        try:
+            values = stack_point_field(points, field, width, field == "positions" or
+                                       (field == "effort" and effort_required))
+        except PointFieldError as error:
+            raise RequestError(str(error)) from error
+        if values is None:
+            arrays[field] = np.zeros((count, dof))
+            continue
+        selected = values if model_order else values[:, columns]
+        if not np.isfinite(selected).all():
+            row = int(np.argwhere(~np.isfinite(selected))[0][0])
+            raise RequestError(f"point {row}: non-finite {field}")
+        if model_order:
+            arrays[field] = selected
+        else:
+            arrays[field] = np.zeros((count, dof))
+            arrays[field][:, targets] = selected
+    return TrajectoryArrays(columns, targets, arrays, mask)
+
+
+def set_joint_columns(message, field: str, values: np.ndarray, request: TrajectoryArrays,
+                      serving: ServingModel | None = None) -> None:
+    """Write model-order ``values`` (N, dof) into every point's ``field``, message joint order.
+
+    Columns of joints that are not model joints are 0, unless ``serving`` is given: then a
+    mimic follower gets ``multiplier ·`` its leader's value (right for velocities and
+    accelerations: ``q̈_f = k q̈_leader``).
+    """
+    names = list(message.joint_names)
+    if len(request.columns) == len(names) and np.array_equal(
+            request.targets, np.arange(len(request.targets))):
+        full = values  # the message is in model order: no reordering copy
+    else:
+        full = np.zeros((len(message.points), len(names)))
+        full[:, request.columns] = values[:, request.targets]
+    if serving is not None and serving.dynamics.layout.has_mimic:
+        layout = serving.dynamics.layout
+        for mimic in serving.loaded.mimic_joints:
+            if mimic.name in names:
+                leader = layout.index_of[mimic.leader]
+                full[:, names.index(mimic.name)] = mimic.multiplier * values[:, leader]
+    set_point_field(message.points, field, full)

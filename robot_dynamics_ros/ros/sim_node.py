@@ -51,10 +51,12 @@ from std_msgs.msg import Float64MultiArray
 from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, clamp_to_limits
 from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.core.simulation import INTEGRATORS, SimState, Simulator
-from robot_dynamics_ros.ros.dynamics_node import declare_from_spec
 from robot_dynamics_ros.ros.messages import to_float_array
+from robot_dynamics_ros.ros.parameters import declare_from_spec
 from robot_dynamics_ros.ros.spinning import main_with_executor
-from robot_dynamics_ros.server.parameters import (
+from robot_dynamics_ros.server.runtime_stats import RejectionLog
+from robot_dynamics_ros.server.serving import load_from_settings
+from robot_dynamics_ros.server.settings import (
     SPEC_BY_NAME,
     ParamSpec,
     SettingsError,
@@ -62,8 +64,6 @@ from robot_dynamics_ros.server.parameters import (
     check_against_model,
     settings_from_values,
 )
-from robot_dynamics_ros.server.runtime_stats import RejectionLog
-from robot_dynamics_ros.server.serving import load_from_settings
 
 NODE_NAME = "robot_sim"
 #: Longest stretch of simulated time one tick may catch up, s.

@@ -1,6 +1,8 @@
 """Counters, rates and latency percentiles for diagnostics (pure Python + numpy, no ROS).
 
 Everything is O(1) per event with preallocated storage, so it can sit on the 1 kHz path.
+Times are monotonic seconds; every method that needs the time takes it as ``now`` (the serving
+core passes it in, so tests drive it), reading ``time.monotonic()`` only when it is omitted.
 """
 
 from __future__ import annotations
@@ -37,18 +39,18 @@ class LatencyWindow:
 class RateMeter:
     """Events per second between two consecutive :meth:`rate` readings."""
 
-    def __init__(self):
+    def __init__(self, now: float | None = None):
         self.total = 0
         self._last_total = 0
-        self._last_time = time.monotonic()
+        self._last_time = time.monotonic() if now is None else now
 
     def tick(self, count: int = 1) -> None:
         """Count ``count`` events."""
         self.total += count
 
-    def rate(self) -> float:
-        """Events/s since the previous call (resets the window)."""
-        now = time.monotonic()
+    def rate(self, now: float | None = None) -> float:
+        """Events/s since the previous call, at time ``now`` (s; resets the window)."""
+        now = time.monotonic() if now is None else now
         elapsed = max(now - self._last_time, 1e-9)
         value = (self.total - self._last_total) / elapsed
         self._last_total, self._last_time = self.total, now
@@ -67,14 +69,14 @@ class RejectionLog:
         self._last_logged: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
 
-    def reject(self, reason: str) -> int | None:
-        """Count one rejection; say whether a log line is due.
+    def reject(self, reason: str, now: float | None = None) -> int | None:
+        """Count one rejection at time ``now`` (s); say whether a log line is due.
 
         :return: the number of rejections of this reason suppressed since the last line, when a
             line is due now; None when it is not.
         """
         self.counts[reason] += 1
-        now = time.monotonic()
+        now = time.monotonic() if now is None else now
         if now - self._last_logged.get(reason, -np.inf) >= self.period:
             self._last_logged[reason] = now
             suppressed = self._suppressed.pop(reason, 0)

@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
-from robot_dynamics_ros.core.joint_mapping import JointStateMerger
+from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.model_loading import LoadedModel, load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.server.parameters import Settings, SettingsError, check_against_model
+from robot_dynamics_ros.server.settings import Settings, SettingsError, check_against_model
 
 
 def load_from_settings(settings: Settings, robot_description: str | None = None) -> LoadedModel:
@@ -74,6 +74,16 @@ class ServingModel:
     def joint_names(self) -> tuple[str, ...]:
         """Independent joint names: the order of every torque output."""
         return self.dynamics.joint_names
+
+    @property
+    def index_of(self) -> dict[str, int]:
+        """Independent joint name → its index in :attr:`joint_names`."""
+        return self.merger.index_of
+
+    @property
+    def ignored_names(self) -> frozenset[str]:
+        """Names known but not independent (mimic followers, locked joints): never an error."""
+        return self.merger.ignored_names
 
     def advance_payload_ramp(self, now: float) -> None:
         """Update the attached payload blend for time ``now`` (s) while a ramp is running."""

@@ -1,0 +1,207 @@
+"""Merge joint_states-style messages (any order, partial) into one full joint state.
+
+Pure numpy (no ROS): :class:`JointStateMerger` validates a message as a whole (names,
+lengths, finiteness, stamp order) before it merges anything, and keeps the last accepted
+position (rad / m), velocity (rad/s / m/s) and effort (N·m / N) of every independent joint, in
+model order. :class:`JointStateUpdate` is the outcome, with a reason code when refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+
+@dataclass
+class JointStateUpdate:
+    """Outcome of :meth:`JointStateMerger.update`.
+
+    ``accepted`` False means the message was rejected as a whole and ``reason`` (a short
+    machine-readable code) and ``detail`` (human text) say why; ``unknown_names`` lists names the
+    model does not have (ignored, not an error); ``matched`` counts the model joints merged.
+    """
+
+    accepted: bool
+    reason: str = ""
+    detail: str = ""
+    unknown_names: tuple[str, ...] = ()
+    #: How many of the message's names are independent joints of the model (0: a message of
+    #: another robot only, which says nothing new about this one).
+    matched: int = 0
+
+
+class JointStateMerger:
+    """Merge joint_states-style messages (any order, partial) into one full joint state.
+
+    Keeps the last accepted position, velocity and effort of every independent joint. A message
+    is validated as a whole before anything is merged, so a bad message never corrupts the state.
+    Names of mimic followers and locked joints are accepted and ignored (they are derived).
+
+    :param joint_names: independent joint names, the order of the state vectors.
+    :param ignored_names: names that are known but not independent (mimic followers, locked).
+    :param max_names: messages with more names are refused without inspecting them.
+    """
+
+    def __init__(
+        self,
+        joint_names: tuple[str, ...],
+        ignored_names: tuple[str, ...] = (),
+        max_names: int = 4096,
+    ):
+        self.joint_names = tuple(joint_names)
+        self.index_of = {name: i for i, name in enumerate(self.joint_names)}
+        self.ignored_names = frozenset(ignored_names)
+        self.max_names = max_names
+        dof = len(self.joint_names)
+        self.positions = np.zeros(dof)
+        self.velocities = np.zeros(dof)
+        self.efforts = np.zeros(dof)
+        self.known = np.zeros(dof, dtype=bool)
+        self._complete = False
+        #: Newest accepted stamp over all joints (ns): the ordering check of a message that
+        #: names every joint, without a numpy reduction.
+        self._newest_stamp_ns = 0
+        self.efforts_known = np.zeros(dof, dtype=bool)
+        self.last_stamp_ns = np.zeros(dof, dtype=np.int64)
+        self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple]] = {}
+
+    @property
+    def complete(self) -> bool:
+        """True once every independent joint has had a position."""
+        if not self._complete:  # ``known`` only ever gains joints: once True, stays True
+            self._complete = bool(self.known.all())
+        return self._complete
+
+    def missing_names(self) -> list[str]:
+        """Independent joints that have never had a position."""
+        return [name for name, known in zip(self.joint_names, self.known, strict=True)
+                if not known]
+
+    def _indices(self, names: tuple[str, ...]):
+        cached = self._index_cache.get(names)
+        if cached is not None:
+            return cached
+        message_positions, state_positions, unknown = [], [], []
+        for position, name in enumerate(names):
+            index = self.index_of.get(name)
+            if index is not None:
+                message_positions.append(position)
+                state_positions.append(index)
+            elif name not in self.ignored_names:
+                unknown.append(name)
+        # Everything that depends only on the names is computed once per name tuple: the index
+        # arrays, the unknown and duplicate names, and the (read-only) accepted outcome.
+        duplicates = (tuple(sorted({name for name in names if names.count(name) > 1}))
+                      if len(set(names)) != len(names) else ())
+        dof = len(self.joint_names)
+        entry = (
+            np.array(message_positions, dtype=np.intp),
+            np.array(state_positions, dtype=np.intp),
+            tuple(unknown),
+            duplicates,
+            JointStateUpdate(True, unknown_names=tuple(unknown), matched=len(state_positions)),
+            # exactly the model's joints in the model's order: copied without index arrays
+            message_positions == list(range(dof)) == state_positions and len(names) == dof,
+        )
+        if len(self._index_cache) > 64:  # bounded: publishers with ever-changing name sets
+            self._index_cache.clear()
+        self._index_cache[names] = entry
+        return entry
+
+    def update(
+        self,
+        names,
+        positions,
+        velocities=(),
+        efforts=(),
+        stamp_ns: int = 0,
+    ) -> JointStateUpdate:
+        """Validate and merge one message.
+
+        :param names: joint names (sequence of str).
+        :param positions: rad / m, same length as ``names``.
+        :param velocities: rad/s / m/s, empty or same length as ``names``.
+        :param efforts: N·m / N, empty or same length as ``names``.
+        :param stamp_ns: header stamp in ns (0 = unstamped: no ordering check).
+        :return: a :class:`JointStateUpdate`; the state is untouched unless ``accepted``.
+        """
+        count = len(names)
+        if count == 0:
+            return JointStateUpdate(False, "empty", "message has no joint names")
+        if count > self.max_names:
+            return JointStateUpdate(
+                False, "too_many_names", f"{count} names (more than {self.max_names})"
+            )
+        for label, values in (("position", positions), ("velocity", velocities),
+                              ("effort", efforts)):
+            if len(values) not in ((0, count) if label != "position" else (count,)):
+                return JointStateUpdate(
+                    False,
+                    "length_mismatch",
+                    f"{len(values)} {label} values for {count} names",
+                )
+        names = tuple(names)
+        message_index, state_index, _, duplicates, accepted, in_order = self._indices(names)
+        if duplicates:
+            return JointStateUpdate(
+                False, "duplicate_names", f"duplicate joint names: {', '.join(duplicates)}"
+            )
+        has_velocity = len(velocities) == count
+        has_effort = len(efforts) == count
+        # Finiteness with builtin sum over the message arrays (no numpy call): a finite sum proves
+        # every value finite. Only a non-finite sum is examined value by value, and only the
+        # model's joints count (a NaN of another robot's joint does not reject the message).
+        total = sum(positions) + (sum(velocities) if has_velocity else 0.0)
+        if not math.isfinite(total):
+            bad = [names[i] for i in message_index.tolist()
+                   if not math.isfinite(positions[i])
+                   or (has_velocity and not math.isfinite(velocities[i]))]
+            if bad:
+                return JointStateUpdate(
+                    False, "non_finite", f"non-finite position/velocity for {', '.join(bad)}"
+                )
+        if stamp_ns:
+            # A message naming every joint is checked against the newest stamp (a Python int);
+            # a partial one against the newest stamp of its own joints.
+            newest = (self._newest_stamp_ns if accepted.matched == len(self.joint_names)
+                      else int(self.last_stamp_ns[state_index].max(initial=0)))
+            if stamp_ns < newest:
+                return JointStateUpdate(
+                    False,
+                    "stamp_backwards",
+                    f"stamp {stamp_ns} ns is older than the last accepted {newest} ns for "
+                    "these joints",
+                )
+        if in_order:
+            self.positions[:] = positions
+            if has_velocity:
+                self.velocities[:] = velocities
+        else:
+            self.positions[state_index] = np.asarray(positions, dtype=float)[message_index]
+            if has_velocity:
+                self.velocities[state_index] = np.asarray(velocities, dtype=float)[message_index]
+        if has_effort:
+            selected_efforts = np.asarray(efforts, dtype=float)[message_index]
+            finite = np.isfinite(selected_efforts)
+            self.efforts[state_index[finite]] = selected_efforts[finite]
+            self.efforts_known[state_index] = finite
+        if not self._complete:
+            self.known[state_index] = True
+        if stamp_ns:
+            self.last_stamp_ns[state_index] = stamp_ns
+            self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
+        return accepted
+
+    def reset_stamps(self) -> None:
+        """Forget the stamps seen so far (a restarted source may begin with older ones)."""
+        self.last_stamp_ns[:] = 0
+        self._newest_stamp_ns = 0
+
+    def copy_state_from(self, other: JointStateMerger) -> None:
+        """Take over the merged state of ``other`` (same joint names), e.g. on a model swap."""
+        self.positions[:], self.velocities[:] = other.positions, other.velocities
+        self.efforts[:], self.known[:] = other.efforts, other.known
+        self.efforts_known[:], self.last_stamp_ns[:] = other.efforts_known, other.last_stamp_ns
+        self._newest_stamp_ns = other._newest_stamp_ns

@@ -1,0 +1,641 @@
+"""The serving core: every rule that decides which torque goes out, without ROS.
+
+:class:`DynamicsServer` takes plain data (names, float sequences, numpy arrays, stamps in ns,
+monotonic times in s) and returns what to publish (:class:`Outputs`), a :class:`Rejection`
+with a reason code, or None (nothing to say). It owns
+
+* the served model (:class:`~robot_dynamics_ros.server.serving.ServingModel`, swapped whole),
+  its settings, the last robot description and why a model was refused;
+* the joint-state merger, freshness and staleness (``stale_timeout``, ``on_stale``), the stamp
+  ordering reset after a stale period;
+* the stored reference and tip wrench with their expiry; the payload ramp; the residual filter;
+* the output gate and gain (a lifecycle node's inactive state and activation ramp), effort
+  clamping with saturation counts, refusal of non-finite torques;
+* rejection counts by reason code (with throttled log lines), rates, latency, and the values
+  diagnostics report (:class:`Diagnostics`).
+
+Time is always passed in (``now``: monotonic s); nothing here reads a clock, so tests drive
+it deterministically. Log lines go to the ``log(level, text)`` callable given at construction
+(``level`` is ``"debug"``, ``"info"``, ``"warning"`` or ``"error"``). Torques are in N·m (N for
+prismatic joints), in model joint order (:attr:`ServingModel.joint_names`) unless said.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection, Sequence
+from dataclasses import dataclass
+import math
+
+import numpy as np
+
+from robot_dynamics_ros.core.dynamics import DynamicsError, TipWrench, clamp_to_limits
+from robot_dynamics_ros.core.identification import AccelerationFilter, ResidualRms
+from robot_dynamics_ros.core.model_loading import ModelLoadError
+from robot_dynamics_ros.server.runtime_stats import LatencyWindow, RateMeter, RejectionLog
+from robot_dynamics_ros.server.serving import ServingModel, build_serving_model, load_from_settings
+from robot_dynamics_ros.server.settings import MODEL_SOURCE_PARAMETERS, Settings, SettingsError
+
+#: Diagnostic levels (the values of diagnostic_msgs/DiagnosticStatus).
+OK, WARN, ERROR = 0, 1, 2
+#: Errors that mean "this model or these settings cannot be served" (never a bug).
+MODEL_ERRORS = (ModelLoadError, SettingsError, DynamicsError, ValueError)
+
+
+def _no_log(level: str, text: str) -> None:
+    """Default log sink: drop the line."""
+
+
+def _nobody_listens(output: str) -> bool:
+    """Default ``listening``: no optional output has a subscriber."""
+    return False
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """An input refused (counted under ``reason``, a short code); ``detail`` says why."""
+
+    reason: str
+    detail: str
+
+
+@dataclass(slots=True)
+class Outputs:
+    """What to publish for one input; a field is None when that output is not to be published.
+
+    Torques (N·m / N) are already gain-scaled and clamped. ``joint_names`` is the order of
+    ``gravity``, ``inverse_dynamics`` and ``coriolis``; the ``*_command`` arrays are in
+    ``command_joints`` order (None without ``command_joints``); ``residual`` holds only the
+    joints in ``residual_names`` (those whose effort is known); ``mass_matrix`` is dof × dof
+    (kg·m² / kg).
+    """
+
+    joint_names: tuple[str, ...]
+    gravity: np.ndarray | None = None
+    gravity_command: np.ndarray | None = None
+    inverse_dynamics: np.ndarray | None = None
+    inverse_dynamics_command: np.ndarray | None = None
+    coriolis: np.ndarray | None = None
+    residual: np.ndarray | None = None
+    residual_names: list[str] | None = None
+    mass_matrix: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """The status to report: ``level`` (OK / WARN / ERROR), a message and key → value pairs."""
+
+    level: int
+    message: str
+    hardware_id: str
+    values: dict[str, object]
+
+
+class DynamicsServer:
+    """The serving state machine of the dynamics node (see the module docstring).
+
+    :param settings: the validated start-up settings.
+    :param log: ``log(level, text)`` sink for log lines.
+    :param active: whether torque outputs start enabled (a lifecycle node starts inactive).
+    """
+
+    def __init__(self, settings: Settings, log: Callable[[str, str], None] = _no_log,
+                 active: bool = True, now: float = 0.0):
+        self._settings = settings
+        self._log = log
+        self._serving: ServingModel | None = None
+        self._pending: tuple[Settings, ServingModel | None] | None = None
+        #: Why there is no model (or why the last description was refused); "" when serving.
+        self.model_error = ""
+        #: The latest URDF received on robot_description (None before the first).
+        self.description: str | None = None
+        #: False: descriptions are stored and parameter changes validated, but no model is
+        #: installed (an unconfigured lifecycle node).
+        self.loading = True
+        self._ignored_description_logged = False
+        self._rejections = RejectionLog(period=1.0)
+        self._warned_unknown: set[str] = set()
+        self._input_rate, self._output_rate = RateMeter(now), RateMeter(now)
+        self._compute_latency = LatencyWindow()
+        self._last_joint_state_time: float | None = None
+        self._stale = False
+        #: (receive time, positions, velocities, accelerations, mask of joints given)
+        self._reference: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._tip_wrench: tuple[float, TipWrench] | None = None
+        self._residual_state: tuple[ServingModel, AccelerationFilter, ResidualRms] | None = None
+        self._forward_dynamics_requests = self._forward_dynamics_errors = 0
+        self._active = active
+        self._activated_at: float | None = None
+        self._ramp = 0.0
+
+    # ------------------------------------------------------------------ state
+    @property
+    def settings(self) -> Settings:
+        """The settings in force."""
+        return self._settings
+
+    @property
+    def serving(self) -> ServingModel | None:
+        """The model being served (None while waiting for one)."""
+        return self._serving
+
+    @property
+    def stale(self) -> bool:
+        """True while joint_states are older than ``stale_timeout``."""
+        return self._stale
+
+    @property
+    def rejection_counts(self) -> dict[str, int]:
+        """Rejected inputs counted by reason (the keys are the reason codes)."""
+        return dict(self._rejections.counts)
+
+    def reject(self, reason: str, detail: str, now: float) -> Rejection:
+        """Count a rejection; log it (throttled per reason: 1 line/s, with the count skipped)."""
+        suppressed = self._rejections.reject(reason, now)
+        if suppressed is not None:
+            more = f" ({suppressed} more since the last report)" if suppressed else ""
+            self._log("warning", f"rejected {reason}: {detail}{more}")
+        return Rejection(reason, detail)
+
+    def record_compute_latency(self, seconds: float) -> None:
+        """Add the measured cost of one joint_states message (convert, compute, publish), s."""
+        self._compute_latency.record(seconds)
+
+    # ------------------------------------------------------------------ gate and gain
+    @property
+    def active(self) -> bool:
+        """Whether torque outputs are published at all (the lifecycle gate)."""
+        return self._active
+
+    def activate(self, now: float, ramp: float = 0.0) -> None:
+        """Enable the outputs; they ramp linearly from 0 to full over ``ramp`` s from ``now``."""
+        self._active, self._activated_at, self._ramp = True, now, ramp
+
+    def set_ramp(self, ramp: float) -> None:
+        """Change the activation ramp duration (s); applies to a ramp in progress too."""
+        self._ramp = ramp
+
+    def deactivate(self) -> None:
+        """Disable every torque output (joint states are still merged)."""
+        self._active, self._activated_at = False, None
+
+    def output_gain(self, now: float) -> float:
+        """Factor applied to every torque output at ``now``: ``min(1, (now - t_on) / ramp)``."""
+        if not self._active:
+            return 0.0
+        if self._activated_at is None or self._ramp <= 0.0:
+            return 1.0
+        return min(1.0, max(0.0, (now - self._activated_at) / self._ramp))
+
+    # ------------------------------------------------------------------ models and settings
+    def load_initial(self, now: float) -> bool:
+        """Load the model the settings name; False (reason logged, kept) when that fails."""
+        settings = self._settings
+        if not settings.has_model_source:
+            self._log("info", "no robot model parameter set: waiting for robot_description")
+            return False
+        try:
+            self._install(build_serving_model(load_from_settings(settings), settings, None, now))
+        except MODEL_ERRORS as error:
+            self.model_error = str(error)
+            self._log("error", f"cannot load the robot model: {error}; waiting for a valid "
+                      "model on the robot_description topic or in the parameters")
+            return False
+        return True
+
+    def set_robot_description(self, urdf: str, now: float) -> str | None:
+        """Serve the URDF of the robot_description topic; the reason when it is refused.
+
+        The URDF is kept in every case (a later parameter change is tried against it). It is
+        ignored while a parameter names the model, and only stored while not :attr:`loading`.
+        """
+        self.description = urdf
+        settings = self._settings
+        if settings.has_model_source:
+            if not self._ignored_description_logged:
+                self._ignored_description_logged = True
+                self._log("info", "robot_description received but a parameter names the "
+                          "model; ignored")
+            return None
+        if not self.loading:
+            return None
+        try:
+            serving = build_serving_model(load_from_settings(settings, urdf), settings,
+                                          self._serving, now)
+        except MODEL_ERRORS as error:
+            self.model_error = f"robot_description refused: {error}"
+            keeps = "the previous model keeps serving" if self._serving else "no model yet"
+            self._log("error", f"robot_description refused ({keeps}): {error}")
+            return str(error)
+        self._install(serving)
+        return None
+
+    def prepare(self, settings: Settings, changed: Collection[str], now: float) -> str | None:
+        """Validate a settings change as a whole (model rebuilt if needed); None or the reason.
+
+        Nothing changes until :meth:`commit`; a refused change leaves the old state in force.
+        ``changed``: the names of the parameters that change (model-source ones reload).
+        """
+        serving = self._serving
+        reload = any(name in MODEL_SOURCE_PARAMETERS for name in changed)
+        try:
+            candidate = None
+            if reload and settings.has_model_source:
+                candidate = build_serving_model(load_from_settings(settings), settings,
+                                                serving, now)
+            elif reload and serving is not None:
+                loaded = load_from_settings(settings, serving.loaded.urdf_xml)
+                candidate = build_serving_model(loaded, settings, serving, now)
+            elif serving is not None:
+                candidate = build_serving_model(serving.loaded, settings, serving, now)
+            elif not settings.has_model_source and self.description is not None:
+                # No model yet because the last robot_description was refused with the old
+                # settings: try it again with the new ones (robot_state_publisher latches it
+                # once; without this the node would wait for ever).
+                candidate = build_serving_model(
+                    load_from_settings(settings, self.description), settings)
+        except MODEL_ERRORS as error:
+            return str(error)
+        self._pending = (settings, candidate)
+        return None
+
+    def commit(self) -> None:
+        """Apply what :meth:`prepare` accepted (no-op without one)."""
+        if self._pending is None:
+            return
+        settings, candidate = self._pending
+        self._pending = None
+        self._settings = settings
+        if candidate is None or not self.loading:
+            return
+        if self._serving is None or candidate.loaded is not self._serving.loaded:
+            self._install(candidate)
+        else:
+            self._serving = candidate
+
+    def apply(self, settings: Settings, changed: Collection[str], now: float) -> str | None:
+        """:meth:`prepare` and :meth:`commit` in one (all-or-nothing); None or the reason."""
+        reason = self.prepare(settings, changed, now)
+        if reason is None:
+            self.commit()
+        return reason
+
+    def release(self) -> None:
+        """Drop the model and every stored input (lifecycle cleanup); outputs off."""
+        self.deactivate()
+        self._serving = self._pending = self._reference = self._tip_wrench = None
+        self._last_joint_state_time = None
+        self._stale = False
+
+    def _install(self, serving: ServingModel) -> None:
+        previous = self._serving
+        self._serving = serving
+        self.model_error = ""
+        # A reference or tip wrench was given for the previous model's joints and frames: it
+        # must not be applied to another robot (different joints, or same count, other meaning).
+        if previous is not None and (self._reference is not None or self._tip_wrench is not None):
+            self._log("warning", "new robot model: the stored ~/reference and ~/tip_wrench are "
+                      "dropped; send them again for the new model")
+        self._reference = self._tip_wrench = None
+        dynamics = serving.dynamics
+        self._log("info", f"serving {serving.loaded.name} ({serving.loaded.source}): "
+                  f"{dynamics.dof} joints, nq={dynamics.model.nq}, nv={dynamics.model.nv}")
+        for warning in serving.loaded.warnings:
+            self._log("warning", f"model: {warning}")
+
+    # ------------------------------------------------------------------ joint states
+    def on_joint_state(self, names: Sequence[str], positions: Sequence[float],
+                       velocities: Sequence[float], efforts: Sequence[float], stamp_ns: int,
+                       now: float, listening: Callable[[str], bool] = _nobody_listens,
+                       ) -> Outputs | Rejection | None:
+        """Merge one joint_states message; return the torques to publish.
+
+        :param names: joint names; ``positions`` (rad / m) the same length; ``velocities``
+            (rad/s / m/s) and ``efforts`` (N·m / N) empty or the same length.
+        :param stamp_ns: header stamp, ns (0 = unstamped: no ordering check).
+        :param now: receive time, monotonic s.
+        :param listening: ``listening(output)`` says whether ``"coriolis"``,
+            ``"mass_matrix"`` or ``"residual"`` has a subscriber (asked only when the
+            ``publish.*`` setting does not force it).
+        :return: the outputs; a :class:`Rejection`; or None when there is nothing to publish
+            (only other robots' joints, or outputs disabled).
+        """
+        serving = self._serving
+        if serving is None:
+            return self.reject("no_model",
+                               f"no robot model yet ({self.model_error or 'waiting'})", now)
+        merger = serving.merger
+        update = merger.update(names, positions, velocities, efforts, stamp_ns)
+        if not update.accepted and update.reason == "stamp_backwards" and self._stale:
+            # Silent for longer than stale_timeout, now older stamps: a restarted source (or a
+            # reset sim clock). Start the ordering afresh instead of refusing it forever.
+            self._log("warning", f"joint_states stamps restarted after a stale period: "
+                      f"{update.detail}; ordering reset")
+            merger.reset_stamps()
+            update = merger.update(names, positions, velocities, efforts, stamp_ns)
+        if not update.accepted:
+            return self.reject(update.reason, update.detail, now)
+        self._input_rate.tick()
+        if update.unknown_names:
+            self._warn_unknown(update.unknown_names)
+        if not update.matched:
+            return None  # only other robots' joints: not fresh data about this one
+        self._last_joint_state_time = now
+        if self._stale:
+            self._stale = False
+            self._log("info", "joint_states fresh again: torque outputs resume")
+        if not self._active:
+            return None  # inactive (lifecycle): the state is kept up to date, nothing published
+        if not merger.complete:
+            return self.reject("incomplete", "waiting for joints never seen yet: "
+                               + ", ".join(merger.missing_names()), now)
+        if serving.ramp is not None:
+            serving.advance_payload_ramp(now)
+        return self._joint_state_outputs(serving, len(efforts) > 0, stamp_ns, now, listening)
+
+    def _joint_state_outputs(self, serving: ServingModel, has_efforts: bool, stamp_ns: int,
+                             now: float, listening: Callable[[str], bool]) -> Outputs:
+        dynamics, settings = serving.dynamics, serving.settings
+        q, v = serving.merger.positions, serving.merger.velocities
+        outputs = Outputs(serving.joint_names)
+        self._finish_torques(serving, outputs, "gravity", dynamics.gravity_torques(q), now)
+        if settings.feedforward_state == "measured":
+            reference = self._active_reference(now)
+            if reference is not None:
+                self._finish_torques(serving, outputs, "inverse_dynamics",
+                                     self._inverse_torques(serving, q, v, reference[3], now), now)
+        if settings.publish_coriolis or listening("coriolis"):
+            coriolis = dynamics.coriolis_torques(q, v)
+            if np.isfinite(coriolis).all():
+                outputs.coriolis = coriolis
+        if has_efforts and (settings.publish_residual or listening("residual")):
+            self._residual(serving, outputs, stamp_ns, now)
+        if settings.publish_mass_matrix or listening("mass_matrix"):
+            mass = dynamics.mass_matrix(q)
+            if np.isfinite(mass).all():
+                outputs.mass_matrix = mass
+        return outputs
+
+    def _warn_unknown(self, unknown: tuple[str, ...]) -> None:
+        new = [name for name in unknown if name not in self._warned_unknown]
+        if new and len(self._warned_unknown) < 10_000:
+            self._warned_unknown.update(new)
+            shown = ", ".join(new[:10]) + (" ..." if len(new) > 10 else "")
+            self._log("warning", f"joint_states names not in the model are ignored: {shown}")
+
+    def _finish_torques(self, serving: ServingModel, outputs: Outputs, name: str,
+                        torques: np.ndarray, now: float) -> None:
+        """Gain, finiteness and clamping of one torque output; sets ``outputs.<name>``."""
+        if not self._active:
+            return
+        gain = self.output_gain(now)
+        if gain != 1.0:
+            torques = torques * gain
+        # One reduction on the 1 kHz path: max |τ| is NaN or inf exactly when some τ is, and
+        # when it is within the SMALLEST effort limit no joint can saturate.
+        peak = float(np.abs(torques).max()) if torques.size else 0.0
+        if not math.isfinite(peak):
+            self.reject("non_finite_output", f"{name.replace('_', ' ')} torques were not "
+                        "finite; not published", now)
+            return
+        if serving.settings.clamp_to_effort_limits and peak > serving.smallest_effort_limit:
+            torques, saturated = clamp_to_limits(torques, serving.effort_limits)
+            if saturated.any():
+                serving.saturation_counts[saturated] += 1
+        setattr(outputs, name, torques)
+        if serving.command_index is not None:
+            setattr(outputs, name + "_command", torques[serving.command_index])
+        self._output_rate.tick()
+
+    def _residual(self, serving: ServingModel, outputs: Outputs, stamp_ns: int,
+                  now: float) -> None:
+        """``~/residual``: measured effort − model torque, for the joints with a known effort.
+
+        Model torque = inverse dynamics of the served model (payload and friction included, no
+        tip wrench, no gravity subtraction, no clamping) at the measured ``q``, ``q̇`` and
+        ``q̈ = 0``, or with ``residual.acceleration_filter`` the estimate of
+        :class:`~robot_dynamics_ros.core.identification.AccelerationFilter` (backward
+        difference of ``q̇`` between messages, header stamps as time, first-order low-pass with
+        time constant ``residual.filter_time_constant``). Filter and RMS window restart with a
+        new model or parameter change.
+        """
+        settings, merger, dof = serving.settings, serving.merger, serving.dynamics.dof
+        state = self._residual_state
+        if state is None or state[0] is not serving:
+            state = (serving, AccelerationFilter(dof, settings.residual_filter_time_constant),
+                     ResidualRms(dof, settings.residual_rms_window))
+            self._residual_state = state
+        _, acceleration_filter, rms = state
+        v = merger.velocities
+        if settings.residual_acceleration_filter:
+            accelerations = acceleration_filter.update(stamp_ns * 1e-9 or now, v)
+        else:
+            accelerations = np.zeros(dof)
+        known = merger.efforts_known
+        residual = merger.efforts - serving.dynamics.inverse_dynamics(merger.positions, v,
+                                                                      accelerations)
+        if not np.isfinite(residual[known]).all():
+            self.reject("non_finite_output", "residual not finite; not published", now)
+            return
+        rms.record(residual, known)
+        outputs.residual = residual[known]
+        outputs.residual_names = [name for name, has_effort
+                                  in zip(serving.joint_names, known, strict=True) if has_effort]
+
+    # ------------------------------------------------------------------ reference, wrench
+    def _active_reference(self, now: float):
+        reference = self._reference
+        timeout = self._settings.reference_timeout
+        if reference is None or (timeout and now - reference[0] > timeout):
+            return None
+        return reference
+
+    def _active_tip_wrench(self, now: float) -> TipWrench | None:
+        stored = self._tip_wrench
+        timeout = self._settings.tip_wrench_timeout
+        if stored is None or (timeout and now - stored[0] > timeout):
+            return None
+        return stored[1]
+
+    def _inverse_torques(self, serving: ServingModel, q, v, a, now: float) -> np.ndarray:
+        dynamics = serving.dynamics
+        torques = dynamics.inverse_dynamics(q, v, a, self._active_tip_wrench(now))
+        if serving.settings.subtract_gravity:
+            torques -= dynamics.gravity_torques(q)
+        return torques
+
+    def set_reference(self, serving: ServingModel, positions: np.ndarray,
+                      velocities: np.ndarray, accelerations: np.ndarray, mask: np.ndarray,
+                      now: float) -> Outputs | None:
+        """Store the desired state (model order, rad / rad/s / rad/s²; ``mask``: joints given).
+
+        In ``feedforward.state: reference`` (and not stale) the feed-forward torque of this
+        state is returned at once; in measured mode only its accelerations are used, with the
+        next joint_states. ``serving``: the model the arrays were converted for.
+        """
+        self._reference = (now, positions, velocities, accelerations, mask)
+        if serving.settings.feedforward_state != "reference" or self._stale:
+            return None
+        serving.advance_payload_ramp(now)  # also without joint_states
+        outputs = Outputs(serving.joint_names)
+        self._finish_torques(serving, outputs, "inverse_dynamics", self._inverse_torques(
+            serving, positions, velocities, accelerations, now), now)
+        return outputs
+
+    def set_tip_wrench(self, frame: str, wrench: Sequence[float], now: float) -> Rejection | None:
+        """Store the wrench ``[fx fy fz τx τy τz]`` (N, N·m) the tip applies, in ``frame``."""
+        serving = self._serving
+        if serving is None or not serving.dynamics.model.existFrame(frame):
+            return self.reject("bad_tip_wrench",
+                               f"~/tip_wrench frame {frame!r} is not a model frame", now)
+        if not all(math.isfinite(value) for value in wrench):
+            return self.reject("bad_tip_wrench", "~/tip_wrench has non-finite values", now)
+        self._tip_wrench = (now, TipWrench(frame, tuple(float(x) for x in wrench)))
+        return None
+
+    # ------------------------------------------------------------------ batches
+    def admit(self, kind: str, point_count: int, now: float) -> ServingModel | Rejection:
+        """The model that answers a batch of ``point_count`` points, or why it is refused.
+
+        ``kind``: ``"forward_dynamics"`` (counted as a request; reason
+        ``bad_forward_dynamics_request`` is counted by :meth:`forward_dynamics_failed`) or
+        ``"trajectory"`` (reason ``no_model`` / ``bad_trajectory``).
+        """
+        serving = self._serving
+        if kind == "forward_dynamics":
+            self._forward_dynamics_requests += 1
+            if serving is None:
+                return Rejection("no_model",
+                                 f"no robot model loaded ({self.model_error or 'waiting'})")
+            if not self._active:
+                return Rejection("inactive", "the node is not active (lifecycle): "
+                                 "activate it first")
+            limit = serving.settings.forward_dynamics_max_points
+            if point_count > limit:
+                return Rejection("too_many_points", f"{point_count} points, more than "
+                                 f"forward_dynamics.max_points = {limit}")
+            return serving
+        if serving is None:
+            return self.reject("no_model", "trajectory received before a robot model", now)
+        if not self._active:
+            return self.reject("bad_trajectory", "~/trajectory: the node is not active", now)
+        if point_count > serving.settings.forward_dynamics_max_points:
+            return self.reject("bad_trajectory", f"~/trajectory: {point_count} points (more "
+                               "than forward_dynamics.max_points)", now)
+        return serving
+
+    def forward_dynamics(self, serving: ServingModel, positions: np.ndarray,
+                         velocities: np.ndarray, efforts: np.ndarray,
+                         now: float) -> np.ndarray | Rejection:
+        """Accelerations (N, dof; rad/s² / m/s²) of N states in model order, or why not.
+
+        ``serving`` is the model :meth:`admit` returned: one model answers the whole request.
+        Errors are returned, not counted: the caller reports them with
+        :meth:`forward_dynamics_failed`.
+        """
+        serving.advance_payload_ramp(now)
+        try:
+            accelerations = serving.dynamics.forward_dynamics_batch(
+                positions, velocities, efforts, serving.settings.forward_dynamics_threads)
+        except DynamicsError as error:
+            return Rejection("dynamics", str(error))
+        if not np.isfinite(accelerations).all():
+            return Rejection("non_finite", "accelerations not finite (singular mass matrix?)")
+        return accelerations
+
+    def forward_dynamics_failed(self, request_id: str, reason: str, now: float) -> Rejection:
+        """Count a refused forward-dynamics request (``bad_forward_dynamics_request``)."""
+        self._forward_dynamics_errors += 1
+        return self.reject("bad_forward_dynamics_request", f"request {request_id!r}: {reason}",
+                           now)
+
+    def trajectory_efforts(self, serving: ServingModel, positions: np.ndarray,
+                           velocities: np.ndarray, accelerations: np.ndarray,
+                           now: float) -> np.ndarray | Rejection:
+        """Inverse dynamics (N, dof; N·m / N) of every trajectory point, or why not.
+
+        With ``subtract_gravity`` the points' ``g(q)`` is removed. Not clamped, not gain-scaled
+        (a planning output, not a command).
+        """
+        serving.advance_payload_ramp(now)
+        settings = serving.settings
+        try:
+            torques = serving.dynamics.inverse_dynamics_batch(
+                positions, velocities, accelerations, settings.forward_dynamics_threads)
+            if settings.subtract_gravity:  # g(q) = ID(q, 0, 0), friction(0) = 0
+                rest = np.zeros_like(positions)
+                torques = torques - serving.dynamics.inverse_dynamics_batch(
+                    positions, rest, rest, settings.forward_dynamics_threads)
+        except DynamicsError as error:
+            return self.reject("bad_trajectory", f"~/trajectory: {error}", now)
+        if not np.isfinite(torques).all():
+            return self.reject("non_finite_output",
+                               "trajectory torques not finite; not published", now)
+        return torques
+
+    # ------------------------------------------------------------------ time and diagnostics
+    def tick(self, now: float) -> Outputs | None:
+        """Stale detection at ``now``: on going stale, zeros once (``on_stale: zero``) or None.
+
+        Only while active (an inactive node publishes nothing, not even zeros).
+        """
+        timeout = self._settings.stale_timeout
+        last = self._last_joint_state_time
+        if not self._active or not timeout or last is None or self._stale:
+            return None
+        age = now - last
+        if age <= timeout:
+            return None
+        self._stale = True
+        zero = self._settings.on_stale == "zero"
+        self._log("error", f"joint_states stale ({age:.3f} s > stale_timeout {timeout} s): "
+                  f"torque outputs {'zeroed' if zero else 'stopped'}")
+        serving = self._serving
+        if serving is None or not zero:
+            return None
+        zeros = np.zeros(serving.dynamics.dof)
+        command = None if serving.command_index is None else zeros[serving.command_index]
+        self._output_rate.tick(2)
+        return Outputs(serving.joint_names, gravity=zeros, gravity_command=command,
+                       inverse_dynamics=zeros, inverse_dynamics_command=command)
+
+    def diagnostics(self, now: float) -> Diagnostics:
+        """Model, rates, latency, input age, staleness, rejections, saturations, residual RMS."""
+        serving = self._serving
+        last = self._last_joint_state_time
+        age = now - last if last is not None else float("nan")
+        if serving is None:
+            level, message = ERROR, self.model_error or "waiting for a robot model"
+        elif self._stale:
+            level, message = ERROR, f"joint_states stale for {age:.2f} s: torque outputs stopped"
+        elif last is None:
+            level, message = WARN, "no joint_states yet"
+        elif not serving.merger.complete:
+            level, message = WARN, ("waiting for joints: "
+                                    + ", ".join(serving.merger.missing_names()))
+        else:
+            level, message = OK, "publishing"
+        latency = self._compute_latency
+        values: dict[str, object] = {
+            "model": serving.loaded.name if serving else "",
+            "dof": serving.dynamics.dof if serving else 0,
+            "input_rate_hz": round(self._input_rate.rate(now), 2),
+            "output_rate_hz": round(self._output_rate.rate(now), 2),
+            "compute_latency_p50_us": round(latency.percentile(50) * 1e6, 1),
+            "compute_latency_p99_us": round(latency.percentile(99) * 1e6, 1),
+            "input_age_s": round(age, 4),
+            "stale": self._stale,
+            "forward_dynamics_requests": self._forward_dynamics_requests,
+            "forward_dynamics_errors": self._forward_dynamics_errors,
+        }
+        for reason, count in sorted(self._rejections.counts.items()):
+            values[f"rejected.{reason}"] = count
+        if serving is not None:
+            for name, count in zip(serving.joint_names, serving.saturation_counts, strict=True):
+                if count:
+                    values[f"saturated.{name}"] = int(count)
+            residual_state = self._residual_state
+            if residual_state is not None and residual_state[0] is serving:
+                for name, rms in zip(serving.joint_names, residual_state[2].rms(), strict=True):
+                    if math.isfinite(rms):  # N·m / N over the last residual.rms_window samples
+                        values[f"residual_rms.{name}"] = round(float(rms), 6)
+        return Diagnostics(level, message, serving.loaded.name if serving else "", values)
