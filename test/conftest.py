@@ -84,3 +84,25 @@ def ros_context():
         yield ctx
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def ros_rig(ros_context):
+    """Factory of :class:`ros_test_utils.RosRig` (or subclass) objects, closed after the test.
+
+    ``ros_rig(*arguments, rig_type=RosRig, **keywords)`` builds
+    ``rig_type(ros_context, *arguments, **keywords)``: the test's context comes first, e.g.
+    ``ros_rig(ros_test_utils.dynamics_node(ros_context, robot="ur5"), "probe")``.
+    """
+    import ros_test_utils
+
+    made = []
+
+    def make(*arguments, rig_type=ros_test_utils.RosRig, **keywords):
+        rig = rig_type(ros_context, *arguments, **keywords)
+        made.append(rig)
+        return rig
+
+    yield make
+    for rig in reversed(made):
+        rig.close()

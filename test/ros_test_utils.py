@@ -1,8 +1,10 @@
-"""Helpers shared by the ROS tests: spinning with deadlines, collecting, child processes.
+"""Helpers shared by the ROS tests: the rig, spinning with deadlines, collecting, processes.
 
 Imported as a plain sibling module (``import ros_test_utils``), like ``urdf_factory``. It does
-not import rclpy: the executor, node and process are passed in, so importing this module costs
-nothing in tests of the pure dynamics core.
+not import rclpy at import time (only inside the functions that need it), so importing this
+module costs nothing in tests of the pure dynamics core. :class:`RosRig` is the one harness of
+the ROS tests (a node under test, a probe node, one executor spun with monotonic deadlines);
+the ``ros_rig`` fixture of ``conftest.py`` builds rigs and closes them after the test.
 """
 
 from __future__ import annotations
@@ -136,3 +138,70 @@ def shutdown(executor, *nodes) -> None:
     executor.shutdown()
     for node in nodes:
         node.destroy_node()
+
+
+def dynamics_node(context, node_type=None, **parameters):
+    """A dynamics node (``DynamicsNode`` unless ``node_type``) with ``parameters`` overridden.
+
+    Keyword names use ``__`` for ``.`` (``payload__mass=1.0``); pass a dict with ``**`` for
+    names that are not identifiers.
+    """
+    from rclpy.parameter import Parameter
+
+    if node_type is None:
+        from robot_dynamics_ros.ros.dynamics_node import DynamicsNode as node_type
+    overrides = [Parameter(name.replace("__", "."), value=value)
+                 for name, value in parameters.items()]
+    return node_type(context=context, parameter_overrides=overrides)
+
+
+class RosRig:
+    """A node under test (optional), a probe node and one executor, spun in this thread.
+
+    :param context: the test's rclpy Context (the ``ros_context`` fixture).
+    :param node: the node under test; it is destroyed by :meth:`close`.
+    :param probe_name: name of the probe node that publishes to and listens to ``node``.
+    """
+
+    def __init__(self, context, node=None, probe_name: str = "test_probe"):
+        import rclpy
+
+        self.context = context
+        self.node = node
+        self.probe = rclpy.create_node(probe_name, context=context)
+        self._nodes = [each for each in (node, self.probe) if each is not None]
+        self.executor = executor_with(context, *self._nodes)
+
+    def add_node(self, name: str):
+        """Another node on the same executor (closed with the rig)."""
+        import rclpy
+
+        extra = rclpy.create_node(name, context=self.context)
+        self.executor.add_node(extra)
+        self._nodes.append(extra)
+        return extra
+
+    def collect(self, message_type, topic: str, qos=None) -> list:
+        """Subscribe the probe to ``topic`` (default QoS: reliable, keep last 1000)."""
+        if qos is None:
+            from rclpy.qos import QoSProfile
+
+            qos = QoSProfile(depth=1000)
+        return collect(self.probe, message_type, topic, qos)
+
+    def spin_until(self, predicate, timeout: float = 10.0, step: float = 0.05) -> bool:
+        """See :func:`spin_until`."""
+        return spin_until(self.executor, predicate, timeout, step)
+
+    def spin_until_or_fail(self, predicate, timeout: float = 10.0,
+                           message: str | Callable[[], str] = "timed out", step: float = 0.05):
+        """See :func:`spin_until_or_fail`."""
+        return spin_until_or_fail(self.executor, predicate, timeout, message, step)
+
+    def spin_for(self, seconds: float, step: float = 0.05) -> None:
+        """Spin for ``seconds`` (callbacks and timers run meanwhile)."""
+        spin_until(self.executor, lambda: False, seconds, step)
+
+    def close(self) -> None:
+        """Shut the executor down and destroy every node of the rig."""
+        shutdown(self.executor, *self._nodes)

@@ -16,7 +16,6 @@ from geometry_msgs.msg import WrenchStamped
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Log
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
@@ -27,7 +26,6 @@ from urdf_factory import joint_xml, link_xml, planar_2r_point_masses, robot_xml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics, clamp_to_limits
 from robot_dynamics_ros.core.model_loading import load_model
-from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 
@@ -45,14 +43,12 @@ def panda_core() -> RobotDynamics:
     return RobotDynamics(load_model(robot="panda", locked_joints=LOCKED), (0.0, 0.0, -9.81))
 
 
-class Harness:
-    """A DynamicsNode and a probe node on one executor; collects what the node publishes."""
+class Harness(ros_test_utils.RosRig):
+    """The shared rig (DynamicsNode + probe) plus the node's log lines from ``/rosout``."""
 
     def __init__(self, context, parameters: dict):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        self.node = DynamicsNode(context=context, parameter_overrides=overrides)
-        self.probe = rclpy.create_node("bad_input_probe", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node, self.probe)
+        super().__init__(context, ros_test_utils.dynamics_node(context, **parameters),
+                         "bad_input_probe")
         self.logs: list[Log] = []
         # Transient local: the node's log lines from before discovery completes arrive too.
         self.probe.create_subscription(
@@ -64,12 +60,8 @@ class Harness:
         if message.name == self.node.get_name():
             self.logs.append(message)
 
-    def collect(self, message_type, topic: str, qos=None) -> list:
-        return ros_test_utils.collect(self.probe, message_type, topic,
-                                      qos or QoSProfile(depth=1000))
-
     def spin_until(self, predicate, timeout: float = 5.0) -> bool:
-        return ros_test_utils.spin_until(self.executor, predicate, timeout)
+        return super().spin_until(predicate, timeout)
 
     def wait_connected(self, topic: str = "/robot_dynamics/gravity") -> None:
         """Wait until the probe's subscription to ``topic`` has matched the node (discovery)."""
@@ -79,15 +71,10 @@ class Harness:
     def warnings_containing(self, text: str) -> list[str]:
         return [log.msg for log in self.logs if log.level >= Log.WARN and text in log.msg]
 
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.probe)
-
 
 @pytest.fixture
-def harness(ros_context):
-    created = Harness(ros_context, PANDA_PARAMETERS)
-    yield created
-    created.close()
+def harness(ros_rig):
+    return ros_rig(PANDA_PARAMETERS, rig_type=Harness)
 
 
 def joint_state(names, positions, velocities=(), stamp_sec=0) -> JointState:
@@ -398,36 +385,33 @@ def test_good_parameter_change_after_refusal_is_applied(harness, panda_core):
 
 
 # ------------------------------------------------------------------ robot_description
-def test_malformed_urdf_on_topic_refused_old_model_keeps_serving(ros_context):
+def test_malformed_urdf_on_topic_refused_old_model_keeps_serving(ros_rig):
     urdf = planar_2r_point_masses(1.0, 2.0, 0.5, 0.4)
     core = RobotDynamics(load_model(urdf_xml=urdf), (0.0, 0.0, -9.81))
-    harness = Harness(ros_context, {})
-    try:
-        description_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        publisher = harness.probe.create_publisher(String, "/robot_description",
-                                                   description_qos)
-        publisher.publish(String(data=urdf))
-        assert harness.spin_until(lambda: harness.node.serving_model is not None)
-        serving = harness.node.serving_model
-        malformed = {
-            "not_xml": "<robot name='x'><link name='a'>",
-            "joint_to_missing_link": robot_xml("broken", [
-                link_xml("base_link"),
-                joint_xml("j1", "revolute", "base_link", "nowhere")]),
-            "empty": "",
-        }
-        for count, (case, text) in enumerate(malformed.items(), start=1):
-            publisher.publish(String(data=text))
-            assert harness.spin_until(lambda: len(harness.warnings_containing(
-                "robot_description refused")) == count), case  # noqa: B023 - called here
-            assert harness.node.serving_model is serving, case
-        gravity = harness.collect(JointState, "/robot_dynamics/gravity")
-        harness.wait_connected()
-        q = np.array([0.3, -0.7])
-        harness.node.joint_states_callback(joint_state(core.joint_names, q, (), 1))
-        assert harness.spin_until(lambda: gravity)
-        np.testing.assert_allclose(gravity[0].effort, core.gravity_torques(q),
-                                   rtol=0, atol=TORQUE_TOLERANCE)
-    finally:
-        harness.close()
+    harness = ros_rig({}, rig_type=Harness)
+    description_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    publisher = harness.probe.create_publisher(String, "/robot_description",
+                                               description_qos)
+    publisher.publish(String(data=urdf))
+    assert harness.spin_until(lambda: harness.node.serving_model is not None)
+    serving = harness.node.serving_model
+    malformed = {
+        "not_xml": "<robot name='x'><link name='a'>",
+        "joint_to_missing_link": robot_xml("broken", [
+            link_xml("base_link"),
+            joint_xml("j1", "revolute", "base_link", "nowhere")]),
+        "empty": "",
+    }
+    for count, (case, text) in enumerate(malformed.items(), start=1):
+        publisher.publish(String(data=text))
+        assert harness.spin_until(lambda: len(harness.warnings_containing(
+            "robot_description refused")) == count), case  # noqa: B023 - called here
+        assert harness.node.serving_model is serving, case
+    gravity = harness.collect(JointState, "/robot_dynamics/gravity")
+    harness.wait_connected()
+    q = np.array([0.3, -0.7])
+    harness.node.joint_states_callback(joint_state(core.joint_names, q, (), 1))
+    assert harness.spin_until(lambda: gravity)
+    np.testing.assert_allclose(gravity[0].effort, core.gravity_torques(q),
+                               rtol=0, atol=TORQUE_TOLERANCE)

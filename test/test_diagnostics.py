@@ -11,14 +11,11 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
+import ros_test_utils
 from sensor_msgs.msg import JointState
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
-from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 
@@ -33,19 +30,14 @@ def values_of(status: DiagnosticStatus) -> dict[str, str]:
     return {kv.key: kv.value for kv in status.values}
 
 
-def test_diagnostics_report_everything_the_issue_lists(ros_context):
-    node = DynamicsNode(context=ros_context, parameter_overrides=[
-        Parameter("robot", value="panda"), Parameter("locked_joints", value=list(LOCKED)),
-        Parameter("locked_positions", value=list(LOCKED.values())),
-        Parameter("gravity", value=HEAVY_GRAVITY),
-        Parameter("stale_timeout", value=STALE_TIMEOUT),
-        Parameter("diagnostics_period", value=PERIOD)])
-    probe = rclpy.create_node("diagnostics_probe", context=ros_context)
-    executor = SingleThreadedExecutor(context=ros_context)
-    executor.add_node(node)
-    executor.add_node(probe)
+def test_diagnostics_report_everything_the_issue_lists(ros_context, ros_rig):
+    rig = ros_rig(ros_test_utils.dynamics_node(
+        ros_context, robot="panda", locked_joints=list(LOCKED),
+        locked_positions=list(LOCKED.values()), gravity=HEAVY_GRAVITY,
+        stale_timeout=STALE_TIMEOUT, diagnostics_period=PERIOD), "diagnostics_probe")
+    node = rig.node
     arrays: list[DiagnosticArray] = []
-    probe.create_subscription(DiagnosticArray, "/diagnostics", arrays.append, 100)
+    rig.probe.create_subscription(DiagnosticArray, "/diagnostics", arrays.append, 100)
 
     def spin_until(predicate, timeout=10.0, feed=False):
         deadline = time.monotonic() + timeout
@@ -54,7 +46,7 @@ def test_diagnostics_report_everything_the_issue_lists(ros_context):
                 return True
             if feed:
                 node.joint_states_callback(good)
-            executor.spin_once(timeout_sec=0.01)
+            rig.executor.spin_once(timeout_sec=0.01)
         return predicate()
 
     heavy = RobotDynamics(load_model(robot="panda", locked_joints=LOCKED), HEAVY_GRAVITY)
@@ -62,65 +54,57 @@ def test_diagnostics_report_everything_the_issue_lists(ros_context):
     assert saturating.any()
     names = list(heavy.joint_names)
     good = JointState(name=names, position=list(Q))
-    try:
-        # Before any input: WARN "no joint_states yet".
-        assert spin_until(lambda: arrays)
-        first = arrays[-1].status[0]
-        assert first.level == DiagnosticStatus.WARN and "no joint_states" in first.message
+    # Before any input: WARN "no joint_states yet".
+    assert spin_until(lambda: arrays)
+    first = arrays[-1].status[0]
+    assert first.level == DiagnosticStatus.WARN and "no joint_states" in first.message
 
-        bad_nan = JointState(name=names, position=[float("nan")] + list(Q[1:]))
-        bad_duplicate = JointState(name=names[:-1] + names[:1], position=list(Q))
-        for _ in range(3):
-            node.joint_states_callback(bad_nan)
-        for _ in range(2):
-            node.joint_states_callback(bad_duplicate)
-        fed_before = len(arrays)
-        # Feed continuously until a report covers a window with input (rate > 0).
-        assert spin_until(lambda: len(arrays) > fed_before + 1 and float(
-            values_of(arrays[-1].status[0])["input_rate_hz"]) > 0, feed=True)
-        status = arrays[-1].status[0]
-        values = values_of(status)
-        assert status.level == DiagnosticStatus.OK, status.message
-        assert values["model"] == "panda" and status.hardware_id == "panda"
-        assert values["dof"] == "7"
-        assert float(values["input_rate_hz"]) > 0 and float(values["output_rate_hz"]) > 0
-        p50, p99 = float(values["compute_latency_p50_us"]), float(
-            values["compute_latency_p99_us"])
-        assert 0 < p50 <= p99 and np.isfinite(p99)
-        assert 0 <= float(values["input_age_s"]) < STALE_TIMEOUT
-        assert values["stale"] == "False"
-        assert values["rejected.non_finite"] == "3"
-        assert values["rejected.duplicate_names"] == "2"
-        for name, saturated in zip(names, saturating, strict=True):
-            if saturated:
-                assert int(values[f"saturated.{name}"]) > 0
-            else:
-                assert f"saturated.{name}" not in values
+    bad_nan = JointState(name=names, position=[float("nan")] + list(Q[1:]))
+    bad_duplicate = JointState(name=names[:-1] + names[:1], position=list(Q))
+    for _ in range(3):
+        node.joint_states_callback(bad_nan)
+    for _ in range(2):
+        node.joint_states_callback(bad_duplicate)
+    fed_before = len(arrays)
+    # Feed continuously until a report covers a window with input (rate > 0).
+    assert spin_until(lambda: len(arrays) > fed_before + 1 and float(
+        values_of(arrays[-1].status[0])["input_rate_hz"]) > 0, feed=True)
+    status = arrays[-1].status[0]
+    values = values_of(status)
+    assert status.level == DiagnosticStatus.OK, status.message
+    assert values["model"] == "panda" and status.hardware_id == "panda"
+    assert values["dof"] == "7"
+    assert float(values["input_rate_hz"]) > 0 and float(values["output_rate_hz"]) > 0
+    p50, p99 = float(values["compute_latency_p50_us"]), float(
+        values["compute_latency_p99_us"])
+    assert 0 < p50 <= p99 and np.isfinite(p99)
+    assert 0 <= float(values["input_age_s"]) < STALE_TIMEOUT
+    assert values["stale"] == "False"
+    assert values["rejected.non_finite"] == "3"
+    assert values["rejected.duplicate_names"] == "2"
+    for name, saturated in zip(names, saturating, strict=True):
+        if saturated:
+            assert int(values[f"saturated.{name}"]) > 0
+        else:
+            assert f"saturated.{name}" not in values
 
-        # Input stops: rates fall to 0, age grows, then stale → ERROR.
-        assert spin_until(lambda: values_of(arrays[-1].status[0])["stale"] == "True")
-        stale = arrays[-1].status[0]
-        assert stale.level == DiagnosticStatus.ERROR and "stale" in stale.message
-        stale_values = values_of(stale)
-        assert float(stale_values["input_age_s"]) > STALE_TIMEOUT
-        count = len(arrays)
-        assert spin_until(lambda: len(arrays) > count)
-        assert float(values_of(arrays[-1].status[0])["input_rate_hz"]) == 0.0
-        # Counters are cumulative: rejections are still reported.
-        assert values_of(arrays[-1].status[0])["rejected.non_finite"] == "3"
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        probe.destroy_node()
+    # Input stops: rates fall to 0, age grows, then stale → ERROR.
+    assert spin_until(lambda: values_of(arrays[-1].status[0])["stale"] == "True")
+    stale = arrays[-1].status[0]
+    assert stale.level == DiagnosticStatus.ERROR and "stale" in stale.message
+    stale_values = values_of(stale)
+    assert float(stale_values["input_age_s"]) > STALE_TIMEOUT
+    count = len(arrays)
+    assert spin_until(lambda: len(arrays) > count)
+    assert float(values_of(arrays[-1].status[0])["input_rate_hz"]) == 0.0
+    # Counters are cumulative: rejections are still reported.
+    assert values_of(arrays[-1].status[0])["rejected.non_finite"] == "3"
 
 
-def test_diagnostics_without_a_model_say_why(ros_context):
-    node = DynamicsNode(context=ros_context, parameter_overrides=[
-        Parameter("urdf_path", value="/nonexistent/robot.urdf")])
-    try:
-        status = node.diagnostics_status()
-        assert status.level == DiagnosticStatus.ERROR
-        assert "/nonexistent/robot.urdf" in status.message
-        assert values_of(status)["dof"] == "0"
-    finally:
-        node.destroy_node()
+def test_diagnostics_without_a_model_say_why(ros_context, ros_rig):
+    node = ros_rig(ros_test_utils.dynamics_node(
+        ros_context, urdf_path="/nonexistent/robot.urdf")).node
+    status = node.diagnostics_status()
+    assert status.level == DiagnosticStatus.ERROR
+    assert "/nonexistent/robot.urdf" in status.message
+    assert values_of(status)["dof"] == "0"

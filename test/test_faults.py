@@ -13,7 +13,6 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from sensor_msgs.msg import JointState
@@ -69,25 +68,17 @@ def start_node(venv_bin: Path, env: dict, log_path: Path, *parameters: str) -> P
     return Process(arguments, env, log_path)
 
 
-class Observer:
-    """The test's own node and executor."""
+class Observer(ros_test_utils.RosRig):
+    """The shared rig without a node under test (that one is a process): the probe only."""
 
     def __init__(self, context):
-        self.node = rclpy.create_node("fault_observer", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node)
-
-    def spin_until(self, predicate, timeout: float) -> bool:
-        return ros_test_utils.spin_until(self.executor, predicate, timeout)
-
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node)
+        super().__init__(context, None, "fault_observer")
+        self.node = self.probe  # the test's own node
 
 
 @pytest.fixture
-def observer(ros_context):
-    created = Observer(ros_context)
-    yield created
-    created.close()
+def observer(ros_rig):
+    return ros_rig(rig_type=Observer)
 
 
 def test_joint_state_publisher_killed_and_restarted_output_resumes(

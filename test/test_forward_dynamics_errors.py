@@ -11,8 +11,6 @@ from __future__ import annotations
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
-import rclpy
-from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -32,13 +30,11 @@ KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPol
 RELATIVE_TOLERANCE = 1e-8
 
 
-class Client:
-    """Probe node that sends requests and collects responses and errors by request id."""
+class Client(ros_test_utils.RosRig):
+    """The shared rig; its probe sends requests and collects responses and errors by id."""
 
     def __init__(self, context, node: DynamicsNode):
-        self.node = node
-        self.probe = rclpy.create_node("fd_error_probe", context=context)
-        self.executor = ros_test_utils.executor_with(context, node, self.probe)
+        super().__init__(context, node, "fd_error_probe")
         self.responses: dict[str, JointTrajectory] = {}
         self.errors: dict[str, DiagnosticStatus] = {}
         self._publisher = self.probe.create_publisher(
@@ -56,16 +52,10 @@ class Client:
             self.probe.count_publishers(t) + self.probe.count_subscribers(t) >= 2
             for t in topics))
 
-    def spin_until(self, predicate, timeout: float = 10.0) -> bool:
-        return ros_test_utils.spin_until(self.executor, predicate, timeout)
-
     def send(self, request_id: str, request: JointTrajectory) -> None:
         request.header.frame_id = request_id
         request.header.stamp.sec = 1234
         self._publisher.publish(request)
-
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.probe)
 
 
 def make_request(names, positions, velocities, efforts) -> JointTrajectory:
@@ -81,14 +71,11 @@ def panda_core() -> RobotDynamics:
 
 
 @pytest.fixture
-def client(ros_context):
-    node = DynamicsNode(context=ros_context, parameter_overrides=[
-        Parameter("robot", value="panda"), Parameter("locked_joints", value=list(LOCKED)),
-        Parameter("locked_positions", value=list(LOCKED.values())),
-        Parameter("forward_dynamics.max_points", value=MAX_POINTS)])
-    created = Client(ros_context, node)
-    yield created
-    created.close()
+def client(ros_context, ros_rig):
+    node = ros_test_utils.dynamics_node(
+        ros_context, robot="panda", locked_joints=list(LOCKED),
+        locked_positions=list(LOCKED.values()), forward_dynamics__max_points=MAX_POINTS)
+    return ros_rig(node, rig_type=Client)
 
 
 def random_states(core: RobotDynamics, count: int, seed: int):
@@ -200,19 +187,15 @@ def massless_chain() -> str:
     ])
 
 
-def test_singular_mass_matrix_answered_with_error_node_keeps_serving(ros_context):
-    node = DynamicsNode(context=ros_context, parameter_overrides=[
-        Parameter("robot_description", value=massless_chain())])
-    client = Client(ros_context, node)
-    try:
-        assert node.serving_model is not None and node.serving_model.dynamics.dof == 2
-        zeros = np.zeros((2, 2))
-        for request_id in ("singular-1", "singular-2"):
-            client.send(request_id, make_request(("j1", "j2"), zeros, zeros, np.ones((2, 2))))
-        assert client.spin_until(lambda: {"singular-1", "singular-2"} <= set(client.errors))
-        for request_id in ("singular-1", "singular-2"):
-            assert "mass matrix is singular" in client.errors[request_id].message
-            assert "j1" in client.errors[request_id].message
-            assert list(client.responses[request_id].points) == []
-    finally:
-        client.close()
+def test_singular_mass_matrix_answered_with_error_node_keeps_serving(ros_context, ros_rig):
+    node = ros_test_utils.dynamics_node(ros_context, robot_description=massless_chain())
+    client = ros_rig(node, rig_type=Client)
+    assert node.serving_model is not None and node.serving_model.dynamics.dof == 2
+    zeros = np.zeros((2, 2))
+    for request_id in ("singular-1", "singular-2"):
+        client.send(request_id, make_request(("j1", "j2"), zeros, zeros, np.ones((2, 2))))
+    assert client.spin_until(lambda: {"singular-1", "singular-2"} <= set(client.errors))
+    for request_id in ("singular-1", "singular-2"):
+        assert "mass matrix is singular" in client.errors[request_id].message
+        assert "j1" in client.errors[request_id].message
+        assert list(client.responses[request_id].points) == []

@@ -30,18 +30,17 @@ def start_node(tmp_path, ros_env, *ros_args):
         dict(ros_env, PYTHONPATH=str(ROOT)), tmp_path / 'node.log')
 
 
-class Manager:
-    """Lifecycle client + joint_states source + output recorder in one node."""
+class Manager(ros_test_utils.RosRig):
+    """The shared rig's probe as lifecycle client + joint_states source + output recorder."""
 
     def __init__(self, context):
         from lifecycle_msgs.srv import ChangeState, GetState
         from rcl_interfaces.srv import SetParameters
-        from rclpy.node import Node
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.node = Node('lifecycle_manager_probe', context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node)
+        super().__init__(context, None, 'lifecycle_manager_probe')
+        self.node = self.probe  # the test's own node
         self.change = self.node.create_client(ChangeState, '/robot_dynamics/change_state')
         self.get = self.node.create_client(GetState, '/robot_dynamics/get_state')
         self.set_parameters = self.node.create_client(SetParameters,
@@ -90,13 +89,13 @@ class Manager:
 
 
 def test_lifecycle_configure_activate_ramp_deactivate_cleanup_shutdown(tmp_path, ros_env,
-                                                                       ros_context):
+                                                                       ros_rig):
     from lifecycle_msgs.msg import Transition
 
     ramp = 1.0  # s
     process = start_node(tmp_path, ros_env, '-p', f'activation_ramp:={ramp}')
     try:
-        manager = Manager(ros_context)
+        manager = ros_rig(rig_type=Manager)
         assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
         assert manager.state() == 'unconfigured'
         manager.spin(0.3)
@@ -146,14 +145,14 @@ def test_lifecycle_configure_activate_ramp_deactivate_cleanup_shutdown(tmp_path,
 
 
 def test_configure_with_a_bad_model_fails_and_stays_unconfigured(tmp_path, ros_env,
-                                                                  ros_context):
+                                                                  ros_rig):
     from lifecycle_msgs.msg import Transition
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
     process = start_node(tmp_path, ros_env, '-p', 'robot:=no_such_robot')
     try:
-        manager = Manager(ros_context)
+        manager = ros_rig(rig_type=Manager)
         assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
         assert not manager.transition(Transition.TRANSITION_CONFIGURE)
         assert manager.state() == 'unconfigured'

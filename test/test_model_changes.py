@@ -12,7 +12,6 @@ import sys
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
@@ -39,49 +38,37 @@ UR5 = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_join
        "wrist_2_joint", "wrist_3_joint")
 
 
-class Rig:
-    """A node under test and a peer on one executor, driven with deadlines."""
+class Rig(ros_test_utils.RosRig):
+    """The shared rig (node under test + peer) with a joint_states publisher."""
 
     def __init__(self, context, node):
-        self.node = node
-        self.peer = rclpy.create_node("peer", context=context)
-        self.executor = ros_test_utils.executor_with(context, node, self.peer)
+        super().__init__(context, node, "peer")
+        self.peer = self.probe
         self.joint_states = self.peer.create_publisher(JointState, "joint_states", 10)
 
     def output(self, topic: str, message_type=JointState) -> list:
-        received = ros_test_utils.collect(self.peer, message_type, topic, RELIABLE_ALL)
-        return received
+        return self.collect(message_type, topic, RELIABLE_ALL)
 
     def until(self, predicate, what: str, timeout: float = 10.0):
-        return ros_test_utils.spin_until_or_fail(self.executor, predicate, timeout,
-                                                 f"timed out waiting for {what}")
+        return self.spin_until_or_fail(predicate, timeout, f"timed out waiting for {what}")
 
     def send_until(self, publisher, message, received: list, what: str):
         """Publish ``message`` every 0.2 s until ``received`` grows (best-effort joint_states)."""
         target = len(received) + 1
         for _ in range(50):
             publisher.publish(message)
-            if ros_test_utils.spin_until(self.executor, lambda: len(received) >= target, 0.2):
+            if self.spin_until(lambda: len(received) >= target, 0.2):
                 return received[-1]
         raise AssertionError(f"timed out waiting for {what}")
 
-    def close(self):
-        ros_test_utils.shutdown(self.executor, self.node, self.peer)
-
 
 @pytest.fixture
-def rig(ros_context):
-    made = []
-
+def rig(ros_context, ros_rig):
     def make(node_type=DynamicsNode, **parameters):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        made.append(Rig(ros_context, node_type(context=ros_context,
-                                               parameter_overrides=overrides)))
-        return made[-1]
+        return ros_rig(ros_test_utils.dynamics_node(ros_context, node_type, **parameters),
+                       rig_type=Rig)
 
-    yield make
-    for each in made:
-        each.close()
+    return make
 
 
 def _state(names, positions, velocities=None) -> JointState:
@@ -128,7 +115,7 @@ def test_a_new_model_drops_the_old_reference(rig):
                                  "gravity on the Panda")
     np.testing.assert_allclose(answer.effort, panda.gravity_torques(q), rtol=0, atol=EXACT)
     count = len(inverse)
-    ros_test_utils.spin_until(node_rig.executor, lambda: False, 0.3)
+    node_rig.spin_for(0.3)
     assert len(inverse) == count, "the UR5 reference must not drive the Panda"
     assert "internal_error" not in node_rig.node.rejection_counts
 
@@ -157,7 +144,7 @@ def test_inactive_lifecycle_node_publishes_nothing_and_refuses_requests(rig):
     gravity = node_rig.output("/robot_dynamics/gravity")
     for _ in range(10):
         node_rig.joint_states.publish(_state(UR5, np.full(6, 0.3), np.full(6, 0.5)))
-        ros_test_utils.spin_until(node_rig.executor, lambda: False, 0.05)
+        node_rig.spin_for(0.05)
     assert node.serving_model.merger.complete, "the inactive node keeps its state up to date"
     assert coriolis == [] and gravity == []
     client = ForwardDynamicsClient(node_rig.peer)

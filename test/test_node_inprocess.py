@@ -24,7 +24,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from rcl_interfaces.msg import Log
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
@@ -35,7 +34,6 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 from robot_dynamics_ros.ros.forward_dynamics_client import (
     ForwardDynamicsClient,
     ForwardDynamicsError,
@@ -71,27 +69,18 @@ def assert_within_limits(torques, dynamics: RobotDynamics):
     assert np.all(np.abs(torques) < dynamics.effort_limits), "pick a state that does not saturate"
 
 
-class Harness:
-    """A DynamicsNode with ``parameters`` and a peer node, spun by one executor in this thread."""
+class Harness(ros_test_utils.RosRig):
+    """The shared rig (a DynamicsNode with ``parameters``, peer node) plus /rosout lines."""
 
     def __init__(self, context, parameters: dict):
-        overrides = [Parameter(name, value=value) for name, value in parameters.items()]
-        self.node = DynamicsNode(context=context, parameter_overrides=overrides)
-        self.peer = rclpy.create_node("peer", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node, self.peer)
+        super().__init__(context, ros_test_utils.dynamics_node(context, **parameters), "peer")
+        self.peer = self.probe
         self.joint_states = self.peer.create_publisher(JointState, "joint_states", 10)
         self.log: list[str] = []
         self.peer.create_subscription(
             Log, "/rosout",
             lambda m: self.log.append(m.msg) if m.name == "robot_dynamics" else None,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self._extra_nodes = []
-
-    def add_node(self, name: str):
-        node = rclpy.create_node(name, context=self.node.context)
-        self.executor.add_node(node)
-        self._extra_nodes.append(node)
-        return node
 
     def collect(self, message_type, topic: str, qos=RELIABLE_ALL) -> list:
         received = []
@@ -100,11 +89,8 @@ class Harness:
         return received
 
     def spin_until(self, predicate, timeout: float = 10.0, what: str = "a condition"):
-        return ros_test_utils.spin_until_or_fail(
-            self.executor, predicate, timeout, f"timed out after {timeout} s waiting for {what}")
-
-    def spin_for(self, duration: float) -> None:
-        ros_test_utils.spin_until(self.executor, lambda: False, duration)
+        return self.spin_until_or_fail(predicate, timeout,
+                                       f"timed out after {timeout} s waiting for {what}")
 
     def wait_matched(self, publisher=None, subscription=None) -> None:
         self.spin_until(
@@ -136,22 +122,13 @@ class Harness:
                 raise AssertionError(f"timed out waiting for {what}")
         return received[-1]
 
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.peer, *self._extra_nodes)
-
 
 @pytest.fixture
-def harness(ros_context):
-    created = []
-
+def harness(ros_rig):
     def make(**parameters) -> Harness:
-        made = Harness(ros_context, parameters)
-        created.append(made)
-        return made
+        return ros_rig(parameters, rig_type=Harness)
 
-    yield make
-    for made in created:
-        made.close()
+    return make
 
 
 def joint_state(names, positions, velocities=(), stamp=(0, 0)) -> JointState:

@@ -21,7 +21,6 @@ import sys
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from sensor_msgs.msg import JointState
@@ -87,15 +86,15 @@ def stop_with(process: subprocess.Popen, signal_number: int) -> int:
     return process.wait(timeout=EXIT_TIMEOUT)
 
 
-class Probe:
-    """A node in this process that listens to the node under test and asks it questions."""
+class Probe(ros_test_utils.RosRig):
+    """The shared rig's probe: listens to the node under test (a process), asks it questions."""
 
     def __init__(self, context):
-        self.node = rclpy.create_node("subprocess_probe", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node)
+        super().__init__(context, None, "subprocess_probe")
+        self.node = self.probe  # the test's own node
 
     def collect(self, message_type, topic: str) -> list:
-        return ros_test_utils.collect(self.node, message_type, topic, RELIABLE_ALL)
+        return super().collect(message_type, topic, RELIABLE_ALL)
 
     def spin_until(self, predicate, timeout: float, what: str, process=None, log=None):
         def done() -> bool:
@@ -106,19 +105,14 @@ class Probe:
                                      f"{what}:\n{log() if log else ''}")
             return False
 
-        ros_test_utils.spin_until_or_fail(
-            self.executor, done, timeout,
+        self.spin_until_or_fail(
+            done, timeout,
             lambda: f"timed out after {timeout} s waiting for {what}:\n{log() if log else ''}")
-
-    def close(self):
-        ros_test_utils.shutdown(self.executor, self.node)
 
 
 @pytest.fixture
-def probe(ros_context):
-    made = Probe(ros_context)
-    yield made
-    made.close()
+def probe(ros_rig):
+    return ros_rig(rig_type=Probe)
 
 
 def start_publisher(processes: Processes, names, q, v) -> subprocess.Popen:

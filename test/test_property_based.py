@@ -18,14 +18,12 @@ from hypothesis import strategies as st
 import numpy as np
 import pytest
 import rclpy
-from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 from robot_dynamics_ros.ros.messages import stack_point_field, to_float_array
 
 pytestmark = pytest.mark.ros
@@ -40,21 +38,15 @@ HYPOTHESIS = settings(max_examples=60, deadline=None, derandomize=True,
                                              HealthCheck.too_slow])
 
 
-class Rig:
-    """One node for all examples (a node per example would cost ~0.1 s each)."""
+class Rig(ros_test_utils.RosRig):
+    """The shared rig; one node for all examples (a node per example costs ~0.1 s each)."""
 
     def __init__(self, context):
-        self.node = DynamicsNode(context=context, parameter_overrides=[
-            Parameter("robot", value="panda"),
-            Parameter("locked_joints", value=["panda_finger_joint1"]),
-            Parameter("locked_positions", value=[0.02]),
-            Parameter("command_joints", value=["panda_joint3", "panda_joint1"]),
-            Parameter("publish.coriolis", value=True),
-            Parameter("publish.mass_matrix", value=True),
-            Parameter("stale_timeout", value=0.0),
-            Parameter("forward_dynamics.max_points", value=64)])
-        self.probe = rclpy.create_node("property_probe", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node, self.probe)
+        super().__init__(context, ros_test_utils.dynamics_node(
+            context, robot="panda", locked_joints=["panda_finger_joint1"],
+            locked_positions=[0.02], command_joints=["panda_joint3", "panda_joint1"],
+            publish__coriolis=True, publish__mass_matrix=True, stale_timeout=0.0,
+            forward_dynamics__max_points=64), "property_probe")
         self.received: dict[str, list] = {}
         #: Messages checked per topic over the whole module (proves the examples had output).
         self.checked: dict[str, int] = {}
@@ -74,7 +66,7 @@ class Rig:
             for topic in self.received))
 
     def spin_until(self, predicate, timeout: float = 10.0) -> bool:
-        return ros_test_utils.spin_until(self.executor, predicate, timeout, step=0.01)
+        return super().spin_until(predicate, timeout, step=0.01)
 
     def drain(self) -> None:
         """Deliver what is in flight (a reliable local hop; bounded)."""
@@ -100,9 +92,6 @@ class Rig:
                             assert np.isfinite(np.asarray(getattr(point, field))).all(), topic
             messages.clear()
         assert "internal_error" not in self.node.rejection_counts, self.node.rejection_counts
-
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.probe)
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,6 @@ import time
 from builtin_interfaces.msg import Time
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
@@ -28,7 +27,6 @@ from robot_dynamics_ros.core.identification import (
 )
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
 pytestmark = pytest.mark.ros
 
@@ -49,15 +47,14 @@ def cores():
     return plain, with_payload
 
 
-class Rig:
-    """A DynamicsNode and a peer on one executor, spun with deadlines."""
+class Rig(ros_test_utils.RosRig):
+    """The shared rig: a Panda DynamicsNode and a peer collecting residual and gravity."""
 
     def __init__(self, context, **parameters):
         values = {**PANDA, **parameters}
-        self.node = DynamicsNode(context=context, parameter_overrides=[
-            Parameter(name, value=value) for name, value in values.items()])
-        self.peer = rclpy.create_node("residual_peer", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node, self.peer)
+        super().__init__(context, ros_test_utils.dynamics_node(context, **values),
+                         "residual_peer")
+        self.peer = self.probe
         self.joint_states = self.peer.create_publisher(JointState, "joint_states", 10)
         self.residuals, self.gravity = [], []
         self._subscriptions = [
@@ -68,8 +65,7 @@ class Rig:
         self.names = self.node.serving_model.joint_names
 
     def spin_until(self, predicate, what: str, timeout: float = 10.0):
-        ros_test_utils.spin_until_or_fail(self.executor, predicate, timeout,
-                                          f"timed out waiting for {what}")
+        self.spin_until_or_fail(predicate, timeout, f"timed out waiting for {what}")
 
     def matched(self) -> None:
         residual_wanted = len(self._subscriptions) == 2
@@ -99,26 +95,19 @@ class Rig:
                         f"a residual stamped {stamp_ns}", timeout=5.0)
         return next(r for r in self.residuals if _ns(r) == stamp_ns)
 
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.peer)
-
 
 def _ns(message) -> int:
     return message.header.stamp.sec * 10**9 + message.header.stamp.nanosec
 
 
 @pytest.fixture
-def rig_factory(ros_context):
-    rigs = []
-
+def rig_factory(ros_rig):
     def make(**parameters):
-        rigs.append(Rig(ros_context, **parameters))
-        rigs[-1].matched()
-        return rigs[-1]
+        rig = ros_rig(rig_type=Rig, **parameters)
+        rig.matched()
+        return rig
 
-    yield make
-    for rig in rigs:
-        rig.close()
+    return make
 
 
 def test_residual_is_the_unmodelled_payload_torque(rig_factory, cores):
@@ -181,26 +170,23 @@ def test_residual_with_filtered_acceleration(rig_factory, cores):
     assert np.abs(np.asarray(residual.effort) - without).max() > 1e-4
 
 
-def test_residual_published_only_on_demand(ros_context, cores):
+def test_residual_published_only_on_demand(ros_rig, cores):
     """publish.residual false and nobody subscribed: nothing is computed or published."""
     plain, with_payload = cores
-    rig = Rig(ros_context)
-    try:
-        rig.peer.destroy_subscription(rig._subscriptions[0])
-        rig._subscriptions = rig._subscriptions[1:]
-        rig.matched()
-        rig.send(10**10, Q, V, with_payload.inverse_dynamics(Q, V, np.zeros(7)))
-        keys = {kv.key for kv in rig.node.diagnostics_status().values}
-        assert not any(key.startswith("residual_rms.") for key in keys)
-        assert rig.gravity  # the message was processed
-        # publish.residual true: computed without subscribers (RMS shows in diagnostics).
-        assert rig.node.set_parameters([Parameter("publish.residual", value=True)])[0].successful
-        rig.send(2 * 10**10, Q, V, with_payload.inverse_dynamics(Q, V, np.zeros(7)))
-        values = {kv.key: float(kv.value) for kv in rig.node.diagnostics_status().values
-                  if kv.key.startswith("residual_rms.")}
-        expected = payload_regressor(plain, "panda_hand", Q, V, np.zeros(7)) @ \
-            payload_parameters(PAYLOAD)
-        assert values == {f"residual_rms.{name}": pytest.approx(abs(x), abs=1e-6)
-                          for name, x in zip(plain.joint_names, expected, strict=True)}
-    finally:
-        rig.close()
+    rig = ros_rig(rig_type=Rig)
+    rig.peer.destroy_subscription(rig._subscriptions[0])
+    rig._subscriptions = rig._subscriptions[1:]
+    rig.matched()
+    rig.send(10**10, Q, V, with_payload.inverse_dynamics(Q, V, np.zeros(7)))
+    keys = {kv.key for kv in rig.node.diagnostics_status().values}
+    assert not any(key.startswith("residual_rms.") for key in keys)
+    assert rig.gravity  # the message was processed
+    # publish.residual true: computed without subscribers (RMS shows in diagnostics).
+    assert rig.node.set_parameters([Parameter("publish.residual", value=True)])[0].successful
+    rig.send(2 * 10**10, Q, V, with_payload.inverse_dynamics(Q, V, np.zeros(7)))
+    values = {kv.key: float(kv.value) for kv in rig.node.diagnostics_status().values
+              if kv.key.startswith("residual_rms.")}
+    expected = payload_regressor(plain, "panda_hand", Q, V, np.zeros(7)) @ \
+        payload_parameters(PAYLOAD)
+    assert values == {f"residual_rms.{name}": pytest.approx(abs(x), abs=1e-6)
+                      for name, x in zip(plain.joint_names, expected, strict=True)}

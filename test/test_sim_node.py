@@ -44,15 +44,16 @@ def sim_process(tmp_path, ros_env):
         ros_test_utils.stop_process_group(process)  # SIGINT, then SIGKILL after 10 s
 
 
-class Probe:
+class Probe(ros_test_utils.RosRig):
+    """The shared rig's probe: commands the simulator process and records its joint_states."""
+
     def __init__(self, context):
-        from rclpy.node import Node
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        self.node = Node('sim_probe', context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node)
+        super().__init__(context, None, 'sim_probe')
+        self.node = self.probe  # the test's own node
         qos = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
         self.states = []
         self.node.create_subscription(JointState, 'joint_states', self.states.append, qos)
@@ -60,16 +61,13 @@ class Probe:
                                                       '/robot_sim/effort_command', qos)
         self.message_type = Float64MultiArray
 
-    def spin_until(self, predicate, timeout):
-        return ros_test_utils.spin_until(self.executor, predicate, timeout)
-
     def send(self, values):
         self.command_pub.publish(self.message_type(data=[float(x) for x in values]))
 
 
-def test_sim_node_holds_under_gravity_torque_and_falls_without(sim_process, ros_context):
+def test_sim_node_holds_under_gravity_torque_and_falls_without(sim_process, ros_rig):
     process, log_path = sim_process
-    probe = Probe(ros_context)
+    probe = ros_rig(rig_type=Probe)
     dynamics = RobotDynamics(load_model(robot='panda',
                                         locked_joints={'panda_finger_joint1': 0.02}))
     gravity = dynamics.gravity_torques(np.array(Q0))

@@ -10,7 +10,6 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 import ros_test_utils
@@ -30,28 +29,27 @@ STALE_TIMEOUT = 0.3  # s
 TORQUE_TOLERANCE = 1e-9
 
 
-class Harness:
+class Harness(ros_test_utils.RosRig):
+    """The shared rig with a Panda DynamicsNode (short stale timeout) and its torque outputs."""
+
     def __init__(self, context, **parameters):
         values = {"robot": "panda", "locked_joints": list(LOCKED),
                   "locked_positions": list(LOCKED.values()), "stale_timeout": STALE_TIMEOUT}
-        values.update({name.replace("__", "."): value for name, value in parameters.items()})
-        self.node = DynamicsNode(context=context, parameter_overrides=[
-            Parameter(name, value=value) for name, value in values.items()])
-        self.probe = rclpy.create_node("stale_probe", context=context)
-        self.executor = ros_test_utils.executor_with(context, self.node, self.probe)
+        values.update(parameters)
+        super().__init__(context, ros_test_utils.dynamics_node(context, **values),
+                         "stale_probe")
         self.gravity = self.collect(JointState, "/robot_dynamics/gravity")
         self.inverse = self.collect(JointState, "/robot_dynamics/inverse_dynamics")
         self.command = self.collect(Float64MultiArray, "/robot_dynamics/gravity/command")
         self.sequence = 0
 
     def collect(self, message_type, topic: str) -> list:
-        received = ros_test_utils.collect(self.probe, message_type, topic,
-                                          QoSProfile(depth=1000))
+        received = super().collect(message_type, topic, QoSProfile(depth=1000))
         assert self.spin_until(lambda: self.node.count_subscribers(topic) >= 1)
         return received
 
     def spin_until(self, predicate, timeout: float = 5.0) -> bool:
-        return ros_test_utils.spin_until(self.executor, predicate, timeout, step=0.02)
+        return super().spin_until(predicate, timeout, step=0.02)
 
     def spin_for(self, seconds: float) -> None:
         self.spin_until(lambda: False, timeout=seconds)
@@ -63,9 +61,6 @@ class Harness:
                              position=[float(x) for x in q])
         message.header.stamp = Time(sec=self.sequence)
         self.node.joint_states_callback(message)
-
-    def close(self) -> None:
-        ros_test_utils.shutdown(self.executor, self.node, self.probe)
 
 
 @pytest.fixture(scope="module")
@@ -88,111 +83,99 @@ def diagnostics_values(node: DynamicsNode) -> tuple[DiagnosticStatus, dict[str, 
 
 
 @pytest.mark.parametrize("feedforward", ["measured", "reference"])
-def test_stale_stops_outputs_reports_error_and_resumes(ros_context, core, feedforward):
-    harness = Harness(ros_context, feedforward__state=feedforward)
-    try:
-        node = harness.node
-        names = node.serving_model.joint_names
-        node.reference_callback(reference(names, np.zeros(7)))
-        harness.feed(Q)  # measured mode: τ_ff on joint_states with the latest reference
-        assert harness.spin_until(lambda: harness.gravity and harness.inverse)
-        status, values = diagnostics_values(node)
-        assert status.level == DiagnosticStatus.OK and values["stale"] == "False"
+def test_stale_stops_outputs_reports_error_and_resumes(ros_rig, core, feedforward):
+    harness = ros_rig(rig_type=Harness, **{"feedforward.state": feedforward})
+    node = harness.node
+    names = node.serving_model.joint_names
+    node.reference_callback(reference(names, np.zeros(7)))
+    harness.feed(Q)  # measured mode: τ_ff on joint_states with the latest reference
+    assert harness.spin_until(lambda: harness.gravity and harness.inverse)
+    status, values = diagnostics_values(node)
+    assert status.level == DiagnosticStatus.OK and values["stale"] == "False"
 
-        assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
-        status, values = diagnostics_values(node)
-        assert status.level == DiagnosticStatus.ERROR and "stale" in status.message
-        assert values["stale"] == "True"
-        assert float(values["input_age_s"]) > STALE_TIMEOUT
-        published = (len(harness.gravity), len(harness.inverse))
-        # While stale a new reference must not drive ~/inverse_dynamics either.
-        node.reference_callback(reference(names, np.ones(7)))
-        harness.spin_for(2 * STALE_TIMEOUT)
-        assert (len(harness.gravity), len(harness.inverse)) == published
+    assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
+    status, values = diagnostics_values(node)
+    assert status.level == DiagnosticStatus.ERROR and "stale" in status.message
+    assert values["stale"] == "True"
+    assert float(values["input_age_s"]) > STALE_TIMEOUT
+    published = (len(harness.gravity), len(harness.inverse))
+    # While stale a new reference must not drive ~/inverse_dynamics either.
+    node.reference_callback(reference(names, np.ones(7)))
+    harness.spin_for(2 * STALE_TIMEOUT)
+    assert (len(harness.gravity), len(harness.inverse)) == published
 
-        # Rejected joint_states (NaN) and other robots' joint_states are no fresh data.
-        nan_message = JointState(name=list(names), position=[float("nan")] * 7)
-        node.joint_states_callback(nan_message)
-        node.joint_states_callback(JointState(name=["other_robot_joint"], position=[0.0]))
-        harness.spin_for(0.1)
-        assert node.stale and len(harness.gravity) == published[0]
+    # Rejected joint_states (NaN) and other robots' joint_states are no fresh data.
+    nan_message = JointState(name=list(names), position=[float("nan")] * 7)
+    node.joint_states_callback(nan_message)
+    node.joint_states_callback(JointState(name=["other_robot_joint"], position=[0.0]))
+    harness.spin_for(0.1)
+    assert node.stale and len(harness.gravity) == published[0]
 
-        harness.feed(Q)
-        assert not node.stale
-        assert harness.spin_until(lambda: len(harness.gravity) == published[0] + 1)
-        np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(Q),
-                                   rtol=0, atol=TORQUE_TOLERANCE)
-        status, _ = diagnostics_values(node)
-        assert status.level == DiagnosticStatus.OK
-    finally:
-        harness.close()
+    harness.feed(Q)
+    assert not node.stale
+    assert harness.spin_until(lambda: len(harness.gravity) == published[0] + 1)
+    np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(Q),
+                               rtol=0, atol=TORQUE_TOLERANCE)
+    status, _ = diagnostics_values(node)
+    assert status.level == DiagnosticStatus.OK
 
 
-def test_on_stale_zero_publishes_zeros_exactly_once(ros_context, core):
-    harness = Harness(ros_context, on_stale="zero",
+def test_on_stale_zero_publishes_zeros_exactly_once(ros_rig, core):
+    harness = ros_rig(rig_type=Harness, on_stale="zero",
                       command_joints=["panda_joint7", "panda_joint2"])
-    try:
-        node = harness.node
-        harness.feed(Q)
-        node.reference_callback(reference(node.serving_model.joint_names, np.zeros(7)))
-        harness.feed(Q)
-        assert harness.spin_until(lambda: len(harness.gravity) == 2 and harness.inverse
-                                  and len(harness.command) == 2)
-        assert np.abs(np.asarray(harness.gravity[-1].effort)).max() > 1.0  # really non-zero
-        counts = (len(harness.gravity), len(harness.inverse), len(harness.command))
-        assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
-        harness.spin_for(3 * STALE_TIMEOUT)  # more stale checks must not repeat the zeros
-        assert (len(harness.gravity), len(harness.inverse), len(harness.command)) == (
-            counts[0] + 1, counts[1] + 1, counts[2] + 1)
-        assert list(harness.gravity[-1].effort) == [0.0] * 7
-        assert list(harness.inverse[-1].effort) == [0.0] * 7
-        assert list(harness.command[-1].data) == [0.0, 0.0]
-        harness.feed(Q)
-        assert harness.spin_until(lambda: len(harness.gravity) == counts[0] + 2)
-        np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(Q),
-                                   rtol=0, atol=TORQUE_TOLERANCE)
-    finally:
-        harness.close()
+    node = harness.node
+    harness.feed(Q)
+    node.reference_callback(reference(node.serving_model.joint_names, np.zeros(7)))
+    harness.feed(Q)
+    assert harness.spin_until(lambda: len(harness.gravity) == 2 and harness.inverse
+                              and len(harness.command) == 2)
+    assert np.abs(np.asarray(harness.gravity[-1].effort)).max() > 1.0  # really non-zero
+    counts = (len(harness.gravity), len(harness.inverse), len(harness.command))
+    assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
+    harness.spin_for(3 * STALE_TIMEOUT)  # more stale checks must not repeat the zeros
+    assert (len(harness.gravity), len(harness.inverse), len(harness.command)) == (
+        counts[0] + 1, counts[1] + 1, counts[2] + 1)
+    assert list(harness.gravity[-1].effort) == [0.0] * 7
+    assert list(harness.inverse[-1].effort) == [0.0] * 7
+    assert list(harness.command[-1].data) == [0.0, 0.0]
+    harness.feed(Q)
+    assert harness.spin_until(lambda: len(harness.gravity) == counts[0] + 2)
+    np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(Q),
+                               rtol=0, atol=TORQUE_TOLERANCE)
 
 
-def test_older_stamps_refused_while_fresh_accepted_after_stale(ros_context, core):
+def test_older_stamps_refused_while_fresh_accepted_after_stale(ros_rig, core):
     """A source restarted with an earlier clock (sim time reset) is not refused forever."""
-    harness = Harness(ros_context)
-    try:
-        node = harness.node
-        names = list(node.serving_model.joint_names)
+    harness = ros_rig(rig_type=Harness)
+    node = harness.node
+    names = list(node.serving_model.joint_names)
 
-        def stamped(sec: int, q: np.ndarray) -> JointState:
-            message = JointState(name=names, position=[float(x) for x in q])
-            message.header.stamp = Time(sec=sec)
-            return message
+    def stamped(sec: int, q: np.ndarray) -> JointState:
+        message = JointState(name=names, position=[float(x) for x in q])
+        message.header.stamp = Time(sec=sec)
+        return message
 
-        node.joint_states_callback(stamped(1000, Q))
-        node.joint_states_callback(stamped(10, Q))  # while fresh: out of order, refused
-        assert node.rejection_counts == {"stamp_backwards": 1}
-        assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
-        moved = Q + 0.2
-        node.joint_states_callback(stamped(10, moved))  # after the silence: a new source
-        assert not node.stale
-        assert harness.spin_until(lambda: harness.gravity
-                                  and harness.gravity[-1].header.stamp.sec == 10)
-        np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(moved),
-                                   rtol=0, atol=TORQUE_TOLERANCE)
-        node.joint_states_callback(stamped(5, Q))  # and ordering holds again from there
-        assert node.rejection_counts == {"stamp_backwards": 2}
-    finally:
-        harness.close()
+    node.joint_states_callback(stamped(1000, Q))
+    node.joint_states_callback(stamped(10, Q))  # while fresh: out of order, refused
+    assert node.rejection_counts == {"stamp_backwards": 1}
+    assert harness.spin_until(lambda: node.stale, timeout=STALE_TIMEOUT + 5.0)
+    moved = Q + 0.2
+    node.joint_states_callback(stamped(10, moved))  # after the silence: a new source
+    assert not node.stale
+    assert harness.spin_until(lambda: harness.gravity
+                              and harness.gravity[-1].header.stamp.sec == 10)
+    np.testing.assert_allclose(harness.gravity[-1].effort, core.gravity_torques(moved),
+                               rtol=0, atol=TORQUE_TOLERANCE)
+    node.joint_states_callback(stamped(5, Q))  # and ordering holds again from there
+    assert node.rejection_counts == {"stamp_backwards": 2}
 
 
-def test_stale_timeout_zero_disables_the_check(ros_context):
-    harness = Harness(ros_context, stale_timeout=0.0)
-    try:
-        harness.feed(Q)
-        assert harness.spin_until(lambda: harness.gravity)
-        harness.spin_for(3 * STALE_TIMEOUT)
-        assert not harness.node.stale
-    finally:
-        harness.close()
+def test_stale_timeout_zero_disables_the_check(ros_rig):
+    harness = ros_rig(rig_type=Harness, stale_timeout=0.0)
+    harness.feed(Q)
+    assert harness.spin_until(lambda: harness.gravity)
+    harness.spin_for(3 * STALE_TIMEOUT)
+    assert not harness.node.stale
 
 
 # ------------------------------------------------------------------ effort limits
@@ -200,45 +183,42 @@ def test_stale_timeout_zero_disables_the_check(ros_context):
 HEAVY_GRAVITY = [0.0, 0.0, -196.2]
 
 
-def test_outputs_clamped_to_effort_limits_and_saturations_counted(ros_context):
+def test_outputs_clamped_to_effort_limits_and_saturations_counted(ros_rig):
     heavy = RobotDynamics(load_model(robot="panda", locked_joints=LOCKED), HEAVY_GRAVITY)
     unclamped = heavy.gravity_torques(Q)
     limits = heavy.effort_limits
     over = np.abs(unclamped) > limits
     assert over.any() and not over.all()  # the test needs both kinds of joint
-    harness = Harness(ros_context, gravity=HEAVY_GRAVITY, stale_timeout=0.0)
-    try:
-        node = harness.node
-        for _ in range(3):
-            harness.feed(Q)
-        assert harness.spin_until(lambda: len(harness.gravity) == 3)
-        output = np.asarray(harness.gravity[-1].effort)
-        # Saturated joints sit exactly at ±limit with the sign of the true torque; the others
-        # are untouched.
-        np.testing.assert_array_equal(output[over], np.sign(unclamped[over]) * limits[over])
-        np.testing.assert_allclose(output[~over], unclamped[~over], rtol=0,
-                                   atol=TORQUE_TOLERANCE)
-        np.testing.assert_array_equal(node.serving_model.saturation_counts, 3 * over)
-        _, values = diagnostics_values(node)
-        for name, saturated in zip(node.serving_model.joint_names, over, strict=True):
-            assert values.get(f"saturated.{name}") == ("3" if saturated else None)
+    harness = ros_rig(rig_type=Harness, gravity=HEAVY_GRAVITY, stale_timeout=0.0)
+    node = harness.node
+    for _ in range(3):
+        harness.feed(Q)
+    assert harness.spin_until(lambda: len(harness.gravity) == 3)
+    output = np.asarray(harness.gravity[-1].effort)
+    # Saturated joints sit exactly at ±limit with the sign of the true torque; the others
+    # are untouched.
+    np.testing.assert_array_equal(output[over], np.sign(unclamped[over]) * limits[over])
+    np.testing.assert_allclose(output[~over], unclamped[~over], rtol=0,
+                               atol=TORQUE_TOLERANCE)
+    np.testing.assert_array_equal(node.serving_model.saturation_counts, 3 * over)
+    _, values = diagnostics_values(node)
+    for name, saturated in zip(node.serving_model.joint_names, over, strict=True):
+        assert values.get(f"saturated.{name}") == ("3" if saturated else None)
 
-        # Measured-mode inverse dynamics with a huge reference acceleration saturates too.
-        node.reference_callback(reference(node.serving_model.joint_names, np.full(7, 1e4)))
-        harness.feed(Q)
-        assert harness.spin_until(lambda: harness.inverse)
-        assert np.all(np.abs(harness.inverse[-1].effort) <= limits)
+    # Measured-mode inverse dynamics with a huge reference acceleration saturates too.
+    node.reference_callback(reference(node.serving_model.joint_names, np.full(7, 1e4)))
+    harness.feed(Q)
+    assert harness.spin_until(lambda: harness.inverse)
+    assert np.all(np.abs(harness.inverse[-1].effort) <= limits)
 
-        result = node.set_parameters([Parameter("clamp_to_effort_limits", value=False)])[0]
-        assert result.successful
-        harness.feed(Q)
-        assert harness.spin_until(lambda: len(harness.gravity) == 5)
-        np.testing.assert_allclose(harness.gravity[-1].effort, unclamped, rtol=0,
-                                   atol=TORQUE_TOLERANCE)
-        # Counts survive the parameter change (same model) and stop growing without clamping.
-        saturation_total = node.serving_model.saturation_counts.sum()
-        harness.feed(Q)
-        assert harness.spin_until(lambda: len(harness.gravity) == 6)
-        assert node.serving_model.saturation_counts.sum() == saturation_total
-    finally:
-        harness.close()
+    result = node.set_parameters([Parameter("clamp_to_effort_limits", value=False)])[0]
+    assert result.successful
+    harness.feed(Q)
+    assert harness.spin_until(lambda: len(harness.gravity) == 5)
+    np.testing.assert_allclose(harness.gravity[-1].effort, unclamped, rtol=0,
+                               atol=TORQUE_TOLERANCE)
+    # Counts survive the parameter change (same model) and stop growing without clamping.
+    saturation_total = node.serving_model.saturation_counts.sum()
+    harness.feed(Q)
+    assert harness.spin_until(lambda: len(harness.gravity) == 6)
+    assert node.serving_model.saturation_counts.sum() == saturation_total
