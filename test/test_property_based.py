@@ -46,7 +46,9 @@ class Rig(ros_test_utils.RosRig):
             context, robot="panda", locked_joints=["panda_finger_joint1"],
             locked_positions=[0.02], command_joints=["panda_joint3", "panda_joint1"],
             publish__coriolis=True, publish__mass_matrix=True, stale_timeout=0.0,
-            forward_dynamics__max_points=64), "property_probe")
+            # No expiry: on a loaded machine the few accepted references aged past the default
+            # 1 s before a complete joint_states came, and ~/inverse_dynamics went unexercised.
+            reference_timeout=0.0, forward_dynamics__max_points=64), "property_probe")
         self.received: dict[str, list] = {}
         #: Messages checked per topic over the whole module (proves the examples had output).
         self.checked: dict[str, int] = {}

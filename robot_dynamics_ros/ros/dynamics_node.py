@@ -1,10 +1,10 @@
 """``dynamics_node``: the ROS 2 node ``robot_dynamics`` (topics, parameters, diagnostics).
 
 A thin transport: :class:`DynamicsTransport` converts messages and parameters
-(:mod:`robot_dynamics_ros.ros.messages`, :mod:`robot_dynamics_ros.ros.parameters`), calls the
-ROS-free :class:`~robot_dynamics_ros.server.dynamics_server.DynamicsServer`, which owns every
-serving rule, and publishes what it returns from the table :data:`OUTPUTS`. Interface (names
-relative to the node, ``~`` = ``/robot_dynamics`` by default; every name can be remapped):
+(:mod:`~robot_dynamics_ros.ros.messages`, :mod:`~robot_dynamics_ros.ros.parameters`), calls the
+ROS-free :class:`~robot_dynamics_ros.server.dynamics_server.DynamicsServer` (every serving rule
+lives there) and publishes what it returns from the table :data:`OUTPUTS`. Interface (``~`` =
+``/robot_dynamics`` by default; every name can be remapped):
 
 Subscriptions
     ``joint_states`` (sensor_msgs/JointState, sensor-data QoS: best effort, so reliable and
@@ -13,13 +13,11 @@ Subscriptions
     ``~/forward_dynamics/request`` (JointTrajectory, reliable keep-all),
     ``robot_description`` (std_msgs/String, transient local) when no parameter names a model.
 Publications
-    ``~/gravity``, ``~/inverse_dynamics``, ``~/coriolis`` (JointState, ``effort`` in N·m / N),
-    ``~/gravity/command``, ``~/inverse_dynamics/command`` (Float64MultiArray in
-    ``command_joints`` order), ``~/mass_matrix`` (Float64MultiArray, 2-D layout),
-    ``~/trajectory_with_effort`` (JointTrajectory), ``~/forward_dynamics/response``
-    (JointTrajectory), ``~/forward_dynamics/error`` (diagnostic_msgs/DiagnosticStatus),
-    ``~/residual`` (JointState, ``effort`` = measured effort − model torque, N·m / N, for the
-    joints whose effort joint_states carry), ``/diagnostics`` (DiagnosticArray).
+    :data:`OUTPUTS` (``~/gravity``, ``~/inverse_dynamics``, ``~/coriolis``, ``~/residual``:
+    JointState ``effort`` in N·m / N; ``~/gravity/command``, ``~/inverse_dynamics/command``:
+    Float64MultiArray in ``command_joints`` order; ``~/mass_matrix``: 2-D Float64MultiArray),
+    ``~/trajectory_with_effort`` and ``~/forward_dynamics/response`` (JointTrajectory),
+    ``~/forward_dynamics/error`` (DiagnosticStatus), ``/diagnostics`` (DiagnosticArray).
 """
 
 from __future__ import annotations
@@ -30,7 +28,7 @@ import functools
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -39,15 +37,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_dynamics_ros.ros.messages import (
-    RequestError,
-    matrix_message,
-    set_joint_columns,
-    stamp_ns,
-    to_float_array,
-    trajectory_arrays,
-    wrench_values,
-)
+from robot_dynamics_ros.ros import messages
+from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import declare_parameters, parameter_values
 from robot_dynamics_ros.ros.qos import (
     joint_states_qos,
@@ -60,88 +51,68 @@ from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, R
 from robot_dynamics_ros.server.settings import PARAMETERS, SettingsError, settings_from_values
 
 NODE_NAME = "robot_dynamics"
-LEVELS = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
-
-
-def _joint_torques(message: JointState, values, outputs: Outputs, stamp) -> JointState:
-    message.header.stamp = stamp
-    message.effort = to_float_array(values)
-    return message
-
-
-def _residual(message: JointState, values, outputs: Outputs, stamp) -> JointState:
-    message.name = outputs.residual_names
-    return _joint_torques(message, values, outputs, stamp)
-
-
-def _command(message: Float64MultiArray, values, outputs: Outputs, stamp) -> Float64MultiArray:
-    message.data = to_float_array(values)
-    return message
-
-
-def _matrix(message, values, outputs: Outputs, stamp) -> Float64MultiArray:
-    return matrix_message(values)
 
 
 @dataclass(frozen=True)
 class Output:
-    """One row of the output table: ``Outputs`` field, topic, message type and how to fill it.
+    """One published output: the :class:`Outputs` field, topic, message type and its filler.
 
-    Every output is reliable keep-last ``qos.depth``; whether it is computed at all is the
-    server's rule (``publish.*`` settings or a subscriber, see ``listening``).
+    All are reliable keep-last ``qos.depth``. Whether one is computed is the server's rule
+    (``publish.*`` or a subscriber: it asks ``listening(field)``). ``names``: the Outputs field
+    with per-message joint names (else the model's joint names, set once per model).
     """
 
     field: str
     topic: str
     message_type: type
     fill: Callable
+    names: str | None = None
 
 
 OUTPUTS = (
-    Output("gravity", "~/gravity", JointState, _joint_torques),
-    Output("gravity_command", "~/gravity/command", Float64MultiArray, _command),
-    Output("inverse_dynamics", "~/inverse_dynamics", JointState, _joint_torques),
+    Output("gravity", "~/gravity", JointState, messages.fill_effort),
+    Output("gravity_command", "~/gravity/command", Float64MultiArray, messages.fill_data),
+    Output("inverse_dynamics", "~/inverse_dynamics", JointState, messages.fill_effort),
     Output("inverse_dynamics_command", "~/inverse_dynamics/command", Float64MultiArray,
-           _command),
-    Output("coriolis", "~/coriolis", JointState, _joint_torques),
-    Output("residual", "~/residual", JointState, _residual),
-    Output("mass_matrix", "~/mass_matrix", Float64MultiArray, _matrix),
+           messages.fill_data),
+    Output("coriolis", "~/coriolis", JointState, messages.fill_effort),
+    Output("residual", "~/residual", JointState, messages.fill_effort, "residual_names"),
+    Output("mass_matrix", "~/mass_matrix", Float64MultiArray, messages.fill_matrix),
 )
 
 
 def guarded(callback):
-    """Last-resort guard of a callback: an unexpected exception is counted and logged.
+    """Last resort: an unexpected exception in a callback is counted (``internal_error``).
 
-    Known bad input is handled with a reason; this only keeps a bug from taking the node (and
-    the torque loop) down. A forward-dynamics request still gets an error response.
+    Known bad input is refused with a reason; this keeps a bug from taking the node (and the
+    torque loop) down. A forward-dynamics request still gets an error response.
     """
     @functools.wraps(callback)
     def wrapper(self, message=None):
         try:
             return callback(self, message) if message is not None else callback(self)
         except Exception as error:  # noqa: BLE001 - the node must keep serving
-            self.server.reject("internal_error", f"{callback.__name__}: "
-                               f"{type(error).__name__}: {error}", time.monotonic())
+            what = f"{type(error).__name__}: {error}"
+            self.server.reject("internal_error", f"{callback.__name__}: {what}",
+                               time.monotonic())
             if callback.__name__ == "forward_dynamics_callback":
-                self._answer_error(message, f"internal error: {type(error).__name__}: {error}")
+                self._answer_error(message, f"internal error: {what}")
     return wrapper
 
 
 class DynamicsTransport:
-    """The dynamics node's entities on any rclpy node (plain or lifecycle), around one server.
+    """The dynamics node's parameters, topics and timers on any rclpy node, around one server.
 
-    :param node: the rclpy node to create parameters, topics and timers on.
-    :param active: torque outputs enabled from the start (a lifecycle node: False).
-    :param configured: load the model the parameters name now (a lifecycle node: False,
-        it loads on configure).
-    :param extra_specs: more parameters to declare (e.g. ``activation_ramp``).
-    :raises SettingsError: invalid start-up parameters (logged as fatal).
+    :param node: a plain ``Node`` or a ``LifecycleNode``.
+    :param active: torque outputs on from the start (a lifecycle node: off until activate).
+    :param configured: load the model the parameters name now (a lifecycle node: on configure).
+    :param extra_specs: more parameters to declare (``activation_ramp``).
+    :raises SettingsError: invalid start-up parameters (logged as fatal; the node must not run).
     """
 
     def __init__(self, node: Node, active: bool = True, configured: bool = True,
                  extra_specs=()):
-        self.node = node
-        self._logger = node.get_logger()
+        self.node, self._logger = node, node.get_logger()
         declare_parameters(node, (*PARAMETERS, *extra_specs))
         try:
             settings = settings_from_values(parameter_values(node, PARAMETERS))
@@ -150,22 +121,29 @@ class DynamicsTransport:
             raise
         self.server = DynamicsServer(settings, self._log, active, time.monotonic())
         self.server.loading = configured
-        #: Called with the parameters after each accepted change (lifecycle: activation_ramp).
+        #: Hooks of the lifecycle node: after a parameter change, before a status goes out.
         self.on_parameters_applied: Callable[[list], None] = lambda parameters: None
-        #: Called with each DiagnosticStatus before it goes out (lifecycle: the state).
         self.decorate_status: Callable[[DiagnosticStatus], None] = lambda status: None
-        depth = settings.qos_depth
-        keep_all = request_qos()
+        self._create_entities(settings.qos_depth)
+        if configured:
+            self.server.load_initial(time.monotonic())
+        # Like robot_state_publisher: parameter callbacks only after the initial setup.
+        node.add_on_set_parameters_callback(self.validate_parameters_callback)
+        node.add_post_set_parameters_callback(self.apply_parameters_callback)
+        node.create_timer(0.02, self.stale_check_callback)
+        node.create_timer(settings.diagnostics_period, self.diagnostics_callback)
+
+    def _create_entities(self, depth: int) -> None:
+        node, keep_all = self.node, request_qos()
         self._publishers = {row.field: node.create_publisher(row.message_type, row.topic,
                                                              stream_qos(depth))
                             for row in OUTPUTS}
-        self._rows = [(row.field, self._publishers[row.field], row.message_type(), row.fill)
-                      for row in OUTPUTS]
+        self._rows = [(row.field, self._publishers[row.field], row.message_type(), row.fill,
+                       row.names) for row in OUTPUTS]
         self._named_for: tuple[str, ...] | None = None
-        self._trajectory_pub = node.create_publisher(JointTrajectory, "~/trajectory_with_effort",
-                                                     keep_all)
-        self._fd_response_pub = node.create_publisher(JointTrajectory,
-                                                      "~/forward_dynamics/response", keep_all)
+        self._trajectory_pub, self._fd_response_pub = (
+            node.create_publisher(JointTrajectory, topic, keep_all)
+            for topic in ("~/trajectory_with_effort", "~/forward_dynamics/response"))
         self._fd_error_pub = node.create_publisher(DiagnosticStatus, "~/forward_dynamics/error",
                                                    keep_all)
         self._diagnostics_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -181,13 +159,6 @@ class DynamicsTransport:
                 (String, "robot_description", self.robot_description_callback,
                  robot_description_qos())):
             node.create_subscription(message_type, topic, callback, qos)
-        if configured:
-            self.server.load_initial(time.monotonic())
-        # Like robot_state_publisher: parameter callbacks only after the initial setup.
-        node.add_on_set_parameters_callback(self.validate_parameters_callback)
-        node.add_post_set_parameters_callback(self.apply_parameters_callback)
-        node.create_timer(0.02, self.stale_check_callback)
-        node.create_timer(settings.diagnostics_period, self.diagnostics_callback)
 
     def _log(self, level: str, text: str) -> None:
         # One call site per severity: rclpy's logger refuses two severities from one site.
@@ -195,10 +166,8 @@ class DynamicsTransport:
             self._logger.warning(text)
         elif level == "error":
             self._logger.error(text)
-        elif level == "info":
-            self._logger.info(text)
         else:
-            self._logger.debug(text)
+            self._logger.info(text)
 
     def _listening(self, output: str) -> bool:
         # Asked of rcl per message (~1.5 us each) so that a new subscriber gets the very next
@@ -206,16 +175,17 @@ class DynamicsTransport:
         return self._publishers[output].get_subscription_count() > 0
 
     def publish(self, outputs: Outputs, stamp) -> None:
-        """Publish every output that is not None (header stamp ``stamp``), in table order."""
-        if outputs.joint_names is not self._named_for:
+        """Publish every output that is not None, stamped ``stamp``, in table order."""
+        if outputs.joint_names is not self._named_for:  # a new model: new output names
             self._named_for = outputs.joint_names
-            for _, _, message, fill in self._rows:
-                if fill is _joint_torques:
+            for _, _, message, fill, _ in self._rows:
+                if fill is messages.fill_effort:
                     message.name = list(outputs.joint_names)
-        for field, publisher, message, fill in self._rows:
+        for field, publisher, message, fill, names in self._rows:
             values = getattr(outputs, field)
             if values is not None:
-                publisher.publish(fill(message, values, outputs, stamp))
+                publisher.publish(fill(message, values, stamp,
+                                       getattr(outputs, names) if names else None))
 
     # ------------------------------------------------------------------ parameters
     def validate_parameters_callback(self, parameters) -> SetParametersResult:
@@ -223,16 +193,14 @@ class DynamicsTransport:
         values = parameter_values(self.node, PARAMETERS)
         values.update({parameter.name: parameter.value for parameter in parameters})
         try:
-            settings = settings_from_values(values)
+            reason = self.server.prepare(settings_from_values(values),
+                                         {parameter.name for parameter in parameters},
+                                         time.monotonic())
         except SettingsError as error:
             reason = str(error)
-        else:
-            reason = self.server.prepare(settings, {parameter.name for parameter in parameters},
-                                         time.monotonic())
         if reason is not None:
             self._logger.warning(f"parameter change refused: {reason}")
-            return SetParametersResult(successful=False, reason=reason)
-        return SetParametersResult(successful=True)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def apply_parameters_callback(self, parameters) -> None:
         """Apply what :meth:`validate_parameters_callback` accepted."""
@@ -273,10 +241,8 @@ class DynamicsTransport:
         except RequestError as error:
             self.server.reject("bad_reference", f"~/reference: {error}", now)
             return
-        arrays = request.arrays
-        outputs = self.server.set_reference(serving, arrays["positions"][0],
-                                            arrays["velocities"][0], arrays["accelerations"][0],
-                                            request.mask, now)
+        q, v, a = (request.arrays[field][0] for field in messages.STATE_FIELDS)
+        outputs = self.server.set_reference(serving, q, v, a, request.mask, now)
         if outputs is not None:
             stamp = message.header.stamp
             self.publish(outputs, stamp if stamp_ns(stamp) else self._clock_stamp())
@@ -293,28 +259,24 @@ class DynamicsTransport:
         except RequestError as error:
             self.server.reject("bad_trajectory", f"~/trajectory: {error}", now)
             return
-        arrays = request.arrays
-        torques = self.server.trajectory_efforts(serving, arrays["positions"],
-                                                 arrays["velocities"], arrays["accelerations"],
-                                                 now)
+        torques = self.server.trajectory_efforts(
+            serving, *(request.arrays[field] for field in messages.STATE_FIELDS), now)
         if not isinstance(torques, Rejection):
-            set_joint_columns(message, "effort", torques, request)
+            messages.set_joint_columns(message, "effort", torques, request)
             self._trajectory_pub.publish(message)
 
     @guarded
     def tip_wrench_callback(self, message: WrenchStamped) -> None:
         """Store the wrench the end-effector applies to the environment (frame in header)."""
-        self.server.set_tip_wrench(message.header.frame_id, wrench_values(message.wrench),
-                                   time.monotonic())
+        self.server.set_tip_wrench(message.header.frame_id,
+                                   messages.wrench_values(message.wrench), time.monotonic())
 
     @guarded
     def forward_dynamics_callback(self, message: JointTrajectory) -> None:
-        """Answer one forward-dynamics request: every point gets its accelerations, or an error.
+        """Answer one request: the request with every point's accelerations, or an error.
 
-        The response has the request's header (``frame_id`` = request id) and joint names; the
-        points echo the inputs with ``accelerations`` filled. On error the response has no
-        points and a DiagnosticStatus (name = request id, message = reason) goes to
-        ``~/forward_dynamics/error``.
+        On error the response has the request's header (``frame_id`` = request id) and no
+        points, and ``~/forward_dynamics/error`` gets the reason (name = request id).
         """
         try:
             response = self.forward_dynamics_response(message)
@@ -331,16 +293,15 @@ class DynamicsTransport:
         """
         now = time.monotonic()
         serving = self.server.admit("forward_dynamics", len(message.points), now)
-        if isinstance(serving, Rejection):  # one model for the whole request from here on
+        if isinstance(serving, Rejection):  # from here on one model answers the whole request
             raise RequestError(serving.detail)
         request = trajectory_arrays(message, serving, True, effort_required=True,
-                                    fields=("positions", "velocities", "effort"))
-        arrays = request.arrays
-        accelerations = self.server.forward_dynamics(serving, arrays["positions"],
-                                                     arrays["velocities"], arrays["effort"], now)
+                                    fields=messages.REQUEST_FIELDS)
+        accelerations = self.server.forward_dynamics(
+            serving, *(request.arrays[field] for field in messages.REQUEST_FIELDS), now)
         if isinstance(accelerations, Rejection):
             raise RequestError(accelerations.detail)
-        set_joint_columns(message, "accelerations", accelerations, request, serving)
+        messages.set_joint_columns(message, "accelerations", accelerations, request, serving)
         return message
 
     def _answer_error(self, message: JointTrajectory, reason: str) -> None:
@@ -348,10 +309,8 @@ class DynamicsTransport:
         self.server.forward_dynamics_failed(request_id, reason, time.monotonic())
         self._fd_response_pub.publish(JointTrajectory(header=message.header,
                                                       joint_names=message.joint_names))
-        self._fd_error_pub.publish(DiagnosticStatus(
-            level=DiagnosticStatus.ERROR, name=request_id, message=reason,
-            hardware_id=self.node.get_fully_qualified_name(),
-            values=[KeyValue(key="request_id", value=request_id)]))
+        self._fd_error_pub.publish(messages.request_error_status(
+            request_id, reason, self.node.get_fully_qualified_name()))
 
     # ------------------------------------------------------------------ timers
     def _clock_stamp(self):
@@ -366,11 +325,8 @@ class DynamicsTransport:
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """The node's DiagnosticStatus: model, rates, latency, staleness, rejections."""
-        report = self.server.diagnostics(time.monotonic())
-        status = DiagnosticStatus(
-            level=LEVELS[report.level], name=f"{self.node.get_name()}: dynamics",
-            message=report.message, hardware_id=report.hardware_id,
-            values=[KeyValue(key=key, value=str(value)) for key, value in report.values.items()])
+        status = messages.diagnostic_status(self.server.diagnostics(time.monotonic()),
+                                            f"{self.node.get_name()}: dynamics")
         self.decorate_status(status)
         return status
 
@@ -387,25 +343,14 @@ class DynamicsFacade:
 
     transport: DynamicsTransport
 
-    @property
-    def serving_model(self):
-        """The model being served (None while waiting for one)."""
-        return self.transport.server.serving
-
-    @property
-    def rejection_counts(self) -> dict[str, int]:
-        """Rejected inputs counted by reason (the keys are the reason codes)."""
-        return self.transport.server.rejection_counts
-
-    @property
-    def stale(self) -> bool:
-        """True while joint_states are older than ``stale_timeout``."""
-        return self.transport.server.stale
-
-    @property
-    def model_error(self) -> str:
-        """Why no model is served, or why the last robot_description was refused."""
-        return self.transport.server.model_error
+    serving_model = property(lambda self: self.transport.server.serving,
+                             doc="The model being served (None while waiting for one).")
+    rejection_counts = property(lambda self: self.transport.server.rejection_counts,
+                                doc="Rejected inputs counted by reason code.")
+    stale = property(lambda self: self.transport.server.stale,
+                     doc="True while joint_states are older than ``stale_timeout``.")
+    model_error = property(lambda self: self.transport.server.model_error,
+                           doc="Why no model is served, or why a description was refused.")
 
     def diagnostics_status(self) -> DiagnosticStatus:
         """See :meth:`DynamicsTransport.diagnostics_status`."""

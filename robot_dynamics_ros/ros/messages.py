@@ -16,11 +16,19 @@ from operator import attrgetter
 from types import MemberDescriptorType
 from typing import TYPE_CHECKING
 
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 if TYPE_CHECKING:
+    from robot_dynamics_ros.server.dynamics_server import Diagnostics
     from robot_dynamics_ros.server.serving import ServingModel
+
+#: Point fields of a reference or trajectory (q, q̇, q̈) and of a forward-dynamics request (q, q̇, τ).
+STATE_FIELDS = ("positions", "velocities", "accelerations")
+REQUEST_FIELDS = ("positions", "velocities", "effort")
+#: DiagnosticStatus levels by the serving core's level number (OK, WARN, ERROR).
+LEVELS = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR)
 
 
 def to_float_array(values: np.ndarray) -> array:
@@ -128,8 +136,7 @@ class TrajectoryArrays:
 
 
 def trajectory_arrays(message, serving: ServingModel, require_all: bool,
-                      effort_required: bool = False,
-                      fields=("positions", "velocities", "accelerations")) -> TrajectoryArrays:
+                      effort_required: bool = False, fields=STATE_FIELDS) -> TrajectoryArrays:
     """Validate a JointTrajectory and stack the wanted point ``fields`` in model order.
 
     Names of mimic followers and locked joints are accepted and skipped. A field empty in every
@@ -206,3 +213,38 @@ def set_joint_columns(message, field: str, values: np.ndarray, request: Trajecto
                 leader = layout.index_of[mimic.leader]
                 full[:, names.index(mimic.name)] = mimic.multiplier * values[:, leader]
     set_point_field(message.points, field, full)
+
+
+def fill_effort(message, values: np.ndarray, stamp, names=None):
+    """A JointState with ``effort`` = ``values`` (N·m / N), ``stamp`` and (if given) names."""
+    if names is not None:
+        message.name = names
+    message.header.stamp = stamp
+    message.effort = to_float_array(values)
+    return message
+
+
+def fill_data(message, values: np.ndarray, stamp=None, names=None):
+    """A Float64MultiArray with ``data`` = ``values`` (no header, no names)."""
+    message.data = to_float_array(values)
+    return message
+
+
+def fill_matrix(message, values: np.ndarray, stamp=None, names=None):
+    """A new 2-D Float64MultiArray of the matrix ``values`` (see :func:`matrix_message`)."""
+    return matrix_message(values)
+
+
+def request_error_status(request_id: str, reason: str, hardware_id: str) -> DiagnosticStatus:
+    """The ``~/forward_dynamics/error`` message of a refused request (name = request id)."""
+    return DiagnosticStatus(level=DiagnosticStatus.ERROR, name=request_id, message=reason,
+                            hardware_id=hardware_id,
+                            values=[KeyValue(key="request_id", value=request_id)])
+
+
+def diagnostic_status(report: Diagnostics, name: str) -> DiagnosticStatus:
+    """The DiagnosticStatus of a serving-core report (values as strings)."""
+    return DiagnosticStatus(
+        level=LEVELS[report.level], name=name, message=report.message,
+        hardware_id=report.hardware_id,
+        values=[KeyValue(key=key, value=str(value)) for key, value in report.values.items()])
