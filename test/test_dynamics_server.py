@@ -46,7 +46,7 @@ from robot_dynamics_ros.server.dynamics_server import (
     Outputs,
     Rejection,
 )
-from robot_dynamics_ros.server.settings import SettingsError, settings_from_values
+from robot_dynamics_ros.server.settings import PARAMETERS, SettingsError, settings_from_values
 
 M1, M2, L1, L2 = 1.0, 2.0, 0.5, 0.4  # kg, kg, m, m
 NAMES = ("joint1", "joint2")
@@ -573,3 +573,13 @@ def test_rejections_counted_every_time_logged_once_per_second():
     lines = log.containing("rejected non_finite")
     assert len(lines) == 2  # at t = 1.0 and t = 2.0 (period 1 s)
     assert "(99 more since the last report)" in lines[1]
+
+
+def test_settings_have_one_field_per_parameter_with_its_default():
+    """The table is the single source: every spec is a Settings field, defaults converted."""
+    settings = settings_from_values({})
+    for spec in PARAMETERS:
+        value = getattr(settings, spec.field)
+        expected = tuple(spec.default) if isinstance(spec.default, list) else spec.default
+        assert value == expected and type(value) is type(expected), spec.name
+    assert settings.locked == {} and settings.payload is None and not settings.has_model_source

@@ -675,3 +675,19 @@ def test_blocking_call_while_another_thread_spins_and_without_spinning(harness):
         spinner.join(timeout=10.0)
     assert not spinner.is_alive()
     assert_forward_dynamics(result, reference, UR5_JOINTS, q, v, tau)
+
+
+def test_every_output_of_the_server_has_exactly_one_row_in_the_output_table():
+    """Adding an output is one Outputs field plus one OUTPUTS row: nothing else to wire."""
+    import dataclasses
+
+    from robot_dynamics_ros.ros.dynamics_node import OUTPUTS
+    from robot_dynamics_ros.server.dynamics_server import Outputs
+
+    published = {field.name for field in dataclasses.fields(Outputs)} - {
+        "joint_names", "residual_names"}
+    rows = [row.field for row in OUTPUTS]
+    assert sorted(rows) == sorted(published)
+    assert len({row.topic for row in OUTPUTS}) == len(OUTPUTS)
+    assert all(row.names is None or row.names in {f.name for f in dataclasses.fields(Outputs)}
+               for row in OUTPUTS)
