@@ -60,10 +60,6 @@ ROS_SUFFIXES = ('_msgs', '_srvs', '_interfaces')
 #: target design today. Each entry names the change that removes it; the lead deletes the entry
 #: at that merge (test_known_violations_are_still_real then insists).
 KNOWN_VIOLATIONS = {
-    # Issue 10 item 5: server/parameters.py still builds rclpy ParameterDescriptors; it is
-    # being split into server/settings.py (no rclpy) and ros/parameters.py.
-    (f'{PACKAGE}.server.parameters', 'rclpy'): 'issue 10 item 5: settings without rclpy',
-    (f'{PACKAGE}.server.parameters', 'rcl_interfaces'): 'issue 10 item 5: settings without rclpy',
     # Issue 10 item 6: cli and identification_cli import each other (lazily); a shared helper
     # module breaks the cycle.
     (f'{PACKAGE}.tools.identification_cli', f'{PACKAGE}.tools.cli'):
@@ -71,8 +67,6 @@ KNOWN_VIOLATIONS = {
 }
 #: Modules outside core that still read the Pinocchio model (``.model``), with the fix.
 KNOWN_MODEL_READERS = {
-    # logs model.nq/nv and asks model.existFrame: RobotDynamics.nq/nv and has_frame replace them
-    f'{PACKAGE}.ros.dynamics_node': 'issue 10 items 2 and 4: the node rewritten as a transport',
     # `robot-dynamics info` walks loaded.model (joints, body masses, nq/nv)
     f'{PACKAGE}.tools.cli': 'issue 10 item 4: model facts for `info` from RobotDynamics',
 }

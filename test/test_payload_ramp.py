@@ -15,8 +15,8 @@ import urdf_factory as uf
 
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.server.parameters import settings_from_values
 from robot_dynamics_ros.server.serving import PayloadRamp, build_serving_model
+from robot_dynamics_ros.server.settings import settings_from_values
 
 START, DURATION = 10.0, 2.0  # s
 OLD = Payload(1.0, (0.0, 0.0, 0.02), (0.001, 0.0, 0.0, 0.001, 0.0, 0.001), "tool0")
