@@ -547,7 +547,7 @@ def bench_stage(names: list[str], sizes: list[int], repeats: int = 5) -> dict:
 
     from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
     from robot_dynamics_ros.ros.messages import stack_point_field
-    from robot_dynamics_ros.server.parameters import PARAMETERS
+    from robot_dynamics_ros.server.settings import PARAMETERS
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=_no_signals())

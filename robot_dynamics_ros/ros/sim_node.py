@@ -51,10 +51,12 @@ from std_msgs.msg import Float64MultiArray
 from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, clamp_to_limits
 from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.core.simulation import INTEGRATORS, SimState, Simulator
-from robot_dynamics_ros.ros.dynamics_node import declare_from_spec
 from robot_dynamics_ros.ros.messages import to_float_array
+from robot_dynamics_ros.ros.parameters import declare_from_spec
 from robot_dynamics_ros.ros.spinning import main_with_executor
-from robot_dynamics_ros.server.parameters import (
+from robot_dynamics_ros.server.runtime_stats import RejectionLog
+from robot_dynamics_ros.server.serving import load_from_settings
+from robot_dynamics_ros.server.settings import (
     SPEC_BY_NAME,
     ParamSpec,
     SettingsError,
@@ -62,8 +64,6 @@ from robot_dynamics_ros.server.parameters import (
     check_against_model,
     settings_from_values,
 )
-from robot_dynamics_ros.server.runtime_stats import RejectionLog
-from robot_dynamics_ros.server.serving import load_from_settings
 
 NODE_NAME = "robot_sim"
 #: Longest stretch of simulated time one tick may catch up, s.
@@ -204,15 +204,8 @@ class SimNode(Node):
         damping = np.asarray(values["damping"], dtype=float)
         if damping.size not in (0, 1, dof):
             raise SimSetupError(f"damping needs 0, 1 or {dof} values, got {damping.size}")
-        limits = dynamics.loaded.limits
-        lower = np.array([limits[n].lower if n in limits else -math.inf
-                          for n in dynamics.joint_names])
-        upper = np.array([limits[n].upper if n in limits else math.inf
-                          for n in dynamics.joint_names])
-        if dynamics.model.nq != dynamics.model.nv:  # continuous joints have no limits
-            continuous = [dynamics.loaded.joint_types.get(n) == "continuous"
-                          for n in dynamics.joint_names]
-            lower[continuous], upper[continuous] = -math.inf, math.inf
+        lower = dynamics.joint_limits.position_lower  # continuous joints: ±inf
+        upper = dynamics.joint_limits.position_upper
         try:
             simulator = Simulator(dynamics, values["integrator"],
                                   damping if damping.size else 0.0,
