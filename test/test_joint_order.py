@@ -19,7 +19,7 @@ import reference_dynamics as rd
 import ros_test_utils
 from sensor_msgs.msg import JointState
 
-from robot_dynamics_ros.core.joint_mapping import JointStateMerger
+from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.model_loading import load_model
 
 UR5 = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
