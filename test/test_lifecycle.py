@@ -166,3 +166,36 @@ def test_configure_with_a_bad_model_fails_and_stays_unconfigured(tmp_path, ros_e
         assert manager.state() == 'inactive'
     finally:
         ros_test_utils.stop_process_group(process)  # SIGINT, then SIGKILL after 10 s
+
+
+@pytest.mark.parametrize('executor', ['events', 'single'])
+def test_invalid_transition_requests_are_refused_and_the_node_lives(tmp_path, ros_env,
+                                                                    ros_context, executor):
+    """Any peer may send ChangeState: one that is not valid now gets success=false, no exit."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    process = ros_test_utils.start_in_session(
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.lifecycle_dynamics_node',
+         '--executor', executor, '--ros-args',
+         '--params-file', str(ROOT / 'config' / 'panda.yaml')],
+        dict(ros_env, PYTHONPATH=str(ROOT)), tmp_path / 'node.log')
+    try:
+        manager = Manager(ros_context)
+        assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
+        for transition_id in (Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_DEACTIVATE,
+                              Transition.TRANSITION_CLEANUP, 99):
+            assert not manager.transition(transition_id)
+            assert process.poll() is None, (tmp_path / 'node.log').read_text()
+            assert manager.state() == 'unconfigured'
+        request = ChangeState.Request(transition=Transition(label='no_such_transition'))
+        assert not manager.call(manager.change, request).success
+        # Still a working managed node: the valid path goes on from where it was.
+        assert manager.transition(Transition.TRANSITION_CONFIGURE)
+        assert not manager.transition(Transition.TRANSITION_CONFIGURE)  # again: not valid
+        assert manager.state() == 'inactive'
+        log = (tmp_path / 'node.log').read_text()
+        assert "not valid in state 'unconfigured'" in log
+        assert process.poll() is None
+    finally:
+        ros_test_utils.stop_process_group(process)

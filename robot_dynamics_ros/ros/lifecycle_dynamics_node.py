@@ -1,10 +1,15 @@
 """``lifecycle_dynamics_node``: the dynamics node ``robot_dynamics`` as a managed (lifecycle) node.
 
 Same topics and parameters as :mod:`robot_dynamics_ros.ros.dynamics_node` (the same
-:class:`~robot_dynamics_ros.ros.dynamics_node.DynamicsTransport` and serving core, created on
-an rclpy ``LifecycleNode``), plus ``activation_ramp`` and the standard lifecycle services
-(``~/change_state``, ``~/get_state``, ...), so it can be brought up by a lifecycle manager next
-to ros2_control:
+:class:`~robot_dynamics_ros.ros.dynamics_node.DynamicsTransport` and serving core), plus
+``activation_ramp`` and the standard lifecycle interface (services ``~/change_state``,
+``~/get_state``, ``~/get_available_states``, ``~/get_available_transitions``,
+``~/get_transition_graph`` and the topic ``~/transition_event``, lifecycle_msgs types), so it
+can be brought up by a lifecycle manager (``ros2 lifecycle``, nav2's lifecycle manager) next to
+ros2_control. The state machine is :mod:`robot_dynamics_ros.server.lifecycle` (rcl's graph),
+served on a plain node: a request that is not valid in the current state (e.g. ``activate``
+while ``unconfigured``) is answered ``success=false`` with the reason logged, where rclpy's
+``LifecycleNode`` raises out of the executor and ends the process.
 
 ``unconfigured`` → **configure**
     loads and checks the model the parameters name (or, with no model parameter, the latest
@@ -33,10 +38,21 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from lifecycle_msgs.msg import State, TransitionDescription, TransitionEvent
+from lifecycle_msgs.msg import Transition as TransitionMessage
+from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
+from rclpy.node import Node
 
 from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsFacade, DynamicsTransport
 from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.server import lifecycle
+from robot_dynamics_ros.server.lifecycle import (
+    FAILURE,
+    STATE_LABELS,
+    SUCCESS,
+    LifecycleStateMachine,
+    TransitionOutcome,
+)
 from robot_dynamics_ros.server.settings import ParamSpec, T
 
 ACTIVATION_RAMP = ParamSpec(
@@ -48,25 +64,100 @@ ACTIVATION_RAMP = ParamSpec(
 _FINAL_SPIN = 0.5
 
 
-class LifecycleDynamicsNode(DynamicsFacade, LifecycleNode):
-    """An rclpy ``LifecycleNode`` carrying a :class:`DynamicsTransport` (module docstring).
+def _state_message(state_id: int) -> State:
+    return State(id=state_id, label=STATE_LABELS[state_id])
 
-    The lifecycle state is tracked here from the transitions that succeeded (rclpy has no
-    public accessor for it).
+
+def _description(step: tuple[int, str, int, int]) -> TransitionDescription:
+    transition_id, label, start, goal = step
+    return TransitionDescription(transition=TransitionMessage(id=transition_id, label=label),
+                                 start_state=_state_message(start),
+                                 goal_state=_state_message(goal))
+
+
+class LifecycleDynamicsNode(DynamicsFacade, Node):
+    """A node carrying a :class:`DynamicsTransport` behind the managed-node interface.
+
+    The transitions drive the transport's server: configure loads the model, activate opens
+    the gate with the ramp, deactivate closes it, cleanup/shutdown release everything.
+    ``trigger_configure()`` ... ``trigger_shutdown()`` run a transition from code (as rclpy's
+    ``LifecycleNode`` methods of the same names) and return its
+    :class:`~robot_dynamics_ros.server.lifecycle.TransitionOutcome`.
     """
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        self._finalized = False
-        self._state_label = "unconfigured"
         self.transport = DynamicsTransport(self, active=False, configured=False,
                                            extra_specs=(ACTIVATION_RAMP,))
         self._server = self.transport.server
         self.transport.on_parameters_applied = self._parameters_applied
         self.transport.decorate_status = self._decorate_status
+        self._machine = LifecycleStateMachine({
+            "configure": self._on_configure, "activate": self._on_activate,
+            "deactivate": self._on_deactivate, "cleanup": self._release_all,
+            "shutdown": self._release_all, "error": self._release_all,
+        })
+        self._transition_event_pub = self.create_publisher(TransitionEvent,
+                                                           "~/transition_event", 10)
+        for service_type, name, callback in (
+                (ChangeState, "~/change_state", self._change_state_callback),
+                (GetState, "~/get_state", self._get_state_callback),
+                (GetAvailableStates, "~/get_available_states", self._available_states_callback),
+                (GetAvailableTransitions, "~/get_available_transitions",
+                 self._available_transitions_callback),
+                (GetAvailableTransitions, "~/get_transition_graph",
+                 self._transition_graph_callback)):
+            self.create_service(service_type, name, callback)
 
-    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Load and check the model; FAILURE (stay unconfigured) with the reason logged."""
+    # ------------------------------------------------------------------ transitions
+    def request_transition(self, transition_id: int, label: str = "") -> TransitionOutcome:
+        """Run one transition by id or label; refused (logged) when not valid now."""
+        outcome = self._machine.request(transition_id, label)
+        if not outcome.accepted:
+            self.get_logger().warning(f"lifecycle request refused: {outcome.reason}")
+            return outcome
+        if outcome.reason:
+            self.get_logger().error(f"lifecycle transition failed: {outcome.reason}")
+        stamp = self.get_clock().now().nanoseconds
+        for step in outcome.steps:
+            description = _description(step)
+            self._transition_event_pub.publish(TransitionEvent(
+                timestamp=stamp, transition=description.transition,
+                start_state=description.start_state, goal_state=description.goal_state))
+        self.get_logger().info(f"lifecycle state: {self._machine.state_label}")
+        return outcome
+
+    def trigger_configure(self) -> TransitionOutcome:
+        """Request ``configure``."""
+        return self.request_transition(lifecycle.CONFIGURE)
+
+    def trigger_activate(self) -> TransitionOutcome:
+        """Request ``activate``."""
+        return self.request_transition(lifecycle.ACTIVATE)
+
+    def trigger_deactivate(self) -> TransitionOutcome:
+        """Request ``deactivate``."""
+        return self.request_transition(lifecycle.DEACTIVATE)
+
+    def trigger_cleanup(self) -> TransitionOutcome:
+        """Request ``cleanup``."""
+        return self.request_transition(lifecycle.CLEANUP)
+
+    def trigger_shutdown(self) -> TransitionOutcome:
+        """Request the ``shutdown`` of the current state."""
+        return self.request_transition(0, "shutdown")
+
+    @property
+    def lifecycle_state(self) -> str:
+        """The current state's label (``unconfigured``, ``inactive``, ``active``, ...)."""
+        return self._machine.state_label
+
+    @property
+    def finalized(self) -> bool:
+        """True after the shutdown transition (:func:`main` then exits)."""
+        return self._machine.state == lifecycle.FINALIZED
+
+    def _on_configure(self) -> str:
         server, now = self._server, time.monotonic()
         server.loading = True
         if server.settings.has_model_source:
@@ -77,63 +168,67 @@ class LifecycleDynamicsNode(DynamicsFacade, LifecycleNode):
             server.model_error = "no model parameter set and no robot_description received"
             self.get_logger().error(f"configure failed: {server.model_error}")
         if server.serving is None:
-            self._release()
-            return TransitionCallbackReturn.FAILURE
-        return self._entered("inactive", super().on_configure(state))
+            self._release_all()
+            return FAILURE
+        return SUCCESS
 
-    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Start the torque outputs, ramped in over ``activation_ramp``."""
+    def _on_activate(self) -> str:
         ramp = float(self.get_parameter(ACTIVATION_RAMP.name).value)
         self._server.activate(time.monotonic(), ramp)
         self.get_logger().info(f"active: torque outputs ramp in over {ramp} s")
-        return self._entered("active", super().on_activate(state))
+        return SUCCESS
 
-    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Stop the torque outputs (a JointGroupEffortController then holds its last command)."""
+    def _on_deactivate(self) -> str:
         self._server.deactivate()
         self.get_logger().info("inactive: torque outputs stopped")
-        return self._entered("inactive", super().on_deactivate(state))
+        return SUCCESS
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Release the model and the stored inputs."""
-        self._release()
-        return self._entered("unconfigured", super().on_cleanup(state))
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Release everything; :func:`main` exits once the node is finalized."""
-        self._release()
-        self._finalized = True
-        return self._entered("finalized", super().on_shutdown(state))
-
-    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Recover to unconfigured with nothing loaded."""
-        self._release()
-        return self._entered("unconfigured", TransitionCallbackReturn.SUCCESS)
-
-    def _entered(self, label: str, result: TransitionCallbackReturn) -> TransitionCallbackReturn:
-        if result == TransitionCallbackReturn.SUCCESS:
-            self._state_label = label
-        return result
-
-    def _release(self) -> None:
+    def _release_all(self) -> str:
         self._server.release()
         self._server.loading = False
+        return SUCCESS
 
-    @property
-    def finalized(self) -> bool:
-        """True after the shutdown transition."""
-        return self._finalized
+    # ------------------------------------------------------------------ services
+    def _change_state_callback(self, request, response):
+        try:
+            transition = request.transition
+            response.success = self.request_transition(transition.id, transition.label).success
+        except Exception as error:  # noqa: BLE001 - any peer may call this: never end the node
+            self.get_logger().error(f"change_state: {type(error).__name__}: {error}")
+            response.success = False
+        return response
 
+    def _get_state_callback(self, request, response):
+        response.current_state = _state_message(self._machine.state)
+        return response
+
+    def _available_states_callback(self, request, response):
+        response.available_states = [_state_message(state) for state in STATE_LABELS]
+        return response
+
+    def _available_transitions_callback(self, request, response):
+        response.available_transitions = [
+            _description((t.id, t.label, t.start, t.intermediate))
+            for t in self._machine.available_transitions()]
+        return response
+
+    def _transition_graph_callback(self, request, response):
+        response.available_transitions = [_description(step)
+                                          for step in self._machine.transition_graph()]
+        return response
+
+    # ------------------------------------------------------------------ transport hooks
     def _parameters_applied(self, parameters) -> None:
         for parameter in parameters:  # applies to a ramp in progress too
             if parameter.name == ACTIVATION_RAMP.name:
                 self._server.set_ramp(float(parameter.value))
 
     def _decorate_status(self, status: DiagnosticStatus) -> None:
-        label = self._state_label
+        label = self._machine.state_label
         if label != "active" and status.level == DiagnosticStatus.OK:
             status.message = f"{label}: torque outputs off"
         status.values.append(KeyValue(key="lifecycle_state", value=label))
+
 
 
 def main(args: list[str] | None = None) -> int:
