@@ -27,6 +27,7 @@ import sys
 import numpy as np
 import pytest
 from urdf_factory import (
+    inertial_xml,
     joint_xml,
     link_xml,
     planar_2r_closed_form,
@@ -299,14 +300,18 @@ def test_tip_wrench_refused_in_unknown_frame_or_non_finite_previous_stays_until_
 
 
 # ------------------------------------------------------------------ forward dynamics
-def massless_chain() -> str:
-    """Two revolute joints carrying links without <inertial>: M(q) = 0, FD undefined."""
-    return robot_xml("massless", [
+def singular_chain() -> str:
+    """Two revolute joints; l1 has no <inertial>, l2 is a point mass on j2's own axis.
+
+    j2 moves a mass but no inertia about its axis: M(q) = diag(m·0.5², 0), FD undefined.
+    (A chain without any mass is refused when it is loaded.)
+    """
+    return robot_xml("singular", [
         link_xml("base_link"),
         joint_xml("j1", "revolute", "base_link", "l1", axis=(0.0, 0.0, 1.0)),
         link_xml("l1"),
         joint_xml("j2", "revolute", "l1", "l2", xyz=(0.5, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
-        link_xml("l2"),
+        link_xml("l2", inertial_xml(1.0)),
     ])
 
 
@@ -328,7 +333,7 @@ def test_forward_dynamics_refusals_no_model_too_many_points_singular():
     assert "6 points, more than forward_dynamics.max_points = 5" in refused.detail
     server.forward_dynamics_failed("req-1", refused.detail, 1.0)
     assert server.rejection_counts == {"bad_forward_dynamics_request": 1}
-    massless, _ = make_server(urdf=massless_chain())
+    massless, _ = make_server(urdf=singular_chain())
     serving = massless.admit("forward_dynamics", 1, 1.0)
     zeros = np.zeros((1, 2))
     singular = massless.forward_dynamics(serving, zeros, zeros, np.ones((1, 2)), 1.0)
