@@ -46,7 +46,7 @@ from robot_dynamics_ros.ros.qos import (
     robot_description_qos,
     stream_qos,
 )
-from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
 from robot_dynamics_ros.server.settings import PARAMETERS, SettingsError, settings_from_values
 
@@ -107,26 +107,25 @@ class DynamicsTransport:
     :param active: torque outputs on from the start (a lifecycle node: off until activate).
     :param configured: load the model the parameters name now (a lifecycle node: on configure).
     :param extra_specs: more parameters to declare (``activation_ramp``).
-    :raises SettingsError: invalid start-up parameters (logged as fatal; the node must not run).
+    :raises SettingsError: invalid start-up parameters.
+    :raises StartupError: the model the parameters name cannot be served (the reason names the
+        parameter). Either way the node must not run: :func:`main` exits 1 with one FATAL line.
     """
 
     def __init__(self, node: Node, active: bool = True, configured: bool = True,
                  extra_specs=()):
         self.node, self._logger = node, node.get_logger()
         declare_parameters(node, (*PARAMETERS, *extra_specs))
-        try:
-            settings = settings_from_values(parameter_values(node, PARAMETERS))
-        except SettingsError as error:
-            self._logger.fatal(f"invalid parameters, not starting: {error}")
-            raise
+        settings = settings_from_values(parameter_values(node, PARAMETERS))  # SettingsError
         self.server = DynamicsServer(settings, self._log, active, time.monotonic())
         self.server.loading = configured
         #: Hooks of the lifecycle node: after a parameter change, before a status goes out.
         self.on_parameters_applied: Callable[[list], None] = lambda parameters: None
         self.decorate_status: Callable[[DiagnosticStatus], None] = lambda status: None
         self._create_entities(settings.qos_depth)
-        if configured:
-            self.server.load_initial(time.monotonic())
+        if configured and not self.server.load_initial(time.monotonic()) \
+                and settings.has_model_source:
+            raise StartupError(self.server.model_error)
         # Like robot_state_publisher: parameter callbacks only after the initial setup.
         node.add_on_set_parameters_callback(self.validate_parameters_callback)
         node.add_post_set_parameters_callback(self.apply_parameters_callback)
@@ -190,23 +189,31 @@ class DynamicsTransport:
     # ------------------------------------------------------------------ parameters
     def validate_parameters_callback(self, parameters) -> SetParametersResult:
         """Refuse a parameter change (with the reason) unless the result is fully valid."""
-        values = parameter_values(self.node, PARAMETERS)
-        values.update({parameter.name: parameter.value for parameter in parameters})
         try:
+            values = parameter_values(self.node, PARAMETERS)
+            values.update({parameter.name: parameter.value for parameter in parameters})
             reason = self.server.prepare(settings_from_values(values),
                                          {parameter.name for parameter in parameters},
                                          time.monotonic())
         except SettingsError as error:
             reason = str(error)
+        except Exception as error:  # noqa: BLE001 - any peer may set parameters: never exit
+            reason = f"internal error: {type(error).__name__}: {error}"
         if reason is not None:
             self._logger.warning(f"parameter change refused: {reason}")
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def apply_parameters_callback(self, parameters) -> None:
         """Apply what :meth:`validate_parameters_callback` accepted."""
-        self.server.commit()
-        self.on_parameters_applied(parameters)
-        self._logger.info("parameters applied: " + ", ".join(p.name for p in parameters))
+        names = ", ".join(p.name for p in parameters)
+        try:
+            self.server.commit()
+            self.on_parameters_applied(parameters)
+        except Exception as error:  # noqa: BLE001 - logged; the node keeps serving
+            self._logger.error(f"applying parameters {names} failed: "
+                               f"{type(error).__name__}: {error}")
+            return
+        self._logger.info(f"parameters applied: {names}")
 
     @guarded
     def robot_description_callback(self, message: String) -> None:

@@ -161,7 +161,8 @@ class LifecycleDynamicsNode(DynamicsFacade, Node):
         server, now = self._server, time.monotonic()
         server.loading = True
         if server.settings.has_model_source:
-            server.load_initial(now)
+            if not server.load_initial(now):
+                self.get_logger().error(f"configure failed: {server.model_error}")
         elif server.description is not None:
             server.set_robot_description(server.description, now)
         else:

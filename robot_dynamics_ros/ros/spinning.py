@@ -26,6 +26,7 @@ import threading
 import time
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -37,10 +38,20 @@ EXECUTORS = ("events", "single")
 SPIN_SLICE = 0.1
 
 
+class StartupError(RuntimeError):
+    """The node cannot start with its parameters; the message names the parameter and why."""
+
+
+#: Always "cannot start" (exit 1, one FATAL line): ours, and rclpy's refusal of a start-up
+#: parameter override (out of range, wrong type) while the node declares it.
+STARTUP_ERRORS = (StartupError, ParameterException)
+
+
 def run_node(make_node: Callable[[], Node], executor: str = "events",
              args: list[str] | None = None, *,
              done: Callable[[Node], bool] | None = None, linger: float = 0.0,
-             setup_errors: tuple[type[BaseException], ...] = ()) -> int:
+             setup_errors: tuple[type[BaseException], ...] = (),
+             logger_name: str = "robot_dynamics_ros") -> int:
     """Initialise rclpy, build the node with ``make_node()`` and spin until SIGINT/SIGTERM.
 
     :param make_node: builds the node (called after ``rclpy.init``).
@@ -48,8 +59,9 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     :param args: command-line arguments for ``rclpy.init`` (None = ``sys.argv``).
     :param done: also stop once ``done(node)`` is True (e.g. a finalized lifecycle node).
     :param linger: after ``done``, keep spinning this long (s) so that replies still go out.
-    :param setup_errors: exceptions of ``make_node`` that mean "cannot start": their message
-        goes to stderr and the exit status is 1.
+    :param setup_errors: exceptions of ``make_node`` that mean "cannot start" (besides
+        :data:`STARTUP_ERRORS`): one FATAL line with the message, and the exit status is 1.
+    :param logger_name: the logger of that line (the executable's name).
     :return: the process exit status: 0 after a signal, an external shutdown or ``done``.
     """
     if executor not in EXECUTORS:
@@ -75,8 +87,9 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         deadline = time.monotonic() + linger
         while not stop.is_set() and rclpy.ok() and time.monotonic() < deadline:
             spinner.spin_once(timeout_sec=0.05)
-    except setup_errors as error:
-        print(f"{sys.argv[0]}: cannot start: {error}", file=sys.stderr)
+    except (*STARTUP_ERRORS, *setup_errors) as error:
+        reason = " ".join(str(error).split())  # one line, whatever the exception's text
+        rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -106,4 +119,4 @@ def main_with_executor(make_node: Callable[[], Node], prog: str, args: list[str]
     parser.add_argument("--executor", choices=EXECUTORS, default=default,
                         help="rclpy executor (default: %(default)s)")
     chosen = parser.parse_args(argv).executor
-    return run_node(make_node, chosen, args, **options)
+    return run_node(make_node, chosen, args, logger_name=prog, **options)

@@ -33,12 +33,50 @@ from robot_dynamics_ros.core.identification import AccelerationFilter, ResidualR
 from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.server.runtime_stats import LatencyWindow, RateMeter, RejectionLog
 from robot_dynamics_ros.server.serving import ServingModel, build_serving_model, load_from_settings
-from robot_dynamics_ros.server.settings import MODEL_SOURCE_PARAMETERS, Settings, SettingsError
+from robot_dynamics_ros.server.settings import (
+    MODEL_SOURCE_PARAMETERS,
+    SPEC_BY_NAME,
+    Settings,
+    SettingsError,
+)
 
 #: Diagnostic levels (the values of diagnostic_msgs/DiagnosticStatus).
 OK, WARN, ERROR = 0, 1, 2
 #: Errors that mean "this model or these settings cannot be served" (never a bug).
 MODEL_ERRORS = (ModelLoadError, SettingsError, DynamicsError, ValueError)
+#: Parameter names, longest first: the one a refusal's text starts with is the one it is about.
+_NAMES_LONGEST_FIRST = sorted(SPEC_BY_NAME, key=len, reverse=True)
+
+
+def model_refusal(error: Exception, settings: Settings, source: str = "") -> str:
+    """The reason a model (or settings change) was refused, naming the parameter it is about.
+
+    Checks of the settings against the model already start with the parameter's name
+    (``payload.frame 'x' is not a frame of the model``); a load error gets the model source's
+    name in front (``robot: unknown robot name 'x'``; ``source`` overrides it, e.g. for the
+    robot_description topic). Anything else is an internal error: reported with its type, so
+    that it is refused like bad input instead of ending the node.
+
+    >>> from robot_dynamics_ros.server.settings import PARAMETERS, settings_from_values
+    >>> settings = settings_from_values({**{s.name: s.default for s in PARAMETERS},
+    ...                                  "robot": "ur5"})
+    >>> model_refusal(ModelLoadError("unknown robot name 'x'"), settings)
+    "robot: unknown robot name 'x'"
+    >>> model_refusal(RuntimeError("no home"), settings)
+    'internal error while loading the model: RuntimeError: no home'
+    """
+    text = str(error).replace("\n", " ")
+    if not isinstance(error, MODEL_ERRORS):
+        return f"internal error while loading the model: {type(error).__name__}: {text}"
+    if any(text.startswith(name) for name in _NAMES_LONGEST_FIRST):
+        return text
+    if isinstance(error, ModelLoadError):
+        named = source or next((name for name in ("robot_description", "urdf_path", "robot")
+                                if getattr(settings, name)), "robot_description")
+        return f"{named}: {text}"
+    return text
+
+
 
 
 def _no_log(level: str, text: str) -> None:
@@ -188,17 +226,15 @@ class DynamicsServer:
 
     # ------------------------------------------------------------------ models and settings
     def load_initial(self, now: float) -> bool:
-        """Load the model the settings name; False (reason logged, kept) when that fails."""
+        """Load the model the settings name; False (reason in :attr:`model_error`) on failure."""
         settings = self._settings
         if not settings.has_model_source:
             self._log("info", "no robot model parameter set: waiting for robot_description")
             return False
         try:
             self._install(build_serving_model(load_from_settings(settings), settings, None, now))
-        except MODEL_ERRORS as error:
-            self.model_error = str(error)
-            self._log("error", f"cannot load the robot model: {error}; waiting for a valid "
-                      "model on the robot_description topic or in the parameters")
+        except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
+            self.model_error = model_refusal(error, settings)  # the caller reports it
             return False
         return True
 
@@ -221,11 +257,12 @@ class DynamicsServer:
         try:
             serving = build_serving_model(load_from_settings(settings, urdf), settings,
                                           self._serving, now)
-        except MODEL_ERRORS as error:
-            self.model_error = f"robot_description refused: {error}"
+        except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
+            reason = model_refusal(error, settings, "robot_description topic")
+            self.model_error = f"robot_description refused: {reason}"
             keeps = "the previous model keeps serving" if self._serving else "no model yet"
-            self._log("error", f"robot_description refused ({keeps}): {error}")
-            return str(error)
+            self._log("error", f"robot_description refused ({keeps}): {reason}")
+            return reason
         self._install(serving)
         return None
 
@@ -253,8 +290,8 @@ class DynamicsServer:
                 # once; without this the node would wait for ever).
                 candidate = build_serving_model(
                     load_from_settings(settings, self.description), settings)
-        except MODEL_ERRORS as error:
-            return str(error)
+        except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
+            return model_refusal(error, settings)
         self._pending = (settings, candidate)
         return None
 

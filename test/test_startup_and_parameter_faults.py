@@ -1,0 +1,93 @@
+"""Start-up refusals and parameter sets that must never end the node (issue 11, items 1 and 8).
+
+Every invalid start-up configuration ends the process with status 1 and one FATAL line that
+names the parameter and the reason, no traceback; a parameter set that raises anything inside
+the node is refused with the reason and the node keeps serving.
+"""
+
+from pathlib import Path
+import re
+import subprocess
+import sys
+
+import pytest
+import ros_test_utils
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[1]
+PANDA = ['--params-file', str(ROOT / 'config' / 'panda.yaml')]
+
+
+@pytest.mark.parametrize('ros_args, parameter', [
+    (['-p', 'robot:=no_such_robot'], 'robot'),
+    (['-p', 'urdf_path:=/nonexistent/robot.urdf'], 'urdf_path'),
+    (['-p', 'urdf_path:=/tmp'], 'urdf_path'),
+    ([*PANDA, '-p', 'payload.mass:=1.0', '-p', 'payload.frame:=no_such_frame'],
+     'payload.frame'),
+    ([*PANDA, '-p', 'command_joints:=[no_such_joint]'], 'command_joints'),
+    (['-p', 'robot:=ur5', '-p', 'locked_joints:=[no_such_joint]'], 'locked_joints'),
+    (['-p', 'robot:=ur5', '-p', 'friction.viscous:=[0.1, 0.2]'], 'friction.viscous'),
+    (['-p', 'robot:=ur5', '-p', 'stale_timeout:=-5.0'], 'stale_timeout'),
+    (['-p', 'robot:=ur5', '-p', 'stale_timeout:=abc'], 'stale_timeout'),
+    (['-p', 'robot:=ur5', '-p', 'payload.mass:=-1.0'], 'payload.mass'),
+])
+def test_invalid_start_up_configuration_exits_1_with_one_fatal_line(ros_env, ros_args,
+                                                                    parameter):
+    process, out, _ = ros_test_utils.communicate_in_session(
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args', *ros_args],
+        dict(ros_env, PYTHONPATH=str(ROOT)), timeout=60,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert process.returncode == 1, out
+    assert 'Traceback' not in out, out
+    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1, out
+    assert re.search(rf'\b{re.escape(parameter)}\b', fatal[0]), out
+    assert 'cannot load the robot model' not in out or parameter in ('robot', 'urdf_path'), out
+
+
+def test_a_parameter_set_that_raises_inside_is_refused_and_the_node_serves_on(
+        tmp_path, ros_env, ros_context):
+    """``~user/...`` makes ``Path.expanduser`` raise RuntimeError: refused, node alive."""
+    import numpy as np
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    process = ros_test_utils.start_in_session(
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args', *PANDA],
+        dict(ros_env, PYTHONPATH=str(ROOT)), tmp_path / 'node.log')
+    probe = Node('parameter_fault_probe', context=ros_context)
+    executor = ros_test_utils.executor_with(ros_context, probe)
+    try:
+        client = probe.create_client(SetParameters, '/robot_dynamics/set_parameters')
+        publisher = probe.create_publisher(JointState, 'joint_states', 10)
+        gravity = ros_test_utils.collect(probe, JointState, '/robot_dynamics/gravity', 10)
+        state = JointState(name=[f'panda_joint{i}' for i in range(1, 8)],
+                           position=[0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.7])
+
+        def feed_until(predicate, timeout):
+            def step():
+                publisher.publish(state)
+                return predicate()
+            return ros_test_utils.spin_until(executor, step, timeout)
+
+        assert client.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
+        assert feed_until(lambda: gravity, 30.0), (tmp_path / 'node.log').read_text()
+        value = ParameterValue(type=ParameterType.PARAMETER_STRING,
+                               string_value='~no_such_user_rdr/robot.urdf')
+        future = client.call_async(SetParameters.Request(
+            parameters=[Parameter(name='urdf_path', value=value)]))
+        assert ros_test_utils.spin_until(executor, future.done, 15.0), \
+            (tmp_path / 'node.log').read_text()
+        result = future.result().results[0]
+        assert not result.successful
+        assert 'urdf_path' in result.reason
+        assert process.poll() is None, (tmp_path / 'node.log').read_text()
+        count = len(gravity)
+        assert feed_until(lambda: len(gravity) > count + 5, 15.0)
+        assert np.isfinite(gravity[-1].effort).all()
+    finally:
+        ros_test_utils.shutdown(executor, probe)
+        ros_test_utils.stop_process_group(process)
