@@ -1,0 +1,700 @@
+"""Measurements that decide the raw-CDR and isolation design (issue 12); not a test.
+
+Two questions, each answered by real rclpy processes with the EventsExecutor (as the node runs),
+Panda (example-robot-data ``panda``, ``panda_finger_joint1`` locked at 0.02 m as in
+config/panda.yaml), 1 kHz joint_states, rounds alternating between the servers so the machine's
+noise hits all of them alike:
+
+A. **Cost per message** of ``joint_states → g(q) → ~/gravity``:
+   ``typed``  (JointState callback → Pinocchio gravity → typed publish),
+   ``raw``    (``raw=True`` bytes → :mod:`robot_dynamics_ros.ros.cdr` decode → gravity → CDR
+   encode → ``publish(bytes)``) and
+   ``echo``   (``bench/echo_node.py``: typed, copies positions into effort, computes nothing).
+B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a client keeps one
+   1000-point forward-dynamics request outstanding (closed loop), and while one 100 000-point
+   request arrives, with forward dynamics served
+   ``node``         by today's ``dynamics_node`` (typed, same process),
+   ``typed-inproc`` by a typed FD callback in the gravity server's process,
+   ``raw-inproc``   by a raw-CDR FD callback in the gravity server's process,
+   ``worker``       by a second process (same code, FD only) subscribed to the request topic,
+   the gravity server then doing gravity only (raw).
+
+Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]``; results go to
+``bench/results/local/`` (git-ignored): ``raw_path.json`` and ``raw_path.md``. Every process
+runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the environment's ``ROS_DOMAIN_ID``.
+The server side of this file is started by the bench itself with ``--serve``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+from pathlib import Path
+import platform
+import sys
+import tempfile
+import threading
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy is imported
+os.environ.setdefault("ROS_DOMAIN_ID", "77")
+
+BENCH_DIR = Path(__file__).resolve().parent
+sys.path.insert(0, str(BENCH_DIR.parent))
+sys.path.insert(0, str(BENCH_DIR))
+
+import numpy as np  # noqa: E402
+
+LOCKED = {"panda_finger_joint1": 0.02}
+FD_POINTS = 1000
+BIG_POINTS = 100_000
+
+
+# ---------------------------------------------------------------------------------- servers
+def make_server(gravity: str, forward_dynamics: str, node_name: str):
+    """The benchmark server node (imports rclpy only here: the driver imports it lazily)."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+    from robot_dynamics_ros.ros import cdr
+    from robot_dynamics_ros.ros.messages import (
+        set_point_field,
+        stack_point_field,
+        to_float_array,
+    )
+    from robot_dynamics_ros.ros.qos import joint_states_qos, request_qos, stream_qos
+
+    class BenchServer(Node):
+        """gravity ∈ {typed, raw, none}; forward_dynamics ∈ {typed, raw, none}."""
+
+        def __init__(self):
+            super().__init__(node_name)
+            loaded = load_model(robot="panda", locked_joints=LOCKED)
+            self._dynamics = RobotDynamics(loaded)
+            self._joints = tuple(loaded.independent_joint_names)
+            self._index_for: dict[tuple, np.ndarray] = {}
+            if gravity != "none":
+                self._typed_out = JointState(name=list(self._joints))
+                self._encoder = cdr.JointStateEncoder(self._joints)
+                self._decoder = cdr.JointStateDecoder(max_names=4096)
+                self._gravity_pub = self.create_publisher(JointState, "~/gravity",
+                                                          stream_qos())
+                callback = self.typed_callback if gravity == "typed" else self.raw_callback
+                self.create_subscription(JointState, "joint_states", callback,
+                                         joint_states_qos(), raw=gravity == "raw")
+            if forward_dynamics != "none":
+                prefix = "~" if node_name == "robot_dynamics" else "robot_dynamics"
+                self._fd_pub = self.create_publisher(
+                    JointTrajectory, f"{prefix}/forward_dynamics/response", request_qos())
+                callback = (self.typed_fd_callback if forward_dynamics == "typed"
+                            else self.raw_fd_callback)
+                self.create_subscription(JointTrajectory, f"{prefix}/forward_dynamics/request",
+                                         callback, request_qos(),
+                                         raw=forward_dynamics == "raw")
+
+        def _index(self, names) -> np.ndarray:
+            index = self._index_for.get(names)
+            if index is None:
+                position = {name: i for i, name in enumerate(names)}
+                index = np.array([position[name] for name in self._joints], dtype=np.intp)
+                self._index_for[names] = index
+            return index
+
+        def typed_callback(self, message) -> None:
+            q = np.asarray(message.position)[self._index(tuple(message.name))]
+            torques = self._dynamics.gravity_torques(q)
+            if np.isfinite(torques).all():
+                out = self._typed_out
+                out.header.stamp = message.header.stamp
+                out.effort = to_float_array(torques)
+                self._gravity_pub.publish(out)
+
+        def raw_callback(self, data: bytes) -> None:
+            message = self._decoder.decode(data)
+            q = message.position[self._index(message.names)]
+            torques = self._dynamics.gravity_torques(q)
+            if np.isfinite(torques).all():
+                self._gravity_pub.publish(self._encoder.encode(message.sec, message.nanosec,
+                                                               torques))
+
+        def typed_fd_callback(self, message) -> None:
+            dof = len(self._joints)
+            q = stack_point_field(message.points, "positions", dof, True)
+            v = stack_point_field(message.points, "velocities", dof, False)
+            tau = stack_point_field(message.points, "effort", dof, True)
+            accelerations = self._dynamics.forward_dynamics_batch(
+                q, np.zeros_like(q) if v is None else v, tau)
+            set_point_field(message.points, "accelerations", accelerations)
+            self._fd_pub.publish(message)
+
+        def raw_fd_callback(self, data: bytes) -> None:
+            request = cdr.decode_joint_trajectory(data, max_points=1_000_000)
+            q, v = request.fields["positions"], request.fields["velocities"]
+            accelerations = self._dynamics.forward_dynamics_batch(
+                q, np.zeros_like(q) if v.shape[1] == 0 else v, request.fields["effort"])
+            self._fd_pub.publish(cdr.encode_trajectory_response(data, request, accelerations))
+
+    return BenchServer()
+
+
+def serve(argv: list[str]) -> int:
+    """Server process entry: ``--serve GRAVITY --fd FD [--name NAME] --ros-args ...``."""
+    from rclpy.utilities import remove_ros_args
+
+    from robot_dynamics_ros.ros.spinning import run_node
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--serve", choices=("typed", "raw", "none"), required=True)
+    parser.add_argument("--fd", choices=("typed", "raw", "none"), default="none")
+    parser.add_argument("--name", default="robot_dynamics")
+    options = parser.parse_args(remove_ros_args(argv)[1:])
+    return run_node(lambda: make_server(options.serve, options.fd, options.name), "events",
+                    argv)
+
+
+# ---------------------------------------------------------------------------------- driver side
+def server_command(gravity: str, fd: str = "none", name: str = "robot_dynamics") -> list[str]:
+    """The command line of one benchmark server process (namespace appended by Server)."""
+    return [sys.executable, str(Path(__file__).resolve()), "--serve", gravity, "--fd", fd,
+            "--name", name, "--ros-args"]
+
+
+class Group:
+    """One configuration: the processes serving one namespace (CPU is summed over them)."""
+
+    def __init__(self, label: str, namespace: str, servers):
+        self.label, self.namespace, self.servers = label, namespace, servers
+
+    def start(self, log_dir: Path) -> None:
+        """Spawn every process of the group."""
+        for index, server in enumerate(self.servers):  # own folder: logs named by namespace
+            folder = log_dir / f"{self.namespace.strip('/')}-{index}"
+            folder.mkdir(parents=True, exist_ok=True)
+            server.start(folder)
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU time of all the group's processes, s."""
+        return sum(server.cpu_seconds() for server in self.servers)
+
+    def stop(self) -> list:
+        """Stop every process; their exit statuses."""
+        return [server.stop() for server in self.servers]
+
+
+def build_groups(bench, kind: str) -> dict[str, Group]:
+    """The server groups of part A (``kind="cost"``) or part B (``kind="isolation"``)."""
+    Server = bench.Server
+
+    def one(label, namespace, command, name=""):
+        return Server(label, namespace + name, command)
+
+    if kind == "cost":
+        return {
+            "typed": Group("typed", "/a_typed", [one("typed", "/a_typed",
+                                                     server_command("typed"))]),
+            "raw": Group("raw", "/a_raw", [one("raw", "/a_raw", server_command("raw"))]),
+            "echo": Group("echo", "/a_echo", [one("echo", "/a_echo", [
+                sys.executable, str(BENCH_DIR / "echo_node.py"), "--executor", "events",
+                "--outputs", "1", "--ros-args"])]),
+        }
+    node = bench.node_server("/b_node", "panda", "events")
+    worker_gravity = Server("worker gravity", "/b_worker", server_command("raw"))
+    worker_fd = Server("worker fd", "/b_worker",
+                       server_command("none", "raw", "robot_dynamics_worker"))
+    return {
+        "node": Group("node (today)", "/b_node", [node]),
+        "typed-inproc": Group("typed FD in process", "/b_typed",
+                              [one("typed", "/b_typed", server_command("typed", "typed"))]),
+        "raw-inproc": Group("raw FD in process", "/b_raw",
+                            [one("raw", "/b_raw", server_command("raw", "raw"))]),
+        "worker": Group("raw FD in a worker process", "/b_worker",
+                        [worker_gravity, worker_fd]),
+    }
+
+
+def raw_driver(bench):
+    """``run_bench.Driver`` that publishes and receives serialized bytes (cheaper for it).
+
+    The driver shares the two cores with the servers: with typed messages its own
+    (de)serialization would be part of what is measured. Inputs are the message's CDR bytes
+    with the stamp patched in; outputs are matched by the stamp read from their bytes.
+    """
+    import struct
+
+    from rclpy.serialization import serialize_message
+
+    stamp = struct.Struct("<iI")
+
+    class RawDriver(bench.Driver):
+        def watch(self, topic: str, message_type, qos=None) -> None:
+            if topic in self._subscribed:
+                return
+            self._subscribed.add(topic)
+
+            def callback(data, topic=topic):
+                now = time.perf_counter_ns()
+                self.last_output[topic] = data
+                sec, nanosec = stamp.unpack_from(data, 4)
+                times = self.receive_ns.get(topic)
+                if times is not None and sec == self.segment:
+                    index = nanosec - 1
+                    if 0 <= index < times.size and times[index] < 0:
+                        times[index] = now
+
+            self.node.create_subscription(message_type, topic, callback, qos or self.reliable,
+                                          raw=True)
+
+        def stream(self, server, message, topics, count, rate, measure_cpu=True) -> dict:
+            self.segment += 1
+            segment = self.segment
+            template = serialize_message(message)
+            head, tail = template[:4], template[12:]
+            send_ns = np.full(count, -1, dtype=np.int64)
+            for topic in topics:
+                self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
+            publisher = self.publisher(f"{server.namespace}/joint_states", type(message),
+                                       self.best_effort)
+            period_ns = int(1e9 / rate)
+            done = threading.Event()
+
+            def publish_all():
+                start = time.perf_counter_ns() + 20_000_000
+                for index in range(count):
+                    data = head + stamp.pack(segment, index + 1) + tail
+                    deadline = start + index * period_ns
+                    while True:
+                        remaining = deadline - time.perf_counter_ns()
+                        if remaining <= 0:
+                            break
+                        time.sleep(remaining * 1e-9 if remaining > 200_000 else 0)
+                    send_ns[index] = time.perf_counter_ns()
+                    publisher.publish(data)
+                done.set()
+
+            cpu_before = server.cpu_seconds() if measure_cpu else 0.0
+            wall_before = time.perf_counter()
+            thread = threading.Thread(target=publish_all, daemon=True)
+            thread.start()
+            self.spin_until(done.is_set, count / rate * 3 + 30)
+            sent_seconds = (send_ns[-1] - send_ns[0]) * 1e-9 if count > 1 else 0.0
+            self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in topics), 0.5)
+            cpu = server.cpu_seconds() - cpu_before if measure_cpu else float("nan")
+            wall = time.perf_counter() - wall_before
+            thread.join(5.0)
+            result = {"messages": count, "rate_hz": rate,
+                      "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
+                      "cpu_s": cpu, "wall_s": wall, "topics": {}}
+            for topic in topics:
+                received = self.receive_ns.pop(topic)
+                ok = received >= 0
+                result["topics"]["gravity"] = {
+                    "received": int(ok.sum()),
+                    "rtt_us": ((received[ok] - send_ns[ok]) / 1e3).tolist()}
+            return result
+
+    return RawDriver()
+
+
+def summarise(bench, runs: list[dict]) -> dict:
+    """``run_bench.summarise_stream`` plus CPU per *answered* message (µs).
+
+    On a loaded machine inputs are dropped before the server sees them (best effort, depth
+    10); CPU per sent message then flatters the slower server. Each answered input is one
+    callback, so CPU per output is the cost per processed message.
+    """
+    summary = bench.summarise_stream(runs, "gravity")
+    received = summary["received"]
+    cpu = sum(run["cpu_s"] for run in runs)
+    summary["cpu_us_per_output"] = cpu / received * 1e6 if received else float("nan")
+    return summary
+
+
+class FdLoad:
+    """Keeps one forward-dynamics request outstanding per namespace (closed loop), raw bytes."""
+
+    def __init__(self, driver, namespace: str, request: bytes):
+        from trajectory_msgs.msg import JointTrajectory
+
+        topic = f"{namespace}/robot_dynamics/forward_dynamics"
+        self._publisher = driver.node.create_publisher(JointTrajectory, f"{topic}/request",
+                                                       driver.keep_all)
+        driver.node.create_subscription(JointTrajectory, f"{topic}/response",
+                                        self._response_callback, driver.keep_all, raw=True)
+        self._request = request
+        self.running = False
+        self.responses = 0
+        self.last_response_bytes = 0
+        self.outstanding = False
+        self.latencies: list[float] = []
+        self._sent = 0.0
+
+    def _response_callback(self, data: bytes) -> None:
+        self.responses += 1
+        self.last_response_bytes = len(data)
+        self.outstanding = False
+        self.latencies.append(time.perf_counter() - self._sent)
+        if self.running:
+            self.send()
+
+    def send(self, request: bytes | None = None) -> None:
+        """Publish ``request`` (default: the closed-loop one) and mark it outstanding."""
+        self.outstanding = True
+        self._sent = time.perf_counter()
+        self._publisher.publish(request or self._request)
+
+    def start(self) -> None:
+        """Start the closed loop: every response sends the next request."""
+        self.running = True
+        self.responses, self.latencies = 0, []
+        if not self.outstanding:
+            self.send()
+
+    def stop(self) -> None:
+        """Stop sending (the outstanding request is still answered)."""
+        self.running = False
+
+
+def fd_request(points: int, seed: int = 5) -> bytes:
+    """A serialized FD request: ``points`` random Panda states (rad, rad/s, N·m)."""
+    from robot_dynamics_ros.ros import cdr
+
+    generator = np.random.default_rng(seed)
+    names = [f"panda_joint{i}" for i in range(1, 8)]
+    shape = (points, len(names))
+    return cdr.encode_joint_trajectory(
+        0, 0, f"bench-{points}", names, generator.uniform(-1.5, 1.5, shape),
+        generator.uniform(-1, 1, shape), np.zeros((points, 0)), generator.uniform(-5, 5, shape),
+        np.zeros((points, 2), dtype=np.int64))
+
+
+def wait_answering(bench, driver, group: Group, message, timeout: float = 90.0) -> None:
+    """Publish joint_states until the group's gravity topic answers (or raise)."""
+    topic = f"{group.namespace}/robot_dynamics/gravity"
+    if bench.wait_for_first_output(driver, group.servers[0], message, topic, timeout) is None:
+        raise RuntimeError(f"{group.label} never answered; see {group.servers[0].log}")
+
+
+def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path) -> dict:
+    """Part A: typed vs raw vs echo, alternating rounds."""
+    from sensor_msgs.msg import JointState
+
+    groups = build_groups(bench, "cost")
+    try:
+        for group in groups.values():
+            group.start(log_dir)
+        for group in groups.values():
+            driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
+            wait_answering(bench, driver, group, message)
+        for group in groups.values():  # warm-up
+            driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
+                          1000.0)
+        runs = {key: [] for key in groups}
+        for index in range(rounds):
+            order = list(groups) if index % 2 == 0 else list(reversed(groups))
+            for key in order:
+                group = groups[key]
+                runs[key].append(driver.stream(
+                    group, message, [f"{group.namespace}/robot_dynamics/gravity"], per_round,
+                    1000.0))
+        return {key: {"pooled": summarise(bench, runs[key]),
+                      "rounds": [summarise(bench, [run])
+                                 for run in runs[key]]}
+                for key in groups}
+    finally:
+        for group in groups.values():
+            group.stop()
+
+
+def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir: Path,
+                   big: bool) -> dict:
+    """Part B: every configuration idle, with the closed-loop FD load, and alone (FD only)."""
+    from sensor_msgs.msg import JointState
+
+    groups = build_groups(bench, "isolation")
+    request, big_request = fd_request(FD_POINTS), fd_request(BIG_POINTS) if big else None
+    result = {key: {"label": group.label} for key, group in groups.items()}
+    try:
+        for group in groups.values():
+            group.start(log_dir)
+        loads = {key: FdLoad(driver, group.namespace, request) for key, group in groups.items()}
+        for key, group in groups.items():
+            driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
+            wait_answering(bench, driver, group, message)
+            loads[key].send()
+            if not driver.spin_until(lambda load=loads[key]: not load.outstanding, 60.0):
+                raise RuntimeError(f"{group.label}: no FD response")
+            driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
+                          1000.0)
+        runs = {key: {"idle": [], "loaded": []} for key in groups}
+        throughput = {key: {"loaded": [], "alone": []} for key in groups}
+        for index in range(rounds):
+            order = list(groups) if index % 2 == 0 else list(reversed(groups))
+            for key in order:
+                group, load = groups[key], loads[key]
+                topics = [f"{group.namespace}/robot_dynamics/gravity"]
+                runs[key]["idle"].append(driver.stream(group, message, topics, per_round, 1e3))
+                load.start()
+                started = time.perf_counter()
+                runs[key]["loaded"].append(driver.stream(group, message, topics, per_round,
+                                                         1e3))
+                throughput[key]["loaded"].append(
+                    load.responses * FD_POINTS / (time.perf_counter() - started))
+                driver.spin_until(lambda: False, 1.0)  # FD alone, no stream
+                responses, started = load.responses, time.perf_counter()
+                driver.spin_until(lambda: False, 2.0)
+                throughput[key]["alone"].append(
+                    (load.responses - responses) * FD_POINTS / (time.perf_counter() - started))
+                load.stop()
+                driver.spin_until(lambda load=load: not load.outstanding, 30.0)
+        for key in groups:
+            result[key]["idle"] = summarise(bench, runs[key]["idle"])
+            result[key]["loaded"] = summarise(bench, runs[key]["loaded"])
+            result[key]["rounds_loaded"] = [summarise(bench, [r])
+                                            for r in runs[key]["loaded"]]
+            result[key]["rounds_idle"] = [summarise(bench, [r])
+                                          for r in runs[key]["idle"]]
+            result[key]["fd_points_per_s"] = {k: float(np.median(v))
+                                              for k, v in throughput[key].items()}
+            result[key]["fd_points_per_s_rounds"] = throughput[key]
+        if big:
+            for key, group in groups.items():
+                result[key]["big_request"] = big_request_run(bench, driver, group, message,
+                                                             loads[key], big_request)
+    finally:
+        for group in groups.values():
+            group.stop()
+    return result
+
+
+def big_request_run(bench, driver, group: Group, message, load: FdLoad, request: bytes) -> dict:
+    """One BIG_POINTS request sent 0.5 s into a 4 s stream: the stream's loss and tail."""
+    topics = [f"{group.namespace}/robot_dynamics/gravity"]
+    sent = {}
+
+    def fire():
+        sent["at"] = time.perf_counter()
+        load.send(request)
+    before = load.responses
+    timer = threading.Timer(0.5, fire)
+    timer.start()
+    run = driver.stream(group, message, topics, 4000, 1e3)
+    timer.join()
+    driver.spin_until(lambda: load.responses > before, 120.0)
+    summary = summarise(bench, [run])
+    summary["fd_response_s"] = (load.latencies[-1] if load.responses > before
+                                else float("nan"))
+    summary["response_bytes"] = load.last_response_bytes
+    return summary
+
+
+def part_micro(message, repeats: int = 7, number: int = 2000) -> dict:
+    """C: in-process µs per message of each stage, no DDS (min over repeats: least noisy).
+
+    ``typed`` = rclpy deserialize + the typed callback's work + rclpy serialize of the reply
+    (what ``publish(msg)`` does in C); ``raw`` = :mod:`cdr` decode + the same work + encode.
+    """
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+    from robot_dynamics_ros.ros import cdr
+    from robot_dynamics_ros.ros.messages import to_float_array
+
+    loaded = load_model(robot="panda", locked_joints=LOCKED)
+    dynamics = RobotDynamics(loaded)
+    joints = list(loaded.independent_joint_names)
+    data = serialize_message(message)
+    index = np.array([list(message.name).index(name) for name in joints])
+    out = JointState(name=joints)
+    decoder, encoder = cdr.JointStateDecoder(), cdr.JointStateEncoder(joints)
+    q = np.asarray(message.position)[index]
+
+    def typed():
+        received = deserialize_message(data, JointState)
+        torques = dynamics.gravity_torques(np.asarray(received.position)[index])
+        out.header.stamp = received.header.stamp
+        out.effort = to_float_array(torques)
+        return serialize_message(out)
+
+    def raw():
+        received = decoder.decode(data)
+        torques = dynamics.gravity_torques(received.position[index])
+        return encoder.encode(received.sec, received.nanosec, torques)
+
+    stages = {"typed_total": typed, "raw_total": raw,
+              "rclpy_deserialize": lambda: deserialize_message(data, JointState),
+              "cdr_decode": lambda: decoder.decode(data),
+              "gravity": lambda: dynamics.gravity_torques(q),
+              "rclpy_serialize_reply": lambda: serialize_message(out),
+              "cdr_encode_reply": lambda: encoder.encode(1, 2, q)}
+    return {name: min(timeit.repeat(stage, number=number, repeat=repeats)) / number * 1e6
+            for name, stage in stages.items()}
+
+
+def fd_micro(points: int = FD_POINTS, repeats: int = 5) -> dict:
+    """C2: in-process ms per FD request of ``points`` points: typed vs raw, without DDS."""
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+    from robot_dynamics_ros.ros import cdr
+    from robot_dynamics_ros.ros.messages import set_point_field, stack_point_field
+
+    dynamics = RobotDynamics(load_model(robot="panda", locked_joints=LOCKED))
+    data = fd_request(points)
+
+    def typed():
+        message = deserialize_message(data, JointTrajectory)
+        q = stack_point_field(message.points, "positions", 7, True)
+        v = stack_point_field(message.points, "velocities", 7, False)
+        tau = stack_point_field(message.points, "effort", 7, True)
+        set_point_field(message.points, "accelerations",
+                        dynamics.forward_dynamics_batch(q, v, tau))
+        return serialize_message(message)
+
+    def raw():
+        request = cdr.decode_joint_trajectory(data, max_points=points)
+        accelerations = dynamics.forward_dynamics_batch(
+            request.fields["positions"], request.fields["velocities"], request.fields["effort"])
+        return cdr.encode_trajectory_response(data, request, accelerations)
+
+    request = cdr.decode_joint_trajectory(data)
+    arrays = [request.fields[f] for f in ("positions", "velocities", "effort")]
+    stages = {"typed_total": typed, "raw_total": raw,
+              "aba_only": lambda: dynamics.forward_dynamics_batch(*arrays),
+              "cdr_decode": lambda: cdr.decode_joint_trajectory(data),
+              "rclpy_deserialize": lambda: deserialize_message(data, JointTrajectory)}
+    return {name: min(timeit.repeat(stage, number=1, repeat=repeats)) * 1e3
+            for name, stage in stages.items()}
+
+
+# ---------------------------------------------------------------------------------- report
+def markdown(report: dict) -> str:
+    """The report as markdown tables."""
+    meta = report["meta"]
+    lines = [f"# raw path / isolation bench {meta['date']}", "",
+             f"{meta['machine']}; load average before {meta['load_before']}, after "
+             f"{meta['load_after']}; sleep-loop lateness p50/p99/max "
+             f"{meta['sleep']['p50_us']:.0f}/{meta['sleep']['p99_us']:.0f}/"
+             f"{meta['sleep']['max_us']:.0f} µs; {meta['rounds']} alternating rounds of "
+             f"{meta['per_round']} messages at 1 kHz.", ""]
+    cost = report.get("cost")
+    if cost:
+        lines += ["## A. joint_states → ~/gravity, Panda, cost per message", "",
+                  "| server | CPU µs per answered msg (rounds) | CPU µs per sent msg | p50 µs |"
+                  " p99 µs | max µs | lost |",
+                  "|---|---|---|---|---|---|---|"]
+        for key, value in cost.items():
+            pooled = value["pooled"]
+            per = ", ".join(f"{r['cpu_us_per_output']:.0f}" for r in value["rounds"])
+            lines.append(f"| {key} | **{pooled['cpu_us_per_output']:.0f}** ({per}) | "
+                         f"{pooled['cpu_us_per_msg']:.0f} | "
+                         f"{pooled['rtt_p50_us']:.0f} | {pooled['rtt_p99_us']:.0f} | "
+                         f"{pooled['rtt_max_us']:.0f} | {pooled['lost']}/{pooled['sent']} |")
+    micro = report.get("micro")
+    if micro:
+        lines += ["", "## C. In process, no DDS: µs per joint_states message (min of 7×2000)",
+                  "", "| stage | µs |", "|---|---|"]
+        lines += [f"| {name} | {value:.1f} |" for name, value in micro.items()]
+    fd_micro_result = report.get("fd_micro")
+    if fd_micro_result:
+        lines += ["", f"## C2. In process, no DDS: ms per {FD_POINTS}-point FD request "
+                  "(min of 5)", "", "| stage | ms |", "|---|---|"]
+        lines += [f"| {name} | {value:.2f} |" for name, value in fd_micro_result.items()]
+    isolation = report.get("isolation")
+    if isolation:
+        lines += ["", f"## B. 1 kHz gravity stream while one {FD_POINTS}-point FD request is "
+                  "always outstanding", "",
+                  "| FD served by | idle p50/p99/max µs | loaded p50/p99/max µs | loaded loss "
+                  "(rounds) | p99 loaded/idle | FD points/s loaded / alone |",
+                  "|---|---|---|---|---|---|"]
+        for value in isolation.values():
+            idle, loaded = value["idle"], value["loaded"]
+            per = ", ".join(f"{r['loss_pct']:.1f}" for r in value["rounds_loaded"])
+            fd = value["fd_points_per_s"]
+            lines.append(
+                f"| {value['label']} | {idle['rtt_p50_us']:.0f}/{idle['rtt_p99_us']:.0f}/"
+                f"{idle['rtt_max_us']:.0f} | {loaded['rtt_p50_us']:.0f}/"
+                f"{loaded['rtt_p99_us']:.0f}/{loaded['rtt_max_us']:.0f} | "
+                f"{loaded['loss_pct']:.1f} % ({per}) | "
+                f"{loaded['rtt_p99_us'] / idle['rtt_p99_us']:.1f}× | "
+                f"{fd['loaded']:.0f} / {fd['alone']:.0f} |")
+        if any("big_request" in value for value in isolation.values()):
+            lines += ["", f"## B2. one {BIG_POINTS}-point FD request during a 4 s stream", "",
+                      "| FD served by | loss | p50/p99/max µs | FD response after s |",
+                      "|---|---|---|---|"]
+            for value in isolation.values():
+                big = value.get("big_request")
+                if big:
+                    lines.append(f"| {value['label']} | {big['loss_pct']:.1f} % | "
+                                 f"{big['rtt_p50_us']:.0f}/{big['rtt_p99_us']:.0f}/"
+                                 f"{big['rtt_max_us']:.0f} | {big['fd_response_s']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the bench (or, with ``--serve``, one server process)."""
+    argv = sys.argv if argv is None else argv
+    if "--serve" in argv:
+        return serve(argv)
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--rounds", type=int)
+    parser.add_argument("--per-round", type=int)
+    parser.add_argument("--skip", nargs="*", default=[],
+                        choices=("cost", "isolation", "big", "micro"))
+    parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
+    options = parser.parse_args(argv[1:])
+    import run_bench as bench
+
+    rounds = options.rounds or (2 if options.quick else 4)
+    per_round = options.per_round or (1500 if options.quick else 3000)
+    log_dir = Path(tempfile.mkdtemp(prefix="raw-path-bench-"))
+    report = {"meta": {
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python "
+                   f"{platform.python_version()}, RMW "
+                   f"{os.environ.get('RMW_IMPLEMENTATION', 'default (Fast DDS)')}",
+        "load_before": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "rounds": rounds, "per_round": per_round}}
+    print(f"[raw-path] logs in {log_dir}", flush=True)
+    report["meta"]["sleep"] = bench.sleep_lateness(2000)
+    message = bench.joint_state_message("panda")
+    if "micro" not in options.skip:
+        print("[raw-path] C: in-process stages ...", flush=True)
+        report["micro"] = part_micro(message)
+        report["fd_micro"] = fd_micro()
+    driver = raw_driver(bench)
+    try:
+        if "cost" not in options.skip:
+            print("[raw-path] A: typed / raw / echo ...", flush=True)
+            report["cost"] = part_cost(bench, driver, message, rounds, per_round, log_dir)
+        if "isolation" not in options.skip:
+            print("[raw-path] B: isolation ...", flush=True)
+            report["isolation"] = part_isolation(bench, driver, message, rounds, per_round,
+                                                 log_dir, "big" not in options.skip)
+    finally:
+        driver.close()
+    report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    options.output.mkdir(parents=True, exist_ok=True)
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S")
+    for name in ("raw_path", f"raw_path-{stamp}"):
+        (options.output / f"{name}.json").write_text(json.dumps(report, indent=1) + "\n")
+        (options.output / f"{name}.md").write_text(markdown(report))
+    print(markdown(report))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
