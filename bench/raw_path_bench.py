@@ -50,6 +50,8 @@ import numpy as np  # noqa: E402
 LOCKED = {"panda_finger_joint1": 0.02}
 FD_POINTS = 1000
 BIG_POINTS = 100_000
+#: joint_states rate of every stream, Hz (``--rate``; the issue's targets are at 1 kHz).
+RATE = [1000.0]
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -392,7 +394,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
             wait_answering(bench, driver, group, message)
         for group in groups.values():  # warm-up
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
-                          1000.0)
+                          RATE[0])
         runs = {key: [] for key in groups}
         for index in range(rounds):
             order = list(groups) if index % 2 == 0 else list(reversed(groups))
@@ -400,7 +402,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
                 group = groups[key]
                 runs[key].append(driver.stream(
                     group, message, [f"{group.namespace}/robot_dynamics/gravity"], per_round,
-                    1000.0))
+                    RATE[0]))
         return {key: {"pooled": summarise(bench, runs[key]),
                       "rounds": [summarise(bench, [run])
                                  for run in runs[key]]}
@@ -429,7 +431,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
             if not driver.spin_until(lambda load=loads[key]: not load.outstanding, 60.0):
                 raise RuntimeError(f"{group.label}: no FD response")
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
-                          1000.0)
+                          RATE[0])
         runs = {key: {"idle": [], "loaded": []} for key in groups}
         throughput = {key: {"loaded": [], "alone": []} for key in groups}
         for index in range(rounds):
@@ -437,11 +439,12 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
             for key in order:
                 group, load = groups[key], loads[key]
                 topics = [f"{group.namespace}/robot_dynamics/gravity"]
-                runs[key]["idle"].append(driver.stream(group, message, topics, per_round, 1e3))
+                runs[key]["idle"].append(driver.stream(group, message, topics, per_round,
+                                                       RATE[0]))
                 load.start()
                 started = time.perf_counter()
                 runs[key]["loaded"].append(driver.stream(group, message, topics, per_round,
-                                                         1e3))
+                                                         RATE[0]))
                 throughput[key]["loaded"].append(
                     load.responses * FD_POINTS / (time.perf_counter() - started))
                 driver.spin_until(lambda: False, 1.0)  # FD alone, no stream
@@ -482,7 +485,7 @@ def big_request_run(bench, driver, group: Group, message, load: FdLoad, request:
     before = load.responses
     timer = threading.Timer(0.5, fire)
     timer.start()
-    run = driver.stream(group, message, topics, 4000, 1e3)
+    run = driver.stream(group, message, topics, int(4 * RATE[0]), RATE[0])
     timer.join()
     driver.spin_until(lambda: load.responses > before, 120.0)
     summary = summarise(bench, [run])
@@ -588,7 +591,7 @@ def markdown(report: dict) -> str:
              f"{meta['load_after']}; sleep-loop lateness p50/p99/max "
              f"{meta['sleep']['p50_us']:.0f}/{meta['sleep']['p99_us']:.0f}/"
              f"{meta['sleep']['max_us']:.0f} µs; {meta['rounds']} alternating rounds of "
-             f"{meta['per_round']} messages at 1 kHz.", ""]
+             f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz.", ""]
     cost = report.get("cost")
     if cost:
         lines += ["## A. joint_states → ~/gravity, Panda, cost per message", "",
@@ -614,7 +617,7 @@ def markdown(report: dict) -> str:
         lines += [f"| {name} | {value:.2f} |" for name, value in fd_micro_result.items()]
     isolation = report.get("isolation")
     if isolation:
-        lines += ["", f"## B. 1 kHz gravity stream while one {FD_POINTS}-point FD request is "
+        lines += ["", f"## B. gravity stream while one {FD_POINTS}-point FD request is "
                   "always outstanding", "",
                   "| FD served by | idle p50/p99/max µs | loaded p50/p99/max µs | loaded loss "
                   "(rounds) | p99 loaded/idle | FD points/s loaded / alone |",
@@ -631,7 +634,8 @@ def markdown(report: dict) -> str:
                 f"{loaded['rtt_p99_us'] / idle['rtt_p99_us']:.1f}× | "
                 f"{fd['loaded']:.0f} / {fd['alone']:.0f} |")
         if any("big_request" in value for value in isolation.values()):
-            lines += ["", f"## B2. one {BIG_POINTS}-point FD request during a 4 s stream", "",
+            lines += ["", f"## B2. one {BIG_POINTS}-point FD request sent 0.5 s into a 4 s "
+                      "stream", "",
                       "| FD served by | loss | p50/p99/max µs | FD response after s |",
                       "|---|---|---|---|"]
             for value in isolation.values():
@@ -650,6 +654,7 @@ def main(argv: list[str] | None = None) -> int:
         return serve(argv)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--rate", type=float, default=1000.0, help="joint_states rate, Hz")
     parser.add_argument("--rounds", type=int)
     parser.add_argument("--per-round", type=int)
     parser.add_argument("--skip", nargs="*", default=[],
@@ -657,6 +662,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
     import run_bench as bench
+
+    RATE[0] = options.rate
 
     rounds = options.rounds or (2 if options.quick else 4)
     per_round = options.per_round or (1500 if options.quick else 3000)
@@ -667,7 +674,7 @@ def main(argv: list[str] | None = None) -> int:
                    f"{platform.python_version()}, RMW "
                    f"{os.environ.get('RMW_IMPLEMENTATION', 'default (Fast DDS)')}",
         "load_before": " ".join(f"{x:.2f}" for x in os.getloadavg()),
-        "rounds": rounds, "per_round": per_round}}
+        "rounds": rounds, "per_round": per_round, "rate_hz": options.rate}}
     print(f"[raw-path] logs in {log_dir}", flush=True)
     report["meta"]["sleep"] = bench.sleep_lateness(2000)
     message = bench.joint_state_message("panda")

@@ -316,14 +316,17 @@ def small_messages():
 
 def test_every_truncation_is_refused_with_a_reason():
     state, request = small_messages()
-    decoder = cdr.JointStateDecoder()
+    cold, warm = cdr.JointStateDecoder(), cdr.JointStateDecoder()
+    warm.decode(state)  # names and frame id cached: the fast path must check bounds too
     for end in range(len(state)):
-        with pytest.raises(cdr.CdrError, match=r"\S"):
-            decoder.decode(state[:end])
+        for decoder in (cold, warm):
+            with pytest.raises(cdr.CdrError, match=r"\S"):
+                decoder.decode(state[:end])
+    assert warm.decode(state).names == cold.decode(state).names == ("j1", "joint_2")
+    assert warm.cache_hits == 1
     for end in range(len(request)):
         with pytest.raises(cdr.CdrError, match=r"\S"):
             cdr.decode_joint_trajectory(request[:end])
-    assert decoder.decode(state).names == ("j1", "joint_2")
     assert cdr.decode_joint_trajectory(request).point_count == 2
 
 

@@ -45,6 +45,7 @@ import numpy as np
 #: Encapsulation header of a little-endian plain CDR (XCDR1) payload: id 0x0001, options 0.
 ENCAPSULATION = b"\x00\x01\x00\x00"
 _HEADER_SIZE = 4
+_CDR_LE = ENCAPSULATION[:2]  # representation id 0x0001: plain CDR, little-endian
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")  # builtin_interfaces/Time and Duration: int32 sec, uint32 nanosec
 _F8 = np.dtype("<f8")
@@ -234,20 +235,22 @@ class JointStateDecoder:
 
     A message whose name sequence has the same bytes as the previous message's (count, lengths,
     characters and padding, compared in place) reuses the previous names tuple instead of
-    decoding the strings again. ``cache_hits`` / ``cache_misses`` count how often.
+    decoding the strings again; ``header.frame_id`` is cached the same way. ``cache_hits`` /
+    ``cache_misses`` count how often the names were reused / decoded.
 
     :param max_names: refuse (:class:`CdrLimitError`) a message with more names, before
         they are decoded (None: only the buffer size limits them).
     :param max_bytes: refuse a serialized message longer than this (None: no limit).
     """
 
-    __slots__ = ("max_names", "max_bytes", "_names_bytes", "_names", "cache_hits",
-                 "cache_misses")
+    __slots__ = ("max_names", "max_bytes", "_names_bytes", "_names", "_frame_bytes",
+                 "_frame_id", "cache_hits", "cache_misses")
 
     def __init__(self, max_names: int | None = None, max_bytes: int | None = None):
         self.max_names, self.max_bytes = max_names, max_bytes
-        self._names_bytes = b""
+        self._names_bytes = self._frame_bytes = b""
         self._names: tuple[str, ...] = ()
+        self._frame_id = ""
         self.cache_hits = self.cache_misses = 0
 
     def decode(self, data: bytes) -> JointStateMessage:
@@ -256,23 +259,67 @@ class JointStateDecoder:
         :raises CdrError: malformed or truncated bytes (the reason is the message).
         :raises CdrLimitError: more than ``max_names`` names or ``max_bytes`` bytes.
         """
+        message = self._decode_cached(data)
+        return message if message is not None else self._decode_checked(data)
+
+    def _decode_cached(self, data) -> JointStateMessage | None:
+        """The fast path, inlined: frame id and names as last time, every bound checked.
+
+        Anything else (another type, header, frame id or names, any bound exceeded) gives None
+        and :meth:`_decode_checked` decodes the message or says what is wrong with it.
+        """
+        names_bytes = self._names_bytes
+        if type(data) is not bytes or not names_bytes or not data.startswith(_CDR_LE):
+            return None
+        size = len(data)
+        if self.max_bytes is not None and size > self.max_bytes:
+            return None
+        frame_bytes = self._frame_bytes
+        if size < 12 or not data.startswith(frame_bytes, 12):
+            return None
+        offset = (12 + len(frame_bytes) + 3) & ~3
+        if not data.startswith(names_bytes, offset):
+            return None
+        offset += len(names_bytes)
+        unpack, frombuffer = _U32.unpack_from, np.frombuffer
+        arrays = []
+        for _ in range(3):  # position, velocity, effort
+            offset = (offset + 3) & ~3
+            if offset + 4 > size:
+                return None
+            count = unpack(data, offset)[0]
+            offset += 4
+            if count:
+                offset += (_HEADER_SIZE - offset) & 7
+                end = offset + 8 * count
+                if end > size:
+                    return None
+                arrays.append(frombuffer(data, _F8, count, offset))
+                offset = end
+            else:
+                arrays.append(_EMPTY)
+        sec, nanosec = _STAMP.unpack_from(data, _HEADER_SIZE)
+        self.cache_hits += 1
+        return JointStateMessage(sec, nanosec, self._frame_id, self._names, *arrays)
+
+    def _decode_checked(self, data) -> JointStateMessage:
+        """The careful path: every field read with its reason on failure; refills the caches."""
         data = _check_buffer(data, self.max_bytes)
         sec, nanosec, offset = _read_stamp(data, _HEADER_SIZE, "header.stamp")
+        frame_start = offset
         frame_id, offset = _read_string(data, offset, "header.frame_id")
+        frame_bytes = bytes(data[frame_start:offset])
         offset = (offset + 3) & ~3
-        cached = self._names_bytes
-        if cached and data.startswith(cached, offset):
-            names = self._names
-            offset += len(cached)
-            self.cache_hits += 1
-        else:
-            start = offset
-            names, offset = _read_strings(data, offset, "names", self.max_names)
-            self._names_bytes, self._names = bytes(data[start:offset]), names
-            self.cache_misses += 1
+        start = offset
+        names, offset = _read_strings(data, offset, "names", self.max_names)
+        names_bytes = bytes(data[start:offset])
         position, offset = _read_doubles(data, offset, "position")
         velocity, offset = _read_doubles(data, offset, "velocity")
         effort, offset = _read_doubles(data, offset, "effort")
+        # Cached only once the whole message is valid.
+        self._frame_bytes, self._frame_id = frame_bytes, frame_id
+        self._names_bytes, self._names = names_bytes, names
+        self.cache_misses += 1
         return JointStateMessage(sec, nanosec, frame_id, names, position, velocity, effort)
 
 
