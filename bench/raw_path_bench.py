@@ -17,7 +17,8 @@ B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a c
    ``typed-inproc`` by a typed FD callback in the gravity server's process,
    ``raw-inproc``   by a raw-CDR FD callback in the gravity server's process,
    ``worker``       by a second process (same code, FD only) subscribed to the request topic,
-   the gravity server then doing gravity only (raw).
+   the gravity server then doing gravity only (raw),
+   ``worker-nice``  the same with the worker at ``nice 10`` (the control path wins the CPU).
 
 Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]``; results go to
 ``bench/results/local/`` (git-ignored): ``raw_path.json`` and ``raw_path.md``. Every process
@@ -154,16 +155,20 @@ def serve(argv: list[str]) -> int:
     parser.add_argument("--serve", choices=("typed", "raw", "none"), required=True)
     parser.add_argument("--fd", choices=("typed", "raw", "none"), default="none")
     parser.add_argument("--name", default="robot_dynamics")
+    parser.add_argument("--nice", type=int, default=0, help="lower this process's priority")
     options = parser.parse_args(remove_ros_args(argv)[1:])
+    if options.nice:
+        os.nice(options.nice)
     return run_node(lambda: make_server(options.serve, options.fd, options.name), "events",
                     argv)
 
 
 # ---------------------------------------------------------------------------------- driver side
-def server_command(gravity: str, fd: str = "none", name: str = "robot_dynamics") -> list[str]:
+def server_command(gravity: str, fd: str = "none", name: str = "robot_dynamics",
+                   nice: int = 0) -> list[str]:
     """The command line of one benchmark server process (namespace appended by Server)."""
     return [sys.executable, str(Path(__file__).resolve()), "--serve", gravity, "--fd", fd,
-            "--name", name, "--ros-args"]
+            "--name", name, "--nice", str(nice), "--ros-args"]
 
 
 class Group:
@@ -208,6 +213,9 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
     worker_gravity = Server("worker gravity", "/b_worker", server_command("raw"))
     worker_fd = Server("worker fd", "/b_worker",
                        server_command("none", "raw", "robot_dynamics_worker"))
+    nice_gravity = Server("nice worker gravity", "/b_nice", server_command("raw"))
+    nice_fd = Server("nice worker fd", "/b_nice",
+                     server_command("none", "raw", "robot_dynamics_worker", nice=10))
     return {
         "node": Group("node (today)", "/b_node", [node]),
         "typed-inproc": Group("typed FD in process", "/b_typed",
@@ -216,6 +224,8 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                             [one("raw", "/b_raw", server_command("raw", "raw"))]),
         "worker": Group("raw FD in a worker process", "/b_worker",
                         [worker_gravity, worker_fd]),
+        "worker-nice": Group("raw FD in a worker process at nice 10", "/b_nice",
+                             [nice_gravity, nice_fd]),
     }
 
 
@@ -582,6 +592,37 @@ def fd_micro(points: int = FD_POINTS, repeats: int = 5) -> dict:
             for name, stage in stages.items()}
 
 
+def gil_probe(points: int = 20_000) -> dict:
+    """C3: whether ``forward_dynamics_batch`` (``pin.abaInParallel``) lets other threads run.
+
+    A thread that wakes every 0.5 ms counts its wake-ups while the main thread computes a
+    ``points`` batch; if the GIL were released it would wake about ``duration / 0.55 ms`` times.
+    """
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+
+    dynamics = RobotDynamics(load_model(robot="panda", locked_joints=LOCKED))
+    generator = np.random.default_rng(1)
+    q = generator.uniform(-1, 1, (points, dynamics.dof))
+    ticks, stop = [0], threading.Event()
+
+    def tick():
+        while not stop.is_set():
+            ticks[0] += 1
+            time.sleep(0.0005)
+
+    thread = threading.Thread(target=tick, daemon=True)
+    thread.start()
+    time.sleep(0.05)
+    before, started = ticks[0], time.perf_counter()
+    dynamics.forward_dynamics_batch(q, 0.1 * q, 2.0 * q)
+    duration, during = time.perf_counter() - started, ticks[0] - before
+    stop.set()
+    thread.join()
+    return {"points": points, "batch_s": duration, "ticks_during": during,
+            "ticks_if_released": duration / 0.00055}
+
+
 # ---------------------------------------------------------------------------------- report
 def markdown(report: dict) -> str:
     """The report as markdown tables."""
@@ -615,6 +656,11 @@ def markdown(report: dict) -> str:
         lines += ["", f"## C2. In process, no DDS: ms per {FD_POINTS}-point FD request "
                   "(min of 5)", "", "| stage | ms |", "|---|---|"]
         lines += [f"| {name} | {value:.2f} |" for name, value in fd_micro_result.items()]
+    probe = report.get("gil_probe")
+    if probe:
+        lines += ["", f"C3. A 0.5 ms ticker thread woke {probe['ticks_during']} times during a "
+                  f"{probe['points']}-point forward_dynamics_batch of {probe['batch_s']:.2f} s "
+                  f"(~{probe['ticks_if_released']:.0f} if the GIL were released)."]
     isolation = report.get("isolation")
     if isolation:
         lines += ["", f"## B. gravity stream while one {FD_POINTS}-point FD request is "
@@ -682,6 +728,7 @@ def main(argv: list[str] | None = None) -> int:
         print("[raw-path] C: in-process stages ...", flush=True)
         report["micro"] = part_micro(message)
         report["fd_micro"] = fd_micro()
+        report["gil_probe"] = gil_probe()
     driver = raw_driver(bench)
     try:
         if "cost" not in options.skip:

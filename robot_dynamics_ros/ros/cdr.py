@@ -588,22 +588,38 @@ def _read_times(data, first: int, lengths, count: int, out: np.ndarray) -> None:
 
 
 def _walk_points(data, offset: int, count: int, time_from_start: np.ndarray):
-    """Fields and lengths of points whose lengths differ: one bounds-checked walk per point."""
-    per_field: dict[str, list] = {field: [] for field in POINT_FIELDS}
+    """Fields and lengths of points whose lengths differ: one bounds-checked walk per point.
+
+    Only the lengths and the offsets of the values are kept while walking (8 bytes each per
+    point and field); the values of the fields whose length is the same in every point are
+    then gathered in one indexing operation.
+    """
     lengths = {field: np.empty(count, dtype=np.int64) for field in POINT_FIELDS}
+    starts = {field: np.empty(count, dtype=np.int64) for field in POINT_FIELDS}
     for index in range(count):
         for field in POINT_FIELDS:
-            values, offset = _read_doubles(data, offset, f"points[{index}].{field}")
-            per_field[field].append(values)
-            lengths[field][index] = values.size
+            length, offset = _read_u32(data, offset, f"the count of points[{index}].{field}")
+            if length:
+                offset = _align8(offset)
+                if length > (len(data) - offset) // 8:
+                    raise CdrError(f"points[{index}].{field}: {length} values claimed at byte "
+                                   f"{offset}, only {max(len(data) - offset, 0)} bytes remain")
+            lengths[field][index], starts[field][index] = length, offset
+            offset += 8 * length
         sec, nanosec, offset = _read_stamp(data, offset, f"points[{index}].time_from_start")
         time_from_start[index] = sec, nanosec
+    # Every double is 8-aligned in the payload: the buffer from byte 4 as float64 holds them all.
+    doubles = np.frombuffer(data, _F8, (len(data) - _HEADER_SIZE) // 8, _HEADER_SIZE)
     fields = {}
     for field in POINT_FIELDS:
-        uniform = lengths[field].min() == lengths[field].max()
         width = int(lengths[field][0])
-        fields[field] = (np.array(per_field[field], dtype=np.float64).reshape(count, width)
-                         if uniform else None)
+        if lengths[field].min() != lengths[field].max():
+            fields[field] = None
+        elif width == 0:
+            fields[field] = np.empty((count, 0))
+        else:
+            first = (starts[field] - _HEADER_SIZE) // 8
+            fields[field] = doubles[first[:, None] + np.arange(width)]
     return fields, lengths
 
 
