@@ -111,6 +111,11 @@ def test_name_cache_hits_for_the_same_names_and_misses_for_new_ones():
     assert other.names == ("j2", "joint_two")
     assert list(other.position) == [0.3, 0.4]
     assert decoder.cache_misses == 2
+    # Another frame id (the fast path's key) with the same names: still no string decoding.
+    framed = decoder.decode(cdr.encode_joint_state(1, 2, "base", ["j2", "joint_two"], [0.5]))
+    assert (framed.frame_id, framed.names, decoder.cache_misses) == ("base",
+                                                                    ("j2", "joint_two"), 2)
+    assert framed.names is other.names  # the same tuple: callers may key caches on it
 
 
 def test_joint_state_arrays_are_views_of_the_received_bytes():

@@ -310,16 +310,25 @@ class JointStateDecoder:
         frame_id, offset = _read_string(data, offset, "header.frame_id")
         frame_bytes = bytes(data[frame_start:offset])
         offset = (offset + 3) & ~3
-        start = offset
-        names, offset = _read_strings(data, offset, "names", self.max_names)
-        names_bytes = bytes(data[start:offset])
+        names_bytes = self._names_bytes
+        reused = bool(names_bytes) and data.startswith(names_bytes, offset)
+        if reused:  # e.g. only the frame id changed
+            names = self._names
+            offset += len(names_bytes)
+        else:
+            start = offset
+            names, offset = _read_strings(data, offset, "names", self.max_names)
+            names_bytes = bytes(data[start:offset])
         position, offset = _read_doubles(data, offset, "position")
         velocity, offset = _read_doubles(data, offset, "velocity")
         effort, offset = _read_doubles(data, offset, "effort")
         # Cached only once the whole message is valid.
         self._frame_bytes, self._frame_id = frame_bytes, frame_id
         self._names_bytes, self._names = names_bytes, names
-        self.cache_misses += 1
+        if reused:
+            self.cache_hits += 1
+        else:
+            self.cache_misses += 1
         return JointStateMessage(sec, nanosec, frame_id, names, position, velocity, effort)
 
 
