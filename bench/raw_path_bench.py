@@ -9,7 +9,8 @@ A. **Cost per message** of ``joint_states → g(q) → ~/gravity``:
    ``typed``  (JointState callback → Pinocchio gravity → typed publish),
    ``raw``    (``raw=True`` bytes → :mod:`robot_dynamics_ros.ros.cdr` decode → gravity → CDR
    encode → ``publish(bytes)``) and
-   ``echo``   (``bench/echo_node.py``: typed, copies positions into effort, computes nothing).
+   ``echo``   (``bench/echo_node.py``: typed, copies positions into effort, computes nothing) and
+   ``raw-echo`` (``raw=True`` bytes republished unchanged: the floor of the raw transport).
 B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a client keeps one
    1000-point forward-dynamics request outstanding (closed loop), and while one 100 000-point
    request arrives, with forward dynamics served
@@ -73,7 +74,7 @@ def make_server(gravity: str, forward_dynamics: str, node_name: str):
     from robot_dynamics_ros.ros.qos import joint_states_qos, request_qos, stream_qos
 
     class BenchServer(Node):
-        """gravity ∈ {typed, raw, none}; forward_dynamics ∈ {typed, raw, none}."""
+        """gravity ∈ {typed, raw, raw-echo, none}; forward_dynamics ∈ {typed, raw, none}."""
 
         def __init__(self):
             super().__init__(node_name)
@@ -87,9 +88,10 @@ def make_server(gravity: str, forward_dynamics: str, node_name: str):
                 self._decoder = cdr.JointStateDecoder(max_names=4096)
                 self._gravity_pub = self.create_publisher(JointState, "~/gravity",
                                                           stream_qos())
-                callback = self.typed_callback if gravity == "typed" else self.raw_callback
+                callback = {"typed": self.typed_callback, "raw": self.raw_callback,
+                            "raw-echo": self.raw_echo_callback}[gravity]
                 self.create_subscription(JointState, "joint_states", callback,
-                                         joint_states_qos(), raw=gravity == "raw")
+                                         joint_states_qos(), raw=gravity != "typed")
             if forward_dynamics != "none":
                 prefix = "~" if node_name == "robot_dynamics" else "robot_dynamics"
                 self._fd_pub = self.create_publisher(
@@ -125,6 +127,9 @@ def make_server(gravity: str, forward_dynamics: str, node_name: str):
                 self._gravity_pub.publish(self._encoder.encode(message.sec, message.nanosec,
                                                                torques))
 
+        def raw_echo_callback(self, data: bytes) -> None:
+            self._gravity_pub.publish(data)  # the floor of the raw transport: no decode
+
         def typed_fd_callback(self, message) -> None:
             dof = len(self._joints)
             q = stack_point_field(message.points, "positions", dof, True)
@@ -152,7 +157,7 @@ def serve(argv: list[str]) -> int:
     from robot_dynamics_ros.ros.spinning import run_node
 
     parser = argparse.ArgumentParser()
-    parser.add_argument("--serve", choices=("typed", "raw", "none"), required=True)
+    parser.add_argument("--serve", choices=("typed", "raw", "raw-echo", "none"), required=True)
     parser.add_argument("--fd", choices=("typed", "raw", "none"), default="none")
     parser.add_argument("--name", default="robot_dynamics")
     parser.add_argument("--nice", type=int, default=0, help="lower this process's priority")
@@ -205,6 +210,8 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
             "typed": Group("typed", "/a_typed", [one("typed", "/a_typed",
                                                      server_command("typed"))]),
             "raw": Group("raw", "/a_raw", [one("raw", "/a_raw", server_command("raw"))]),
+            "raw-echo": Group("raw echo", "/a_rawecho", [one("raw echo", "/a_rawecho",
+                                                              server_command("raw-echo"))]),
             "echo": Group("echo", "/a_echo", [one("echo", "/a_echo", [
                 sys.executable, str(BENCH_DIR / "echo_node.py"), "--executor", "events",
                 "--outputs", "1", "--ros-args"])]),
