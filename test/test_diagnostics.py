@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 import ros_test_utils
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.spinning import StartupError
 
 pytestmark = pytest.mark.ros
 
@@ -102,9 +104,18 @@ def test_diagnostics_report_everything_the_issue_lists(ros_context, ros_rig):
 
 
 def test_diagnostics_without_a_model_say_why(ros_context, ros_rig):
-    node = ros_rig(ros_test_utils.dynamics_node(
-        ros_context, urdf_path="/nonexistent/robot.urdf")).node
+    # A model parameter that cannot be served does not start the node at all (issue 11 item
+    # 8: exit 1 with the reason, test_startup_and_parameter_faults.py) ...
+    with pytest.raises(StartupError, match="urdf_path: .*/nonexistent/robot.urdf"):
+        ros_test_utils.dynamics_node(ros_context, urdf_path="/nonexistent/robot.urdf")
+    # ... a node waiting for robot_description says so, and a refused one says why.
+    node = ros_rig(ros_test_utils.dynamics_node(ros_context)).node
     status = node.diagnostics_status()
     assert status.level == DiagnosticStatus.ERROR
-    assert "/nonexistent/robot.urdf" in status.message
+    assert "waiting for a robot model" in status.message
+    node.transport.robot_description_callback(String(data="<robot name='broken'>"))
+    status = node.diagnostics_status()
+    assert status.level == DiagnosticStatus.ERROR
+    assert "robot_description refused" in status.message and "robot_description" in \
+        node.model_error
     assert values_of(status)["dof"] == "0"
