@@ -27,12 +27,9 @@ import sys
 import numpy as np
 import pytest
 from urdf_factory import (
-    inertial_xml,
-    joint_xml,
-    link_xml,
     planar_2r_closed_form,
     planar_2r_point_masses,
-    robot_xml,
+    singular_chain,
 )
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
@@ -300,21 +297,6 @@ def test_tip_wrench_refused_in_unknown_frame_or_non_finite_previous_stays_until_
 
 
 # ------------------------------------------------------------------ forward dynamics
-def singular_chain() -> str:
-    """Two revolute joints; l1 has no <inertial>, l2 is a point mass on j2's own axis.
-
-    j2 moves a mass but no inertia about its axis: M(q) = diag(m·0.5², 0), FD undefined.
-    (A chain without any mass is refused when it is loaded.)
-    """
-    return robot_xml("singular", [
-        link_xml("base_link"),
-        joint_xml("j1", "revolute", "base_link", "l1", axis=(0.0, 0.0, 1.0)),
-        link_xml("l1"),
-        joint_xml("j2", "revolute", "l1", "l2", xyz=(0.5, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
-        link_xml("l2", inertial_xml(1.0)),
-    ])
-
-
 def test_forward_dynamics_inverts_the_closed_form_inverse_dynamics():
     server, _ = make_server()
     serving = server.admit("forward_dynamics", 1, 1.0)

@@ -14,7 +14,7 @@ import pytest
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-from urdf_factory import inertial_xml, joint_xml, link_xml, robot_xml
+from urdf_factory import singular_chain
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
@@ -174,21 +174,6 @@ def test_request_at_the_point_limit_is_answered(client, panda_core):
     assert client.spin_until(lambda: "at-limit" in client.responses)
     assert "at-limit" not in client.errors
     assert_answer(panda_core, client.responses["at-limit"], *states)
-
-
-def singular_chain() -> str:
-    """Two revolute joints; l1 has no <inertial>, l2 is a point mass on j2's own axis.
-
-    j2 moves a mass but no inertia about its axis: M(q) = diag(m·0.5², 0), FD undefined.
-    (A chain without any mass is refused when it is loaded.)
-    """
-    return robot_xml("singular", [
-        link_xml("base_link"),
-        joint_xml("j1", "revolute", "base_link", "l1", axis=(0.0, 0.0, 1.0)),
-        link_xml("l1"),
-        joint_xml("j2", "revolute", "l1", "l2", xyz=(0.5, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
-        link_xml("l2", inertial_xml(1.0)),
-    ])
 
 
 def test_singular_mass_matrix_answered_with_error_node_keeps_serving(ros_context, ros_rig):

@@ -352,6 +352,21 @@ def planar_2r_closed_form(
 # --------------------------------------------------------------------------------------------
 
 
+def singular_chain() -> str:
+    """Two revolute joints; l1 has no <inertial>, l2 is a point mass on j2's own axis.
+
+    j2 moves a mass but no inertia about its axis: M(q) = diag(m·0.5², 0), FD undefined.
+    (A chain without any mass is refused when it is loaded.)
+    """
+    return robot_xml("singular", [
+        link_xml("base_link"),
+        joint_xml("j1", "revolute", "base_link", "l1", axis=(0.0, 0.0, 1.0)),
+        link_xml("l1"),
+        joint_xml("j2", "revolute", "l1", "l2", xyz=(0.5, 0.0, 0.0), axis=(0.0, 1.0, 0.0)),
+        link_xml("l2", inertial_xml(1.0)),
+    ])
+
+
 def random_inertia(rng: np.random.Generator, scale: float = 0.05) -> tuple[float, ...]:
     """Random physically consistent rotational inertia ``(ixx, ixy, ixz, iyy, iyz, izz)``.
 

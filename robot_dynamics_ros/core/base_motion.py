@@ -541,13 +541,7 @@ class MovingBaseDynamics:
     def _tip_forces(self, tip_wrench: TipWrench) -> np.ndarray:
         # the same checks and the same J(q)ᵀ F (LOCAL frame) as RobotDynamics; the base's joint
         # columns are dropped: the joint columns do not depend on the base pose.
-        if not self.dynamics.model.existFrame(tip_wrench.frame):
-            raise DynamicsError(
-                f"tip wrench frame {tip_wrench.frame!r} is not a frame of the model"
-            )
-        wrench = np.asarray(tip_wrench.wrench, dtype=float)
-        if wrench.shape != (6,) or not np.isfinite(wrench).all():
-            raise DynamicsError("tip wrench must be 6 finite values [fx fy fz tx ty tz]")
+        wrench = self.dynamics.checked_tip_wrench(tip_wrench)
         jacobian = pin.computeFrameJacobian(
             self.model, self.data, self._q, self.model.getFrameId(tip_wrench.frame), pin.LOCAL
         )

@@ -274,7 +274,11 @@ class RobotDynamics:
             extra = tip if extra is None else extra + tip
         return extra
 
-    def _tip_forces(self, q_full: np.ndarray, tip_wrench: TipWrench) -> np.ndarray:
+    def checked_tip_wrench(self, tip_wrench: TipWrench) -> np.ndarray:
+        """The wrench of ``tip_wrench`` as a (6,) array, or :class:`DynamicsError` saying why.
+
+        :raises DynamicsError: the frame is not a model frame, or not 6 finite values.
+        """
         if not self.has_frame(tip_wrench.frame):
             raise DynamicsError(
                 f"tip wrench frame {tip_wrench.frame!r} is not a frame of the model"
@@ -282,6 +286,10 @@ class RobotDynamics:
         wrench = np.asarray(tip_wrench.wrench, dtype=float)
         if wrench.shape != (6,) or not np.isfinite(wrench).all():
             raise DynamicsError("tip wrench must be 6 finite values [fx fy fz tx ty tz]")
+        return wrench
+
+    def _tip_forces(self, q_full: np.ndarray, tip_wrench: TipWrench) -> np.ndarray:
+        wrench = self.checked_tip_wrench(tip_wrench)
         jacobian = pin.computeFrameJacobian(
             self.model, self.data, q_full, self.model.getFrameId(tip_wrench.frame), pin.LOCAL
         )
