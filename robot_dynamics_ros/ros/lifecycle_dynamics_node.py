@@ -38,17 +38,14 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from lifecycle_msgs.msg import State, TransitionDescription, TransitionEvent
-from lifecycle_msgs.msg import Transition as TransitionMessage
-from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
 from rclpy.node import Node
 
 from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsFacade, DynamicsTransport
+from robot_dynamics_ros.ros.lifecycle_interface import LifecycleInterface
 from robot_dynamics_ros.ros.spinning import main_with_executor
 from robot_dynamics_ros.server import lifecycle
 from robot_dynamics_ros.server.lifecycle import (
     FAILURE,
-    STATE_LABELS,
     SUCCESS,
     LifecycleStateMachine,
     TransitionOutcome,
@@ -62,17 +59,6 @@ ACTIVATION_RAMP = ParamSpec(
 
 #: Time the process keeps spinning after shutdown so the ChangeState response goes out, s.
 _FINAL_SPIN = 0.5
-
-
-def _state_message(state_id: int) -> State:
-    return State(id=state_id, label=STATE_LABELS[state_id])
-
-
-def _description(step: tuple[int, str, int, int]) -> TransitionDescription:
-    transition_id, label, start, goal = step
-    return TransitionDescription(transition=TransitionMessage(id=transition_id, label=label),
-                                 start_state=_state_message(start),
-                                 goal_state=_state_message(goal))
 
 
 class LifecycleDynamicsNode(DynamicsFacade, Node):
@@ -97,35 +83,12 @@ class LifecycleDynamicsNode(DynamicsFacade, Node):
             "deactivate": self._on_deactivate, "cleanup": self._release_all,
             "shutdown": self._release_all, "error": self._release_all,
         })
-        self._transition_event_pub = self.create_publisher(TransitionEvent,
-                                                           "~/transition_event", 10)
-        for service_type, name, callback in (
-                (ChangeState, "~/change_state", self._change_state_callback),
-                (GetState, "~/get_state", self._get_state_callback),
-                (GetAvailableStates, "~/get_available_states", self._available_states_callback),
-                (GetAvailableTransitions, "~/get_available_transitions",
-                 self._available_transitions_callback),
-                (GetAvailableTransitions, "~/get_transition_graph",
-                 self._transition_graph_callback)):
-            self.create_service(service_type, name, callback)
+        self._interface = LifecycleInterface(self, self._machine)
 
     # ------------------------------------------------------------------ transitions
     def request_transition(self, transition_id: int, label: str = "") -> TransitionOutcome:
-        """Run one transition by id or label; refused (logged) when not valid now."""
-        outcome = self._machine.request(transition_id, label)
-        if not outcome.accepted:
-            self.get_logger().warning(f"lifecycle request refused: {outcome.reason}")
-            return outcome
-        if outcome.reason:
-            self.get_logger().error(f"lifecycle transition failed: {outcome.reason}")
-        stamp = self.get_clock().now().nanoseconds
-        for step in outcome.steps:
-            description = _description(step)
-            self._transition_event_pub.publish(TransitionEvent(
-                timestamp=stamp, transition=description.transition,
-                start_state=description.start_state, goal_state=description.goal_state))
-        self.get_logger().info(f"lifecycle state: {self._machine.state_label}")
-        return outcome
+        """Run one transition by id or label, as a ChangeState request would."""
+        return self._interface.request(transition_id, label)
 
     def trigger_configure(self) -> TransitionOutcome:
         """Request ``configure``."""
@@ -188,35 +151,6 @@ class LifecycleDynamicsNode(DynamicsFacade, Node):
         self._server.release()
         self._server.loading = False
         return SUCCESS
-
-    # ------------------------------------------------------------------ services
-    def _change_state_callback(self, request, response):
-        try:
-            transition = request.transition
-            response.success = self.request_transition(transition.id, transition.label).success
-        except Exception as error:  # noqa: BLE001 - any peer may call this: never end the node
-            self.get_logger().error(f"change_state: {type(error).__name__}: {error}")
-            response.success = False
-        return response
-
-    def _get_state_callback(self, request, response):
-        response.current_state = _state_message(self._machine.state)
-        return response
-
-    def _available_states_callback(self, request, response):
-        response.available_states = [_state_message(state) for state in STATE_LABELS]
-        return response
-
-    def _available_transitions_callback(self, request, response):
-        response.available_transitions = [
-            _description((t.id, t.label, t.start, t.intermediate))
-            for t in self._machine.available_transitions()]
-        return response
-
-    def _transition_graph_callback(self, request, response):
-        response.available_transitions = [_description(step)
-                                          for step in self._machine.transition_graph()]
-        return response
 
     # ------------------------------------------------------------------ transport hooks
     def _parameters_applied(self, parameters) -> None:
