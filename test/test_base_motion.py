@@ -564,3 +564,28 @@ def test_bad_joint_vectors_and_tip_wrench_are_refused():
     with pytest.raises(DynamicsError, match='6 finite'):
         moving.inverse_dynamics(np.zeros(6), np.zeros(6), np.zeros(6), BaseMotion(),
                                 TipWrench('tool0', (math.nan,) * 6))
+
+
+def test_revision_counts_the_changes_a_model_copy_must_take_over():
+    """set_payloads / set_armature / set_gravity bump RobotDynamics.revision; friction does not.
+
+    MovingBaseDynamics copies inertias, armature and gravity only when the revision moved: a
+    gravity set after construction is followed (compared with a RobotDynamics built with it).
+    """
+    loaded = _loaded('ur5')
+    dynamics = RobotDynamics(loaded)
+    moving = MovingBaseDynamics(dynamics)
+    q = np.array([0.3, -1.1, 0.9, -0.4, 1.2, 0.1])
+    moving.gravity_torques(q, BaseMotion())
+    start = dynamics.revision
+    dynamics.set_payload(Payload(1.0, (0.0, 0.0, 0.05), (0.0,) * 6, 'tool0'))
+    dynamics.set_armature(dynamics.joint_names[0], 0.2)
+    dynamics.set_friction(dynamics.joint_names[0], 0.5, 0.5)
+    assert dynamics.revision == start + 2
+    moon = (0.0, 0.0, -1.62)
+    dynamics.set_gravity(moon)
+    assert dynamics.revision == start + 3
+    expected = RobotDynamics(loaded, gravity=moon)
+    expected.set_payload(Payload(1.0, (0.0, 0.0, 0.05), (0.0,) * 6, 'tool0'))
+    _close(moving.gravity_torques(q, BaseMotion()), expected.gravity_torques(q),
+           rtol=STILL_TOL)

@@ -439,8 +439,8 @@ class MovingBaseDynamics:
         self._q = pin.neutral(self.model)
         self._v = np.zeros(self.model.nv)
         self._a = np.zeros(self.model.nv)
-        self._payload_key = None
-        self._armature = None
+        self._revision: int | None = None  # RobotDynamics.revision copied last
+        self._gravity_world = np.array(fixed.gravity.linear)
 
     @property
     def world_gravity(self) -> np.ndarray:
@@ -454,28 +454,21 @@ class MovingBaseDynamics:
     def _synchronise(self, base: BaseMotion) -> None:
         """Take over the robot's current inertias (payloads) and armature; gravity into {B}.
 
-        ``RobotDynamics`` changes link inertias only in ``set_payloads`` (it records what it
-        attached in ``payloads``) and armature in ``set_armature``: both are compared with what
-        was copied last, so the copy (≈ 10 µs per link) runs only after a change.
+        ``RobotDynamics`` bumps :attr:`RobotDynamics.revision` whenever it changes its gravity,
+        link inertias (``set_payloads``) or armature (``set_armature``): the copy (≈ 10 µs per
+        link) runs only after such a change.
         """
         dynamics = self.dynamics
         fixed = dynamics.model
-        payload_key = tuple(
-            (payload.mass, tuple(np.ravel(payload.com)), tuple(np.ravel(payload.inertia)),
-             payload.frame, weight)
-            for payload, weight in dynamics.payloads
-        )
-        if payload_key != self._payload_key:
+        if dynamics.revision != self._revision:
             for joint_id in range(1, fixed.njoints):
                 self.model.inertias[joint_id + 1] = fixed.inertias[joint_id]
-            self._payload_key = payload_key
-        armature = fixed.armature
-        if not np.array_equal(armature, self._armature):
             full = np.zeros(self.model.nv)
-            full[self.ROOT_DOF:] = armature
+            full[self.ROOT_DOF:] = fixed.armature
             self.model.armature = full
-            self._armature = np.array(armature)
-        gravity = base.rotation.T @ fixed.gravity.linear
+            self._gravity_world = np.array(fixed.gravity.linear)
+            self._revision = dynamics.revision
+        gravity = base.rotation.T @ self._gravity_world
         self.model.gravity = pin.Motion(gravity, np.zeros(3))
 
     def _joint_vector(self, value, label: str) -> np.ndarray:

@@ -125,6 +125,10 @@ class RobotDynamics:
         #: Attached payloads with their weights, see :meth:`set_payloads`.
         self.payloads: tuple[tuple[Payload, float], ...] = ()
         self._pool: pin.ModelPool | None = None
+        #: Bumped by every change of the model's gravity, inertias (payloads) or armature, so a
+        #: copy of the model (:class:`~robot_dynamics_ros.core.base_motion.MovingBaseDynamics`)
+        #: knows when to take them over again. Friction is read at each call, not counted.
+        self.revision = 0
         self.set_gravity(gravity)
 
     # ------------------------------------------------------------------ model facts
@@ -164,6 +168,7 @@ class RobotDynamics:
             raise DynamicsError(f"gravity must be 3 finite values in m/s², got {gravity!r}")
         self.model.gravity = pin.Motion(vector, np.zeros(3))
         self._pool = None
+        self.revision += 1
 
     def velocity_index(self, joint_name: str) -> int:
         """Pinocchio velocity index of a joint of the model (mimic followers included)."""
@@ -184,6 +189,7 @@ class RobotDynamics:
             raise DynamicsError(f"armature of {joint_name!r} must be finite and >= 0")
         self.model.armature[self.velocity_index(joint_name)] = armature
         self._pool = None
+        self.revision += 1
 
     def set_payload(self, payload: Payload | None, scale: float = 1.0) -> None:
         """Attach ``payload`` (``scale`` ∈ [0, 1] of its mass and inertia) or remove it (None).
@@ -223,6 +229,7 @@ class RobotDynamics:
             )
         self.payloads = weighted_payloads
         self._pool = None
+        self.revision += 1
 
     # ------------------------------------------------------------------ conversions
     def check_joint_vector(self, values, label: str = "values") -> np.ndarray:
