@@ -16,11 +16,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_dynamics_ros.ros.lifecycle_dynamics_node import ACTIVATION_RAMP  # noqa: E402
 from robot_dynamics_ros.ros.sim_node import SIM_PARAMETERS  # noqa: E402
-from robot_dynamics_ros.server.settings import PARAMETERS  # noqa: E402
+from robot_dynamics_ros.server.settings import PARAMETERS, USER_NAMED_PARAMETERS  # noqa: E402
 
 #: Marker name in the README → the parameter specs whose table goes between its markers.
 TABLES = {
-    "parameters": PARAMETERS,
+    "parameters": PARAMETERS + USER_NAMED_PARAMETERS,
     "lifecycle-parameters": (ACTIVATION_RAMP,),
     "sim-parameters": SIM_PARAMETERS,
 }

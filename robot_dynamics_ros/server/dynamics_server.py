@@ -9,6 +9,9 @@ with a reason code, or None (nothing to say). It owns
 * the joint-state merger, freshness and staleness (``stale_timeout``, ``on_stale``), the stamp
   ordering reset after a stale period;
 * the stored reference and tip wrench with their expiry; the payload ramp; the residual filter;
+* the base's motion (``~/base_imu`` through an
+  :class:`~robot_dynamics_ros.core.base_motion.ImuBaseMotion`, ``~/gravity_vector``), its
+  freshness (``base_motion.timeout``) and what stale base motion does (``base_motion.on_stale``);
 * the output gate and gain (a lifecycle node's inactive state and activation ramp), effort
   clamping with saturation counts, refusal of non-finite torques;
 * rejection counts by reason code (with throttled log lines), rates, latency, and the values
@@ -28,6 +31,12 @@ import math
 
 import numpy as np
 
+from robot_dynamics_ros.core.base_motion import (
+    BaseMotion,
+    BaseMotionError,
+    ImuBaseMotion,
+    ImuMount,
+)
 from robot_dynamics_ros.core.dynamics import DynamicsError, TipWrench, clamp_to_limits
 from robot_dynamics_ros.core.identification import AccelerationFilter, ResidualRms
 from robot_dynamics_ros.core.model_loading import ModelLoadError
@@ -64,7 +73,9 @@ class Outputs:
 
     Torques (N·m / N) are already gain-scaled and clamped. ``joint_names`` is the order of
     ``gravity``, ``inverse_dynamics`` and ``coriolis``; the ``*_command`` arrays are in
-    ``command_joints`` order (None without ``command_joints``); ``residual`` holds only the
+    ``command_joints`` order (None without ``command_joints``); the ``*_groups`` dicts hold one
+    array per ``command_groups.<group>`` in that group's order (None without groups);
+    ``residual`` holds only the
     joints in ``residual_names`` (those whose effort is known); ``mass_matrix`` is dof × dof
     (kg·m² / kg).
     """
@@ -74,6 +85,8 @@ class Outputs:
     gravity_command: np.ndarray | None = None
     inverse_dynamics: np.ndarray | None = None
     inverse_dynamics_command: np.ndarray | None = None
+    gravity_groups: dict[str, np.ndarray] | None = None
+    inverse_dynamics_groups: dict[str, np.ndarray] | None = None
     coriolis: np.ndarray | None = None
     residual: np.ndarray | None = None
     residual_names: list[str] | None = None
@@ -126,6 +139,16 @@ class DynamicsServer:
         self._active = active
         self._activated_at: float | None = None
         self._ramp = 0.0
+        #: (what it was built for, the IMU's base motion, receive time and filter time of the
+        #: newest reading), see :meth:`on_base_imu`.
+        self._imu: tuple[tuple, ImuBaseMotion] | None = None
+        self._imu_received: float | None = None
+        self._imu_time = 0.0
+        #: (receive time, frame, vector in that frame) of the newest ~/gravity_vector, and the
+        #: vector in the root frame for the model it was converted for.
+        self._gravity_vector: tuple[float, str, np.ndarray] | None = None
+        self._gravity_in_base: tuple[object, np.ndarray] | None = None
+        self._base_source = "fixed"
 
     # ------------------------------------------------------------------ state
     @property
@@ -283,6 +306,7 @@ class DynamicsServer:
         """Drop the model and every stored input (lifecycle cleanup); outputs off."""
         self.deactivate()
         self._serving = self._pending = self._reference = self._tip_wrench = None
+        self._imu = self._imu_received = self._gravity_vector = self._gravity_in_base = None
         self._last_joint_state_time = None
         self._stale = False
 
@@ -356,19 +380,28 @@ class DynamicsServer:
                              now: float, listening: Callable[[str], bool]) -> Outputs:
         dynamics, settings = serving.dynamics, serving.settings
         q, v = serving.merger.positions, serving.merger.velocities
+        base = None
+        if settings.base_motion_imu_frame or self._gravity_vector is not None:
+            base = self._base_motion(serving, now)
+            if base is None and settings.base_motion_on_stale == "stop":
+                return self.reject("base_motion_stale", "no fresh ~/base_imu or "
+                                   "~/gravity_vector (base_motion.on_stale: stop): torque "
+                                   "outputs stopped", now)
         outputs = Outputs(serving.joint_names)
-        self._finish_torques(serving, outputs, "gravity", dynamics.gravity_torques(q), now)
+        gravity = (dynamics.gravity_torques(q) if base is None
+                   else serving.moving_base().gravity_torques(q, base))
+        self._finish_torques(serving, outputs, "gravity", gravity, now)
         if settings.feedforward_state == "measured":
             reference = self._active_reference(now)
             if reference is not None:
-                self._finish_torques(serving, outputs, "inverse_dynamics",
-                                     self._inverse_torques(serving, q, v, reference[3], now), now)
+                self._finish_torques(serving, outputs, "inverse_dynamics", self._inverse_torques(
+                    serving, q, v, reference[3], now, base), now)
         if settings.publish_coriolis or listening("coriolis"):
             coriolis = dynamics.coriolis_torques(q, v)
             if np.isfinite(coriolis).all():
                 outputs.coriolis = coriolis
         if has_efforts and (settings.publish_residual or listening("residual")):
-            self._residual(serving, outputs, stamp_ns, now)
+            self._residual(serving, outputs, stamp_ns, now, base)
         if settings.publish_mass_matrix or listening("mass_matrix"):
             mass = dynamics.mass_matrix(q)
             if np.isfinite(mass).all():
@@ -404,10 +437,12 @@ class DynamicsServer:
         setattr(outputs, name, torques)
         if serving.command_index is not None:
             setattr(outputs, name + "_command", torques[serving.command_index])
+        if serving.command_groups is not None:
+            setattr(outputs, name + "_groups", serving.command_groups.split(torques))
         self._output_rate.tick()
 
     def _residual(self, serving: ServingModel, outputs: Outputs, stamp_ns: int,
-                  now: float) -> None:
+                  now: float, base: BaseMotion | None = None) -> None:
         """``~/residual``: measured effort − model torque, for the joints with a known effort.
 
         Model torque = inverse dynamics of the served model (payload and friction included, no
@@ -416,7 +451,8 @@ class DynamicsServer:
         :class:`~robot_dynamics_ros.core.identification.AccelerationFilter` (backward
         difference of ``q̇`` between messages, header stamps as time, first-order low-pass with
         time constant ``residual.filter_time_constant``). Filter and RMS window restart with a
-        new model or parameter change.
+        new model or parameter change. With fresh base motion (``base``) the model torque is
+        that of the arm on the moving base.
         """
         settings, merger, dof = serving.settings, serving.merger, serving.dynamics.dof
         state = self._residual_state
@@ -431,8 +467,12 @@ class DynamicsServer:
         else:
             accelerations = np.zeros(dof)
         known = merger.efforts_known
-        residual = merger.efforts - serving.dynamics.inverse_dynamics(merger.positions, v,
-                                                                      accelerations)
+        if base is None:
+            model_torques = serving.dynamics.inverse_dynamics(merger.positions, v, accelerations)
+        else:
+            model_torques = serving.moving_base().inverse_dynamics(merger.positions, v,
+                                                                   accelerations, base)
+        residual = merger.efforts - model_torques
         if not np.isfinite(residual[known]).all():
             self.reject("non_finite_output", "residual not finite; not published", now)
             return
@@ -456,7 +496,14 @@ class DynamicsServer:
             return None
         return stored[1]
 
-    def _inverse_torques(self, serving: ServingModel, q, v, a, now: float) -> np.ndarray:
+    def _inverse_torques(self, serving: ServingModel, q, v, a, now: float,
+                         base: BaseMotion | None = None) -> np.ndarray:
+        if base is not None:
+            moving = serving.moving_base()
+            torques = moving.inverse_dynamics(q, v, a, base, self._active_tip_wrench(now))
+            if serving.settings.subtract_gravity:
+                torques -= moving.gravity_torques(q, base)
+            return torques
         dynamics = serving.dynamics
         torques = dynamics.inverse_dynamics(q, v, a, self._active_tip_wrench(now))
         if serving.settings.subtract_gravity:
@@ -476,10 +523,125 @@ class DynamicsServer:
         if serving.settings.feedforward_state != "reference" or self._stale:
             return None
         serving.advance_payload_ramp(now)  # also without joint_states
+        base = None
+        if serving.settings.base_motion_imu_frame or self._gravity_vector is not None:
+            base = self._base_motion(serving, now)
+            if base is None and serving.settings.base_motion_on_stale == "stop":
+                self.reject("base_motion_stale", "no fresh base motion: ~/reference "
+                            "feed-forward not published", now)
+                return None
         outputs = Outputs(serving.joint_names)
         self._finish_torques(serving, outputs, "inverse_dynamics", self._inverse_torques(
-            serving, positions, velocities, accelerations, now), now)
+            serving, positions, velocities, accelerations, now, base), now)
         return outputs
+
+    # ------------------------------------------------------------------ base motion
+    def on_base_imu(self, orientation_xyzw: Sequence[float] | None,
+                    angular_velocity: Sequence[float], linear_acceleration: Sequence[float],
+                    stamp_ns: int, now: float) -> Rejection | None:
+        """Take one ``~/base_imu`` reading (sensor_msgs/Imu values, in the IMU's frame).
+
+        :param orientation_xyzw: quaternion of the IMU in the world, or None when the IMU has
+            none (the torques do not depend on it, see ``BaseMotion.from_imu``).
+        :param angular_velocity: rad/s; :param linear_acceleration: specific force, m/s²
+            (+9.81 along z for a still, level IMU).
+        :param stamp_ns: header stamp, ns: the time base of the ω̇ filter (0: ``now``).
+        :param now: receive time, monotonic s: freshness is judged on it
+            (``base_motion.timeout``), like joint_states.
+        """
+        serving = self._serving
+        if not self._settings.base_motion_imu_frame:
+            return self.reject("base_imu_unused", "~/base_imu received but "
+                               "base_motion.imu_frame is empty: ignored", now)
+        if serving is None or serving.imu_mount is None:
+            return self.reject("no_model", "~/base_imu received before a robot model", now)
+        imu = self._imu_for(serving)
+        time_s = stamp_ns * 1e-9 if stamp_ns else now
+        try:
+            imu.update(time_s, orientation_xyzw, angular_velocity, linear_acceleration)
+        except BaseMotionError as error:
+            return self.reject("bad_base_imu", f"~/base_imu: {error}", now)
+        self._imu_received, self._imu_time = now, time_s
+        return None
+
+    def _imu_for(self, serving: ServingModel) -> ImuBaseMotion:
+        """The IMU state for the served model and settings (rebuilt when one of them changes)."""
+        settings = serving.settings
+        key = (serving.loaded, settings.base_motion_imu_frame, settings.base_motion_timeout,
+               settings.base_motion_angular_acceleration_time_constant, settings.gravity)
+        if self._imu is None or self._imu[0] != key:
+            self._imu = (key, ImuBaseMotion(
+                serving.imu_mount, settings.gravity,
+                settings.base_motion_angular_acceleration_time_constant,
+                settings.base_motion_timeout))
+            self._imu_received = None
+        return self._imu[1]
+
+    def on_gravity_vector(self, frame: str, vector: Sequence[float], now: float
+                          ) -> Rejection | None:
+        """Take one ``~/gravity_vector``: gravity (m/s², direction and magnitude) in ``frame``.
+
+        ``frame`` must be a model frame rigidly attached to the root link ("" = the root);
+        while fresh (``base_motion.timeout``) and no fresh IMU reading is there, the torques
+        are those of a still base feeling exactly this gravity.
+        """
+        serving = self._serving
+        if serving is None:
+            return self.reject("no_model", "~/gravity_vector received before a robot model",
+                               now)
+        values = np.array(vector, dtype=float)
+        if values.shape != (3,) or not np.isfinite(values).all():
+            return self.reject("bad_gravity_vector", "~/gravity_vector must be 3 finite "
+                               f"values, got {list(vector)}", now)
+        try:
+            in_base = self._gravity_to_base(serving, frame, values)
+        except BaseMotionError as error:
+            return self.reject("bad_gravity_vector", f"~/gravity_vector: {error}", now)
+        self._gravity_vector = (now, frame, values)
+        self._gravity_in_base = (serving.loaded, in_base)
+        return None
+
+    @staticmethod
+    def _gravity_to_base(serving: ServingModel, frame: str, vector: np.ndarray) -> np.ndarray:
+        mount = serving.moving_base().imu_mount(frame) if frame else ImuMount("")
+        return mount.rotation @ vector
+
+    def _base_motion(self, serving: ServingModel, now: float) -> BaseMotion | None:
+        """The base's motion to use at ``now``, or None (fixed base / stale); sets the source.
+
+        A fresh IMU reading wins, then a fresh gravity vector; else ``"fallback"`` (the gravity
+        parameter) or ``"stale"`` (outputs stop) per ``base_motion.on_stale``.
+        """
+        settings = serving.settings
+        timeout = settings.base_motion_timeout
+        source = "fixed"
+        motion = None
+        if settings.base_motion_imu_frame:
+            received = self._imu_received
+            if received is not None and now - received <= timeout and self._imu is not None:
+                motion = self._imu_for(serving).base_motion(self._imu_time)
+                source = "imu" if motion is not None else source
+        stored = self._gravity_vector
+        if motion is None and stored is not None and now - stored[0] <= timeout:
+            converted = self._gravity_in_base
+            if converted is None or converted[0] is not serving.loaded:
+                try:
+                    converted = (serving.loaded,
+                                 self._gravity_to_base(serving, stored[1], stored[2]))
+                except BaseMotionError:  # the frame is not in the new model
+                    converted = None
+                self._gravity_in_base = converted
+            if converted is not None:
+                # a still base whose specific force is −g_B: a − Rᵀg_W = −g_B with R = 1
+                motion = BaseMotion(linear_acceleration=serving.dynamics.gravity - converted[1])
+                source = "gravity_vector"
+        if motion is None and (settings.base_motion_imu_frame or stored is not None):
+            source = "fallback" if settings.base_motion_on_stale == "fall_back" else "stale"
+        if source != self._base_source:
+            level = "warning" if source in ("fallback", "stale") else "info"
+            self._log(level, f"base motion: {self._base_source} -> {source}")
+            self._base_source = source
+        return motion
 
     def set_tip_wrench(self, frame: str, wrench: Sequence[float], now: float) -> Rejection | None:
         """Store the wrench ``[fx fy fz τx τy τz]`` (N, N·m) the tip applies, in ``frame``."""
@@ -594,9 +756,11 @@ class DynamicsServer:
             return None
         zeros = np.zeros(serving.dynamics.dof)
         command = None if serving.command_index is None else zeros[serving.command_index]
+        groups = None if serving.command_groups is None else serving.command_groups.split(zeros)
         self._output_rate.tick(2)
         return Outputs(serving.joint_names, gravity=zeros, gravity_command=command,
-                       inverse_dynamics=zeros, inverse_dynamics_command=command)
+                       inverse_dynamics=zeros, inverse_dynamics_command=command,
+                       gravity_groups=groups, inverse_dynamics_groups=groups)
 
     def diagnostics(self, now: float) -> Diagnostics:
         """Model, rates, latency, input age, staleness, rejections, saturations, residual RMS."""
@@ -614,6 +778,17 @@ class DynamicsServer:
                                     + ", ".join(serving.merger.missing_names()))
         else:
             level, message = OK, "publishing"
+        base_source = "fixed"
+        if serving is not None and (serving.settings.base_motion_imu_frame
+                                    or self._gravity_vector is not None):
+            self._base_motion(serving, now)
+            base_source = self._base_source
+            if base_source == "stale" and level < ERROR:
+                level, message = ERROR, ("base motion stale (no fresh ~/base_imu or "
+                                         "~/gravity_vector): torque outputs stopped")
+            elif base_source == "fallback" and level == OK:
+                level, message = WARN, ("base motion stale: publishing with the gravity "
+                                        "parameter (fixed base)")
         latency = self._compute_latency
         values: dict[str, object] = {
             "model": serving.loaded.name if serving else "",
@@ -626,6 +801,7 @@ class DynamicsServer:
             "stale": self._stale,
             "forward_dynamics_requests": self._forward_dynamics_requests,
             "forward_dynamics_errors": self._forward_dynamics_errors,
+            "base_motion": base_source,
         }
         for reason, count in sorted(self._rejections.counts.items()):
             values[f"rejected.{reason}"] = count

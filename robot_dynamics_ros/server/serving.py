@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robot_dynamics_ros.core.base_motion import BaseMotionError, ImuMount, MovingBaseDynamics
+from robot_dynamics_ros.core.command_groups import CommandGroupError, CommandGroups
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.model_loading import LoadedModel, load_model
@@ -64,6 +66,13 @@ class ServingModel:
     effort_limits: np.ndarray
     ramp: PayloadRamp | None = None
     saturation_counts: np.ndarray = field(default=None)
+    #: The ``command_groups.<group>`` outputs checked against this model (None: no groups).
+    command_groups: CommandGroups | None = None
+    #: The dynamics on a moving base (built with the model when ``base_motion.imu_frame`` is
+    #: set, else on the first ``~/gravity_vector``: see :meth:`moving_base`).
+    moving: MovingBaseDynamics | None = None
+    #: Pose of ``base_motion.imu_frame`` on the root link (None without an IMU frame).
+    imu_mount: ImuMount | None = None
 
     def __post_init__(self):
         """Derive the smallest effort limit once (N·m / N): torques within it never saturate."""
@@ -84,6 +93,12 @@ class ServingModel:
     def ignored_names(self) -> frozenset[str]:
         """Names known but not independent (mimic followers, locked joints): never an error."""
         return self.merger.ignored_names
+
+    def moving_base(self) -> MovingBaseDynamics:
+        """:attr:`moving`, built on first use (one per served ``RobotDynamics``)."""
+        if self.moving is None:
+            self.moving = MovingBaseDynamics(self.dynamics)
+        return self.moving
 
     def advance_payload_ramp(self, now: float) -> None:
         """Update the attached payload blend for time ``now`` (s) while a ramp is running."""
@@ -143,6 +158,19 @@ def build_serving_model(
         index_of = {name: i for i, name in enumerate(dynamics.joint_names)}
         command_index = np.array([index_of[name] for name in settings.command_joints],
                                  dtype=np.intp)
+    command_groups = None
+    if settings.command_groups:
+        try:
+            command_groups = CommandGroups.for_model(settings.command_groups, loaded)
+        except CommandGroupError as error:
+            raise SettingsError(f"command_groups: {error}") from error
+    moving = imu_mount = None
+    if settings.base_motion_imu_frame:
+        moving = MovingBaseDynamics(dynamics)
+        try:
+            imu_mount = moving.imu_mount(settings.base_motion_imu_frame)
+        except BaseMotionError as error:
+            raise SettingsError(f"base_motion.imu_frame: {error}") from error
     limits = dynamics.effort_limits
     return ServingModel(
         loaded=loaded,
@@ -155,4 +183,7 @@ def build_serving_model(
         saturation_counts=(previous.saturation_counts.copy()
                            if previous is not None and previous.joint_names == dynamics.joint_names
                            else np.zeros(dynamics.dof, dtype=np.int64)),
+        command_groups=command_groups,
+        moving=moving,
+        imu_mount=imu_mount,
     )

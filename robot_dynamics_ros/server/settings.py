@@ -25,13 +25,20 @@ Example::
 from __future__ import annotations
 
 from dataclasses import dataclass, make_dataclass
+from dataclasses import field as dataclass_field
 from enum import Enum
 import math
 from typing import Any
 
 import numpy as np
 
+from robot_dynamics_ros.core.command_groups import CommandGroupError, parse_command_groups
 from robot_dynamics_ros.core.payload import Payload, PayloadError
+from robot_dynamics_ros.core.tool_presets import (
+    ToolPresetError,
+    parse_tool_presets,
+    resolve_tool,
+)
 
 
 class ParamType(Enum):
@@ -156,6 +163,27 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "If set: publish ~/gravity/command and ~/inverse_dynamics/command as "
               "Float64MultiArray in exactly this joint order (for a JointGroupEffortController).",
               unique=True),
+    # ---- issue 15: moving base, tool presets, command groups (one block; user-named
+    # ``tools.<name>.*`` and ``command_groups.<group>`` are in Settings.user_named)
+    ParamSpec("base_motion.imu_frame", "", T.STRING,
+              "Model frame of the IMU publishing ~/base_imu, rigidly attached to the URDF root "
+              "(its pose on the root from the URDF); empty = fixed base (~/base_imu ignored)."),
+    ParamSpec("base_motion.timeout", 0.1, T.DOUBLE,
+              "A ~/base_imu or ~/gravity_vector reading older than this is stale, s.",
+              float_range=(0.001, 60.0)),
+    ParamSpec("base_motion.on_stale", "fall_back", T.STRING,
+              "Base motion stale or missing: 'fall_back' to the gravity parameter (fixed "
+              "base), or 'stop' the torque outputs; diagnostics say which (base_motion key).",
+              choices=("fall_back", "stop")),
+    ParamSpec("base_motion.angular_acceleration_time_constant", 0.02, T.DOUBLE,
+              "Time constant of the low-pass on the base's angular acceleration (backward "
+              "difference of the IMU's angular velocity), s (0 = raw difference).",
+              float_range=(0.0, 10.0)),
+    ParamSpec("payload.tool", "", T.STRING,
+              "Name of a tools.<name> preset (tools.<name>.mass kg, .com m, .inertia kg m^2, "
+              ".frame) used as the payload instead of payload.mass/com/inertia, ramped over "
+              "payload.transition_time; empty = the payload.* values. Unknown names are "
+              "refused with the list."),
     ParamSpec("subtract_gravity", False, T.BOOL,
               "Remove g(q) from the inverse-dynamics outputs (drive compensates gravity)."),
     ParamSpec("feedforward.state", "measured", T.STRING,
@@ -208,7 +236,33 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "Period of /diagnostics, s.", read_only=True, float_range=(0.05, 60.0)),
 )
 
+#: The user-named parameters, documented by pattern (``<name>``, ``<group>``: the user's
+#: words). Not Settings fields: the node declares them from its parameter overrides, and
+#: ``Settings.user_named`` holds them (validated into ``tools`` and ``command_groups``).
+USER_NAMED_PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("tools.<name>.mass", 0.0, T.DOUBLE,
+              "Mass of tool preset <name> (see payload.tool), kg; required for every tool."),
+    ParamSpec("tools.<name>.com", [0.0, 0.0, 0.0], T.DOUBLE_ARRAY,
+              "Centre of mass of tool <name> in its frame, m.", length=3),
+    ParamSpec("tools.<name>.inertia", [0.0] * 6, T.DOUBLE_ARRAY,
+              "Inertia of tool <name> about its centre of mass, kg m^2: ixx ixy ixz iyy iyz "
+              "izz (or the 9 matrix entries); symmetric positive semi-definite."),
+    ParamSpec("tools.<name>.frame", "", T.STRING,
+              "Model frame carrying tool <name>; absent = payload.frame."),
+    ParamSpec("command_groups.<group>", [], T.STRING_ARRAY,
+              "Joints of one effort controller in its order: publishes "
+              "~/gravity/command/<group> and ~/inverse_dynamics/command/<group> "
+              "(Float64MultiArray) alongside the other outputs.", read_only=True, unique=True),
+)
 SPEC_BY_NAME = {spec.name: spec for spec in PARAMETERS}
+#: Namespaces of the parameters whose names the user chooses (not in :data:`PARAMETERS`):
+#: ``tools.<name>.mass|com|inertia|frame`` and ``command_groups.<group>`` (string arrays).
+USER_NAMED_PREFIXES = ("tools", "command_groups")
+
+
+def is_user_named(name: str) -> bool:
+    """Whether ``name`` is in one of the :data:`USER_NAMED_PREFIXES` namespaces."""
+    return any(name.startswith(prefix + ".") for prefix in USER_NAMED_PREFIXES)
 MODEL_SOURCE_PARAMETERS = frozenset(spec.name for spec in PARAMETERS if spec.model_source)
 
 
@@ -225,8 +279,13 @@ class _CombinedSettings:
 
     #: Locked joint name → position (rad / m), from ``locked_joints`` and ``locked_positions``.
     locked: dict[str, float]
-    #: The payload of the ``payload.*`` parameters, None when ``payload.mass`` is 0.
+    #: The payload in force: the ``payload.tool`` preset, else the ``payload.*`` parameters;
+    #: None when its mass is 0.
     payload: Payload | None
+    #: Tool name → payload, from the ``tools.<name>.*`` entries of :attr:`user_named`.
+    tools: dict[str, Payload]
+    #: Group name → joint names in command order, from ``command_groups.<group>``.
+    command_groups: dict[str, tuple[str, ...]]
 
     def __post_init__(self) -> None:
         """Derive ``locked`` and ``payload``; :raises SettingsError: they do not fit together."""
@@ -236,12 +295,23 @@ class _CombinedSettings:
                                 f"{len(names)} locked_joints")
         object.__setattr__(self, "locked", {name: (positions[i] if positions else 0.0)
                                             for i, name in enumerate(names)})
+        user_named = dict(self.user_named)
+        try:
+            tools = parse_tool_presets(user_named, default_frame=self.payload_frame)
+            tool = resolve_tool(self.payload_tool, tools)
+            groups = parse_command_groups(user_named)
+        except (ToolPresetError, CommandGroupError) as error:
+            raise SettingsError(str(error)) from error
+        object.__setattr__(self, "tools", tools)
+        object.__setattr__(self, "command_groups", groups)
         payload = Payload(mass=self.payload_mass, com=self.payload_com,
                           inertia=self.payload_inertia, frame=self.payload_frame)
         try:
             payload.validate()
         except PayloadError as error:
             raise SettingsError(str(error)) from error
+        if tool is not None:
+            payload = tool
         if payload.mass == 0.0:
             payload = None
         elif not payload.frame:
@@ -258,22 +328,31 @@ _FIELD_TYPES = {T.BOOL: bool, T.INTEGER: int, T.DOUBLE: float, T.STRING: str,
                 T.DOUBLE_ARRAY: tuple[float, ...], T.STRING_ARRAY: tuple[str, ...]}
 
 Settings = make_dataclass(
-    "Settings", [(spec.field, _FIELD_TYPES[spec.type]) for spec in PARAMETERS],
+    "Settings", [(spec.field, _FIELD_TYPES[spec.type]) for spec in PARAMETERS]
+    + [("user_named", tuple[tuple[str, Any], ...], dataclass_field(default=()))],
     bases=(_CombinedSettings,), frozen=True, namespace={"__module__": __name__})
 Settings.__doc__ = (
     "Validated, immutable parameter values of the node: one field per entry of "
-    ":data:`PARAMETERS` (``.`` → ``_``, see there for meaning and units), plus ``locked`` and "
-    "``payload``. Build it with :func:`settings_from_values`.")
+    ":data:`PARAMETERS` (``.`` → ``_``, see there for meaning and units), ``user_named`` (the "
+    "sorted ``(name, value)`` pairs of the ``tools.*`` and ``command_groups.*`` parameters), "
+    "plus ``locked``, ``payload``, ``tools`` and ``command_groups``. Build it with "
+    ":func:`settings_from_values`.")
 
 
 def settings_from_values(values: dict[str, Any]) -> Settings:
     """Validate parameter values (name → Python value; missing = default) into :class:`Settings`.
+
+    Names under ``tools.`` and ``command_groups.`` are the user-named tool presets and command
+    groups (:data:`USER_NAMED_PREFIXES`); other names not in :data:`PARAMETERS` are ignored.
 
     :raises SettingsError: with the reason, for the first bad value found.
     """
     fields = {}
     for spec in PARAMETERS:
         fields[spec.field] = spec.convert(values.get(spec.name, spec.default))
+    fields["user_named"] = tuple(sorted(
+        (name, value if isinstance(value, (str, bytes, bool, int, float)) else tuple(value))
+        for name, value in values.items() if is_user_named(name)))
     return Settings(**fields)
 
 
@@ -292,5 +371,6 @@ def check_against_model(settings: Settings, joint_names: tuple[str, ...],
         raise SettingsError(f"command_joints not in the model: {', '.join(unknown)} "
                             f"(model joints: {', '.join(joint_names)})")
     if settings.payload is not None and settings.payload.frame not in frame_names:
-        raise SettingsError(f"payload.frame {settings.payload.frame!r} is not a frame of the "
-                            "model")
+        tool = settings.payload_tool
+        which = f"tools.{tool}.frame" if tool else "payload.frame"
+        raise SettingsError(f"{which} {settings.payload.frame!r} is not a frame of the model")
