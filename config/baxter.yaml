@@ -19,15 +19,12 @@ robot_dynamics:
       frame: "left_gripper"
       transition_time: 0.5                # s, linear ramp of payload changes
     # One Float64MultiArray per effort controller, each in its controller's joint order
-    # (~/gravity/command/<group>, ~/inverse_dynamics/command/<group>). PENDING the node wiring
-    # of issue 15: the node does not declare command_groups yet, so the block stays commented
-    # until then (the core, robot_dynamics_ros/core/command_groups.py, and its test read it).
-    # BEGIN command_groups
-    # command_groups:
-    #   left_arm: ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
-    #   right_arm: ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1",
-    #               "right_w2"]
-    # END command_groups
+    # (~/gravity/command/<group>, ~/inverse_dynamics/command/<group>); the same lists as the
+    # controllers' joints in config/baxter_ros2_controllers.yaml. Read-only: set at start-up.
+    command_groups:
+      left_arm: ["left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2"]
+      right_arm: ["right_s0", "right_s1", "right_e0", "right_e1", "right_w0", "right_w1",
+                  "right_w2"]
     subtract_gravity: false
     feedforward:
       state: "measured"

@@ -8,7 +8,7 @@
 #   ros2 run robot_dynamics_ros dynamics_node --ros-args --params-file config/baxter.yaml \
 #     -r /robot_dynamics/gravity/command/left_arm:=/left_arm_effort_controller/commands \
 #     -r /robot_dynamics/gravity/command/right_arm:=/right_arm_effort_controller/commands
-# (The per-group outputs ~/gravity/command/<group> are pending the node wiring of issue 15.)
+# (docs/mobile-and-dual-arm.md, "Dual arm", walks through this wiring.)
 controller_manager:
   ros__parameters:
     update_rate: 1000                     # Hz

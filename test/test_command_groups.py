@@ -35,15 +35,6 @@ def _controller_joints():
             for name in ('left_arm_effort_controller', 'right_arm_effort_controller')}
 
 
-def _pending_command_groups():
-    """The commented ``command_groups`` block of config/baxter.yaml (node wiring pending)."""
-    lines = (CONFIG / 'baxter.yaml').read_text(encoding='utf-8').splitlines()
-    begin = next(i for i, line in enumerate(lines) if line.strip() == '# BEGIN command_groups')
-    end = next(i for i, line in enumerate(lines) if line.strip() == '# END command_groups')
-    # '    #   left_arm: [...]' -> '  left_arm: [...]': the indentation after '# ' is YAML's
-    return yaml.safe_load('\n'.join(line.strip()[2:] for line in lines[begin + 1:end]))
-
-
 @pytest.fixture(scope='module')
 def baxter():
     parameters = _node_parameters()
@@ -55,9 +46,9 @@ def test_baxter_config_groups_match_the_two_effort_controllers(baxter):
     controllers = _controller_joints()
     assert controllers == {'left_arm_effort_controller': LEFT,
                            'right_arm_effort_controller': RIGHT}
-    pending = parse_command_groups(_pending_command_groups())
-    assert pending == {'left_arm': LEFT, 'right_arm': RIGHT}
-    groups = CommandGroups.for_model(pending, baxter)
+    configured = parse_command_groups(_node_parameters())  # the live parameters
+    assert configured == {'left_arm': LEFT, 'right_arm': RIGHT}
+    groups = CommandGroups.for_model(configured, baxter)
     assert groups.names == ('left_arm', 'right_arm')
     # the head and the locked grippers are in no group; the arms are all there is besides
     assert set(baxter.independent_joint_names) - set(LEFT) - set(RIGHT) == {'head_pan'}

@@ -10,7 +10,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 from param_table import TABLES, markers, param_table  # noqa: E402
 
-from robot_dynamics_ros.server.settings import SPEC_BY_NAME  # noqa: E402
+from robot_dynamics_ros.server.settings import SPEC_BY_NAME, is_user_named  # noqa: E402
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
@@ -39,7 +39,8 @@ def test_dynamics_node_config_files_use_only_declared_parameters():
         if "robot_dynamics" not in document:
             continue  # e.g. the ros2_control controllers file
         parameters = dict(_flatten(document["robot_dynamics"]["ros__parameters"]))
-        unknown = sorted(set(parameters) - set(SPEC_BY_NAME) - {"activation_ramp"})
+        unknown = sorted(set(parameters) - set(SPEC_BY_NAME) - {"activation_ramp"}
+                         - {name for name in parameters if is_user_named(name)})
         assert not unknown, f"{path.name}: undeclared parameters {unknown}"
         checked += 1
     assert checked >= 2  # panda.yaml and ur5.yaml at least

@@ -11,11 +11,15 @@ Subscriptions
     best-effort publishers both reach it), ``~/reference`` and ``~/trajectory``
     (trajectory_msgs/JointTrajectory), ``~/tip_wrench`` (geometry_msgs/WrenchStamped),
     ``~/forward_dynamics/request`` (JointTrajectory, reliable keep-all),
+    ``~/base_imu`` (sensor_msgs/Imu of the IMU on ``base_motion.imu_frame``) and
+    ``~/gravity_vector`` (geometry_msgs/Vector3Stamped, m/s² in a model frame), sensor-data QoS,
     ``robot_description`` (std_msgs/String, transient local) when no parameter names a model.
 Publications
     :data:`OUTPUTS` (``~/gravity``, ``~/inverse_dynamics``, ``~/coriolis``, ``~/residual``:
     JointState ``effort`` in N·m / N; ``~/gravity/command``, ``~/inverse_dynamics/command``:
-    Float64MultiArray in ``command_joints`` order; ``~/mass_matrix``: 2-D Float64MultiArray),
+    Float64MultiArray in ``command_joints`` order; ``~/gravity/command/<group>``,
+    ``~/inverse_dynamics/command/<group>``: one per ``command_groups.<group>``, in its order;
+    ``~/mass_matrix``: 2-D Float64MultiArray),
     ``~/trajectory_with_effort`` and ``~/forward_dynamics/response`` (JointTrajectory),
     ``~/forward_dynamics/error`` (DiagnosticStatus), ``/diagnostics`` (DiagnosticArray).
 """
@@ -29,17 +33,23 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.ros import messages
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
-from robot_dynamics_ros.ros.parameters import declare_parameters, parameter_values
+from robot_dynamics_ros.ros.parameters import (
+    declare_parameters,
+    declare_user_named,
+    parameter_values,
+    take_overrides,
+    user_named_values,
+)
 from robot_dynamics_ros.ros.qos import (
     joint_states_qos,
     request_qos,
@@ -48,7 +58,12 @@ from robot_dynamics_ros.ros.qos import (
 )
 from robot_dynamics_ros.ros.spinning import main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
-from robot_dynamics_ros.server.settings import PARAMETERS, SettingsError, settings_from_values
+from robot_dynamics_ros.server.settings import (
+    PARAMETERS,
+    SPEC_BY_NAME,
+    SettingsError,
+    settings_from_values,
+)
 
 NODE_NAME = "robot_dynamics"
 
@@ -67,6 +82,8 @@ class Output:
     message_type: type
     fill: Callable
     names: str | None = None
+    #: True: the field is a dict group → values, one topic per group (``{group}`` in topic).
+    per_group: bool = False
 
 
 OUTPUTS = (
@@ -75,6 +92,10 @@ OUTPUTS = (
     Output("inverse_dynamics", "~/inverse_dynamics", JointState, messages.fill_effort),
     Output("inverse_dynamics_command", "~/inverse_dynamics/command", Float64MultiArray,
            messages.fill_data),
+    Output("gravity_groups", "~/gravity/command/{group}", Float64MultiArray, messages.fill_data,
+           per_group=True),
+    Output("inverse_dynamics_groups", "~/inverse_dynamics/command/{group}", Float64MultiArray,
+           messages.fill_data, per_group=True),
     Output("coriolis", "~/coriolis", JointState, messages.fill_effort),
     Output("residual", "~/residual", JointState, messages.fill_effort, "residual_names"),
     Output("mass_matrix", "~/mass_matrix", Float64MultiArray, messages.fill_matrix),
@@ -113,9 +134,18 @@ class DynamicsTransport:
     def __init__(self, node: Node, active: bool = True, configured: bool = True,
                  extra_specs=()):
         self.node, self._logger = node, node.get_logger()
+        overrides = take_overrides(node)  # see there: the public way to the overrides
         declare_parameters(node, (*PARAMETERS, *extra_specs))
+        extra_names = {spec.name for spec in extra_specs}
+        unknown = declare_user_named(node, {name: parameter for name, parameter
+                                            in overrides.items()
+                                            if name not in SPEC_BY_NAME
+                                            and name not in extra_names})
+        if unknown:
+            self._logger.warning("parameters that this node does not have are ignored: "
+                                 + ", ".join(unknown))
         try:
-            settings = settings_from_values(parameter_values(node, PARAMETERS))
+            settings = settings_from_values(self._parameter_values())
         except SettingsError as error:
             self._logger.fatal(f"invalid parameters, not starting: {error}")
             raise
@@ -135,11 +165,20 @@ class DynamicsTransport:
 
     def _create_entities(self, depth: int) -> None:
         node, keep_all = self.node, request_qos()
-        self._publishers = {row.field: node.create_publisher(row.message_type, row.topic,
-                                                             stream_qos(depth))
-                            for row in OUTPUTS}
+        groups = tuple(self.server.settings.command_groups)  # fixed: read-only parameters
+        self._publishers = {}
+        for row in OUTPUTS:
+            if row.per_group:  # group → (publisher, message)
+                self._publishers[row.field] = {group: (node.create_publisher(
+                    row.message_type, row.topic.format(group=group), stream_qos(depth)),
+                    row.message_type()) for group in groups}
+            else:
+                self._publishers[row.field] = node.create_publisher(row.message_type, row.topic,
+                                                                    stream_qos(depth))
         self._rows = [(row.field, self._publishers[row.field], row.message_type(), row.fill,
-                       row.names) for row in OUTPUTS]
+                       row.names) for row in OUTPUTS if not row.per_group]
+        self._group_rows = [(row.field, self._publishers[row.field], row.fill)
+                            for row in OUTPUTS if row.per_group and groups]
         self._named_for: tuple[str, ...] | None = None
         self._trajectory_pub, self._fd_response_pub = (
             node.create_publisher(JointTrajectory, topic, keep_all)
@@ -156,6 +195,9 @@ class DynamicsTransport:
                 (WrenchStamped, "~/tip_wrench", self.tip_wrench_callback, stream_qos(depth)),
                 (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
                  keep_all),
+                (Imu, "~/base_imu", self.base_imu_callback, joint_states_qos(depth)),
+                (Vector3Stamped, "~/gravity_vector", self.gravity_vector_callback,
+                 joint_states_qos(depth)),
                 (String, "robot_description", self.robot_description_callback,
                  robot_description_qos())):
             node.create_subscription(message_type, topic, callback, qos)
@@ -186,11 +228,22 @@ class DynamicsTransport:
             if values is not None:
                 publisher.publish(fill(message, values, stamp,
                                        getattr(outputs, names) if names else None))
+        for field, by_group, fill in self._group_rows:
+            values = getattr(outputs, field)
+            if values is not None:
+                for group, (publisher, message) in by_group.items():
+                    publisher.publish(fill(message, values[group]))
+
+    def _parameter_values(self) -> dict:
+        """Every parameter of the table and the user-named ones: name → Python value."""
+        values = parameter_values(self.node, PARAMETERS)
+        values.update(user_named_values(self.node))
+        return values
 
     # ------------------------------------------------------------------ parameters
     def validate_parameters_callback(self, parameters) -> SetParametersResult:
         """Refuse a parameter change (with the reason) unless the result is fully valid."""
-        values = parameter_values(self.node, PARAMETERS)
+        values = self._parameter_values()
         values.update({parameter.name: parameter.value for parameter in parameters})
         try:
             reason = self.server.prepare(settings_from_values(values),
@@ -264,6 +317,18 @@ class DynamicsTransport:
         if not isinstance(torques, Rejection):
             messages.set_joint_columns(message, "effort", torques, request)
             self._trajectory_pub.publish(message)
+
+    @guarded
+    def base_imu_callback(self, message: Imu) -> None:
+        """Take an IMU reading of the base (frames and units: :func:`messages.imu_values`)."""
+        self.server.on_base_imu(*messages.imu_values(message), stamp_ns(message.header.stamp),
+                                time.monotonic())
+
+    @guarded
+    def gravity_vector_callback(self, message: Vector3Stamped) -> None:
+        """Take gravity (m/s²) in the model frame ``header.frame_id`` ("" = the root)."""
+        self.server.on_gravity_vector(message.header.frame_id,
+                                      messages.vector3_values(message.vector), time.monotonic())
 
     @guarded
     def tip_wrench_callback(self, message: WrenchStamped) -> None:
@@ -370,7 +435,8 @@ def _forwarded(name: str):
 
 
 for _name in ("joint_states_callback", "reference_callback", "trajectory_callback",
-              "tip_wrench_callback", "forward_dynamics_callback"):
+              "tip_wrench_callback", "forward_dynamics_callback", "base_imu_callback",
+              "gravity_vector_callback"):
     setattr(DynamicsFacade, _name, _forwarded(_name))
 
 
@@ -378,6 +444,9 @@ class DynamicsNode(DynamicsFacade, Node):
     """Publishes gravity and inverse-dynamics torques and serves forward dynamics."""
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        # the overrides declared, so the transport can read the user-named ones (tools.*,
+        # command_groups.*) through the public API: see parameters.take_overrides
+        kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(node_name, **kwargs)
         self.transport = DynamicsTransport(self)
 

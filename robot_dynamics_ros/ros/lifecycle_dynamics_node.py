@@ -56,6 +56,8 @@ class LifecycleDynamicsNode(DynamicsFacade, LifecycleNode):
     """
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        # see DynamicsNode: the user-named parameters are read from the declared overrides
+        kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(node_name, **kwargs)
         self._finalized = False
         self._state_label = "unconfigured"

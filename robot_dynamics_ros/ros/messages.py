@@ -224,6 +224,24 @@ def fill_effort(message, values: np.ndarray, stamp, names=None):
     return message
 
 
+def imu_values(message) -> tuple[tuple[float, ...] | None, tuple[float, ...], tuple[float, ...]]:
+    """``(orientation x y z w or None, angular velocity rad/s, specific force m/s²)`` of an Imu.
+
+    All in the IMU's frame (``header.frame_id``). The orientation is None when the message says
+    it has none (``orientation_covariance[0] == -1``, sensor_msgs/Imu's convention).
+    """
+    quaternion, omega, force = (message.orientation, message.angular_velocity,
+                                message.linear_acceleration)
+    orientation = (None if message.orientation_covariance[0] == -1.0
+                   else (quaternion.x, quaternion.y, quaternion.z, quaternion.w))
+    return orientation, (omega.x, omega.y, omega.z), (force.x, force.y, force.z)
+
+
+def vector3_values(vector) -> tuple[float, float, float]:
+    """``(x, y, z)`` of a ``geometry_msgs/Vector3``."""
+    return vector.x, vector.y, vector.z
+
+
 def fill_data(message, values: np.ndarray, stamp=None, names=None):
     """A Float64MultiArray with ``data`` = ``values`` (no header, no names)."""
     message.data = to_float_array(values)

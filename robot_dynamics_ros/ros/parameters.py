@@ -14,7 +14,12 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from robot_dynamics_ros.server.settings import ParamSpec
+from robot_dynamics_ros.server.settings import (
+    USER_NAMED_PARAMETERS,
+    USER_NAMED_PREFIXES,
+    ParamSpec,
+    is_user_named,
+)
 
 
 def parameter_type(spec: ParamSpec) -> Parameter.Type:
@@ -59,3 +64,67 @@ def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> None:
 def parameter_values(node: Node, specs: Iterable[ParamSpec]) -> dict:
     """The current value of every parameter of ``specs``: name → Python value."""
     return {spec.name: node.get_parameter(spec.name).value for spec in specs}
+
+
+#: Parameters rclpy declares on every node itself; never undeclared here (nor read-only ones).
+RCLPY_OWN_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+#: Overrides that rclpy declares later itself (QoSOverridingOptions on create_subscription).
+RCLPY_LATER_PREFIXES = ("qos_overrides.",)
+#: The documented spec of each user-named pattern (``tools.<name>.mass`` ...).
+USER_NAMED_SPECS = {spec.name: spec for spec in USER_NAMED_PARAMETERS}
+
+
+def user_named_pattern(name: str) -> str:
+    """``tools.gripper.mass`` → ``tools.<name>.mass``; ``command_groups.left`` → ``…<group>``."""
+    if name.startswith("command_groups."):
+        return "command_groups.<group>"
+    return "tools.<name>." + name.rsplit(".", 1)[-1]
+
+
+def take_overrides(node: Node) -> dict[str, Parameter]:
+    """Undeclare and return every parameter declared so far (except rclpy's own).
+
+    rclpy has no public accessor for a node's parameter overrides (``--ros-args -p``, params
+    files, ``parameter_overrides=``); the public way to see them is to create the node with
+    ``automatically_declare_parameters_from_overrides=True``, which declares each one without
+    a descriptor. This takes them back so that :func:`declare_parameters` can declare the
+    table's parameters with their descriptors (the override values still apply) and
+    :func:`declare_user_named` the user-named ones. A node created without that flag has
+    nothing declared here: it simply gets no user-named parameters.
+    """
+    taken = {}
+    for name, parameter in node.get_parameters_by_prefix("").items():
+        if name in RCLPY_OWN_PARAMETERS or node.describe_parameter(name).read_only:
+            continue
+        taken[name] = parameter
+        node.undeclare_parameter(name)
+    return taken
+
+
+def declare_user_named(node: Node, overrides: dict[str, Parameter]) -> list[str]:
+    """Declare the ``tools.*`` and ``command_groups.*`` overrides (with a descriptor each).
+
+    ``command_groups.*`` are read-only (their publishers are created at start-up); a tool's
+    fields may change at run time (validated like every parameter). Returns the names of the
+    other overrides, which are not parameters of this node (to be reported, e.g. typos).
+    """
+    unknown = []
+    for name, parameter in sorted(overrides.items()):
+        prefix = name.split(".", 1)[0]
+        if not is_user_named(name):
+            if not name.startswith(RCLPY_LATER_PREFIXES):
+                unknown.append(name)
+            continue
+        spec = USER_NAMED_SPECS.get(user_named_pattern(name))  # None: a bad field, refused
+        node.declare_parameter(name, parameter.value, ParameterDescriptor(  # by Settings
+            name=name, type=parameter.type_.value,
+            description=spec.description if spec else "",
+            read_only=prefix == "command_groups"))
+    return unknown
+
+
+def user_named_values(node: Node) -> dict:
+    """The current ``tools.*`` and ``command_groups.*`` values: full name → Python value."""
+    return {f"{prefix}.{name}": parameter.value
+            for prefix in USER_NAMED_PREFIXES
+            for name, parameter in node.get_parameters_by_prefix(prefix).items()}
