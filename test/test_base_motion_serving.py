@@ -143,6 +143,8 @@ def test_stale_imu_stops_the_torque_outputs_when_configured(ur5):
 def test_bad_and_unused_imu_readings_are_refused():
     server = serve({})
     assert server.on_base_imu(None, (0, 0, 0), STILL_READING, 0, 1.0).reason == 'base_imu_unused'
+    diagnostics = server.diagnostics(1.0)  # nothing configured or received: a fixed base
+    assert diagnostics.values['base_motion'] == 'fixed'
     server = serve({'base_motion.imu_frame': 'base'})
     bad = server.on_base_imu(None, (0.0, math.nan, 0.0), STILL_READING, 0, 1.0)
     assert bad.reason == 'bad_base_imu' and 'angular_velocity' in bad.detail
