@@ -47,6 +47,8 @@ class Harness(ros_test_utils.RosRig):
     """The shared rig (DynamicsNode + probe) plus the node's log lines from ``/rosout``."""
 
     def __init__(self, context, parameters: dict):
+        # synthetic header stamps (sec = 1, 2, ...), not the node's clock: no age check
+        parameters = {"stamp_check": False, **parameters}
         super().__init__(context, ros_test_utils.dynamics_node(context, **parameters),
                          "bad_input_probe")
         self.logs: list[Log] = []

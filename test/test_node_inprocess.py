@@ -73,6 +73,8 @@ class Harness(ros_test_utils.RosRig):
     """The shared rig (a DynamicsNode with ``parameters``, peer node) plus /rosout lines."""
 
     def __init__(self, context, parameters: dict):
+        # synthetic header stamps (sec = 1, 2, ...), not the node's clock: no age check
+        parameters = {"stamp_check": False, **parameters}
         super().__init__(context, ros_test_utils.dynamics_node(context, **parameters), "peer")
         self.peer = self.probe
         self.joint_states = self.peer.create_publisher(JointState, "joint_states", 10)

@@ -51,7 +51,8 @@ class Rig(ros_test_utils.RosRig):
     """The shared rig: a Panda DynamicsNode and a peer collecting residual and gravity."""
 
     def __init__(self, context, **parameters):
-        values = {**PANDA, **parameters}
+        # synthetic header stamps (sec = 1, 2, ...), not the node's clock: no age check
+        values = {**PANDA, "stamp_check": False, **parameters}
         super().__init__(context, ros_test_utils.dynamics_node(context, **values),
                          "residual_peer")
         self.peer = self.probe

@@ -34,7 +34,9 @@ class Harness(ros_test_utils.RosRig):
 
     def __init__(self, context, **parameters):
         values = {"robot": "panda", "locked_joints": list(LOCKED),
-                  "locked_positions": list(LOCKED.values()), "stale_timeout": STALE_TIMEOUT}
+                  "locked_positions": list(LOCKED.values()), "stale_timeout": STALE_TIMEOUT,
+                  # synthetic header stamps (sec = 1, 2, ...), not the node's clock: no age check
+                  "stamp_check": False}
         values.update(parameters)
         super().__init__(context, ros_test_utils.dynamics_node(context, **values),
                          "stale_probe")

@@ -4,6 +4,12 @@ Pure numpy (no ROS): :class:`JointStateMerger` validates a message as a whole (n
 lengths, finiteness, stamp order) before it merges anything, and keeps the last accepted
 position (rad / m), velocity (rad/s / m/s) and effort (N·m / N) of every independent joint, in
 model order. :class:`JointStateUpdate` is the outcome, with a reason code when refused.
+
+Freshness is per joint and per field: the merger records when (receive time, s, passed in)
+each joint's velocity and effort were last given, and :meth:`JointStateMerger.age_out` forgets
+the ones older than a bound (velocity → 0 as if never received, effort → unknown), so a field
+that messages stop carrying does not keep feeding old values. Only messages that name a joint
+of this model take part in the stamp ordering.
 """
 
 from __future__ import annotations
@@ -65,6 +71,12 @@ class JointStateMerger:
         self._newest_stamp_ns = 0
         self.efforts_known = np.zeros(dof, dtype=bool)
         self.last_stamp_ns = np.zeros(dof, dtype=np.int64)
+        #: When each joint's velocity / effort was last given (receive time, s; -inf: never).
+        self.velocity_received = np.full(dof, -np.inf)
+        self.effort_received = np.full(dof, -np.inf)
+        #: Receive time of the last message that gave every joint's velocity (the fast path of
+        #: :meth:`age_out`: while it is recent, no velocity can be too old).
+        self._all_velocities_at = -math.inf
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple]] = {}
 
     @property
@@ -117,14 +129,24 @@ class JointStateMerger:
         velocities=(),
         efforts=(),
         stamp_ns: int = 0,
+        received: float = 0.0,
+        clock_ns: int = 0,
+        max_stamp_age_ns: int = 0,
     ) -> JointStateUpdate:
         """Validate and merge one message.
+
+        Messages that name none of the model's joints are accepted (``matched`` 0) and change
+        nothing, not even the stamp ordering.
 
         :param names: joint names (sequence of str).
         :param positions: rad / m, same length as ``names``.
         :param velocities: rad/s / m/s, empty or same length as ``names``.
         :param efforts: N·m / N, empty or same length as ``names``.
-        :param stamp_ns: header stamp in ns (0 = unstamped: no ordering check).
+        :param stamp_ns: header stamp in ns (0 = unstamped: no ordering or age check).
+        :param received: receive time, s (any monotonic clock; used by :meth:`age_out`).
+        :param clock_ns: the receiver's clock (same time base as the stamps), ns; with
+            ``max_stamp_age_ns`` a stamp more than that older (``too_old``) or newer
+            (``future_stamp``) than ``clock_ns`` is refused. 0 in either: no age check.
         :return: a :class:`JointStateUpdate`; the state is untouched unless ``accepted``.
         """
         count = len(names)
@@ -162,6 +184,17 @@ class JointStateMerger:
                 return JointStateUpdate(
                     False, "non_finite", f"non-finite position/velocity for {', '.join(bad)}"
                 )
+        if stamp_ns and clock_ns and max_stamp_age_ns and accepted.matched:
+            age_ns = clock_ns - stamp_ns
+            if age_ns > max_stamp_age_ns or -age_ns > max_stamp_age_ns:
+                older = age_ns > 0
+                return JointStateUpdate(
+                    False,
+                    "too_old" if older else "future_stamp",
+                    f"stamp is {abs(age_ns) * 1e-9:.3f} s {'older' if older else 'newer'} than "
+                    f"this node's clock (limit {max_stamp_age_ns * 1e-9:g} s = stale_timeout; "
+                    "clocks not synchronised?)",
+                )
         if stamp_ns:
             # A message naming every joint is checked against the newest stamp (a Python int);
             # a partial one against the newest stamp of its own joints.
@@ -174,6 +207,8 @@ class JointStateMerger:
                     f"stamp {stamp_ns} ns is older than the last accepted {newest} ns for "
                     "these joints",
                 )
+        if not accepted.matched:
+            return accepted  # another robot's joints only: nothing to merge, no ordering
         if in_order:
             self.positions[:] = positions
             if has_velocity:
@@ -182,17 +217,50 @@ class JointStateMerger:
             self.positions[state_index] = np.asarray(positions, dtype=float)[message_index]
             if has_velocity:
                 self.velocities[state_index] = np.asarray(velocities, dtype=float)[message_index]
+        if has_velocity:
+            if accepted.matched == len(self.joint_names):
+                self._all_velocities_at = received
+            else:
+                self.velocity_received[state_index] = received
         if has_effort:
             selected_efforts = np.asarray(efforts, dtype=float)[message_index]
             finite = np.isfinite(selected_efforts)
             self.efforts[state_index[finite]] = selected_efforts[finite]
             self.efforts_known[state_index] = finite
+            self.effort_received[state_index[finite]] = received
         if not self._complete:
             self.known[state_index] = True
         if stamp_ns:
             self.last_stamp_ns[state_index] = stamp_ns
             self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
         return accepted
+
+    def age_out(self, now: float, max_age: float) -> None:
+        """Forget velocities and efforts last given more than ``max_age`` s before ``now``.
+
+        A forgotten velocity becomes 0 (as when never received), a forgotten effort unknown
+        (no residual for that joint). Positions are not touched (their freshness is the
+        caller's staleness rule). Cheap while full messages with velocities keep coming.
+        """
+        oldest = now - max_age
+        if self._all_velocities_at < oldest:
+            received = np.maximum(self.velocity_received, self._all_velocities_at)
+            self.velocities[received < oldest] = 0.0
+        self.efforts_known[self.effort_received < oldest] = False
+
+    def forget(self) -> None:
+        """Forget every position, velocity and effort (after a stale period: all are old).
+
+        The state is incomplete again until each joint has had a new position. The stamp
+        ordering is kept (:meth:`reset_stamps` forgets it).
+        """
+        self.known[:] = False
+        self._complete = False
+        self.velocities[:] = 0.0
+        self.efforts_known[:] = False
+        self.velocity_received[:] = -np.inf
+        self.effort_received[:] = -np.inf
+        self._all_velocities_at = -math.inf
 
     def reset_stamps(self) -> None:
         """Forget the stamps seen so far (a restarted source may begin with older ones)."""
@@ -205,3 +273,6 @@ class JointStateMerger:
         self.efforts[:], self.known[:] = other.efforts, other.known
         self.efforts_known[:], self.last_stamp_ns[:] = other.efforts_known, other.last_stamp_ns
         self._newest_stamp_ns = other._newest_stamp_ns
+        self.velocity_received[:] = other.velocity_received
+        self.effort_received[:] = other.effort_received
+        self._all_velocities_at = other._all_velocities_at

@@ -113,6 +113,7 @@ class DynamicsTransport:
     def __init__(self, node: Node, active: bool = True, configured: bool = True,
                  extra_specs=()):
         self.node, self._logger = node, node.get_logger()
+        self._clock = node.get_clock()
         declare_parameters(node, (*PARAMETERS, *extra_specs))
         try:
             settings = settings_from_values(parameter_values(node, PARAMETERS))
@@ -219,9 +220,11 @@ class DynamicsTransport:
         """Merge a joint_states message; publish g(q) (and τ_ff in measured mode)."""
         started = time.perf_counter()
         stamp = message.header.stamp
+        # The ROS clock (sim time with use_sim_time) judges the header stamp's age.
         outputs = self.server.on_joint_state(message.name, message.position, message.velocity,
                                              message.effort, stamp_ns(stamp), time.monotonic(),
-                                             self._listening)
+                                             self._listening,
+                                             self._clock.now().nanoseconds)
         if type(outputs) is Outputs:
             self.publish(outputs, stamp)
             self.server.record_compute_latency(time.perf_counter() - started)

@@ -39,6 +39,21 @@ from robot_dynamics_ros.server.settings import MODEL_SOURCE_PARAMETERS, Settings
 OK, WARN, ERROR = 0, 1, 2
 #: Errors that mean "this model or these settings cannot be served" (never a bug).
 MODEL_ERRORS = (ModelLoadError, SettingsError, DynamicsError, ValueError)
+#: The stamp ordering never locks out good data for long: once otherwise valid joint_states
+#: have been refused as ``stamp_backwards`` without a break (no accepted message of this
+#: model's joints in between) for ORDERING_RESET_AFTER_S and at least
+#: ORDERING_RESET_AFTER_MESSAGES messages, the ordering is reset and the message accepted
+#: (warning). A reordered message (best effort, two paths) is one or two refusals between
+#: accepted ones, never a run; a run means the newest stamp itself is wrong (a source stamped
+#: ahead, a clock stepped back). 0.1 s is 1/5 of the default stale_timeout (outputs pause for
+#: less than a stale period would stop them) and 5 periods of a 50 Hz source; the count keeps a
+#: 10 Hz source from resetting on one late message.
+ORDERING_RESET_AFTER_S = 0.1
+ORDERING_RESET_AFTER_MESSAGES = 3
+#: Refusals of this robot's joint_states for their stamp alone: diagnostics WARN meanwhile.
+STAMP_REJECTIONS = frozenset({"stamp_backwards", "too_old", "future_stamp"})
+#: A stall is a gap between two stale-check ticks longer than stale_timeout (this when it is 0).
+STALL_THRESHOLD_WITHOUT_TIMEOUT = 0.5
 
 
 def _no_log(level: str, text: str) -> None:
@@ -123,6 +138,15 @@ class DynamicsServer:
         self._tip_wrench: tuple[float, TipWrench] | None = None
         self._residual_state: tuple[ServingModel, AccelerationFilter, ResidualRms] | None = None
         self._forward_dynamics_requests = self._forward_dynamics_errors = 0
+        #: (receive time of the first, count) of the current run of stamp_backwards refusals.
+        self._backwards_run: tuple[float, int] | None = None
+        #: (time, reason, detail) of the last rejection; the last stall (time, seconds).
+        self._last_rejection: tuple[float, str, str] | None = None
+        self._last_stamp_rejection: tuple[float, str, str] | None = None
+        self._last_tick: float | None = None
+        self._stalls, self._longest_stall, self._last_stall = 0, 0.0, None
+        #: (model, lower, upper, counts, last warning time) of the URDF position-limit check.
+        self._limits_state: tuple | None = None
         self._active = active
         self._activated_at: float | None = None
         self._ramp = 0.0
@@ -151,6 +175,9 @@ class DynamicsServer:
     def reject(self, reason: str, detail: str, now: float) -> Rejection:
         """Count a rejection; log it (throttled per reason: 1 line/s, with the count skipped)."""
         suppressed = self._rejections.reject(reason, now)
+        self._last_rejection = (now, reason, detail)
+        if reason in STAMP_REJECTIONS:
+            self._last_stamp_rejection = self._last_rejection
         if suppressed is not None:
             more = f" ({suppressed} more since the last report)" if suppressed else ""
             self._log("warning", f"rejected {reason}: {detail}{more}")
@@ -306,16 +333,22 @@ class DynamicsServer:
     def on_joint_state(self, names: Sequence[str], positions: Sequence[float],
                        velocities: Sequence[float], efforts: Sequence[float], stamp_ns: int,
                        now: float, listening: Callable[[str], bool] = _nobody_listens,
-                       ) -> Outputs | Rejection | None:
+                       clock_ns: int = 0) -> Outputs | Rejection | None:
         """Merge one joint_states message; return the torques to publish.
 
         :param names: joint names; ``positions`` (rad / m) the same length; ``velocities``
             (rad/s / m/s) and ``efforts`` (N·m / N) empty or the same length.
-        :param stamp_ns: header stamp, ns (0 = unstamped: no ordering check).
+        :param stamp_ns: header stamp, ns (0 = unstamped: no ordering or age check).
         :param now: receive time, monotonic s.
         :param listening: ``listening(output)`` says whether ``"coriolis"``,
             ``"mass_matrix"`` or ``"residual"`` has a subscriber (asked only when the
             ``publish.*`` setting does not force it).
+        :param clock_ns: the node's ROS clock at processing time, ns (0 = unknown). Clock
+            assumption: the publisher's clock and this one agree (same machine, or synchronised;
+            with ``use_sim_time`` both are sim time). A stamp more than ``stale_timeout`` older
+            than it is refused (``too_old``: data that old must not become a torque, e.g. after
+            this node stalled), and so is one more than ``stale_timeout`` newer
+            (``future_stamp``: it would poison the ordering).
         :return: the outputs; a :class:`Rejection`; or None when there is nothing to publish
             (only other robots' joints, or outputs disabled).
         """
@@ -323,15 +356,15 @@ class DynamicsServer:
         if serving is None:
             return self.reject("no_model",
                                f"no robot model yet ({self.model_error or 'waiting'})", now)
-        merger = serving.merger
-        update = merger.update(names, positions, velocities, efforts, stamp_ns)
-        if not update.accepted and update.reason == "stamp_backwards" and self._stale:
-            # Silent for longer than stale_timeout, now older stamps: a restarted source (or a
-            # reset sim clock). Start the ordering afresh instead of refusing it forever.
-            self._log("warning", f"joint_states stamps restarted after a stale period: "
-                      f"{update.detail}; ordering reset")
-            merger.reset_stamps()
-            update = merger.update(names, positions, velocities, efforts, stamp_ns)
+        merger, timeout = serving.merger, self._settings.stale_timeout
+        last = self._last_joint_state_time
+        if timeout and last is not None and not self._stale and now - last > timeout:
+            self._go_stale(now - last, None)  # a gap the tick has not seen (a stall)
+        update = merger.update(names, positions, velocities, efforts, stamp_ns, now, clock_ns,
+                               int(timeout * 1e9) if self._settings.stamp_check else 0)
+        if not update.accepted and update.reason == "stamp_backwards":
+            update = self._ordering_lockout(merger, update, names, positions, velocities,
+                                            efforts, stamp_ns, now)
         if not update.accepted:
             return self.reject(update.reason, update.detail, now)
         self._input_rate.tick()
@@ -339,6 +372,7 @@ class DynamicsServer:
             self._warn_unknown(update.unknown_names)
         if not update.matched:
             return None  # only other robots' joints: not fresh data about this one
+        self._backwards_run = None
         self._last_joint_state_time = now
         if self._stale:
             self._stale = False
@@ -348,9 +382,53 @@ class DynamicsServer:
         if not merger.complete:
             return self.reject("incomplete", "waiting for joints never seen yet: "
                                + ", ".join(merger.missing_names()), now)
+        if timeout:
+            merger.age_out(now, timeout)
+        self._check_position_limits(serving, now)
         if serving.ramp is not None:
             serving.advance_payload_ramp(now)
         return self._joint_state_outputs(serving, len(efforts) > 0, stamp_ns, now, listening)
+
+    def _ordering_lockout(self, merger, update, names, positions, velocities, efforts,
+                          stamp_ns: int, now: float):
+        """Reset the stamp ordering after a stale period or a long run of refusals."""
+        if self._stale:
+            # Silent for longer than stale_timeout, now older stamps: a restarted source (or a
+            # reset sim clock). Start the ordering afresh instead of refusing it forever.
+            why = "after a stale period"
+        else:
+            first, count = self._backwards_run or (now, 0)
+            self._backwards_run = (first, count + 1)
+            if count + 1 < ORDERING_RESET_AFTER_MESSAGES or now - first < ORDERING_RESET_AFTER_S:
+                return update
+            why = (f"after {count + 1} messages refused over {now - first:.3f} s "
+                   "(a stamp ahead of the others, or a clock stepped back)")
+        self._log("warning", f"joint_states stamps restarted {why}: {update.detail}; "
+                  "ordering reset")
+        merger.reset_stamps()
+        self._backwards_run = None
+        return merger.update(names, positions, velocities, efforts, stamp_ns, now)
+
+    def _check_position_limits(self, serving: ServingModel, now: float) -> None:
+        """Count (and warn, 1 line/s) positions outside the URDF limits; they are still served."""
+        state = self._limits_state
+        if state is None or state[0] is not serving.loaded:
+            limits = serving.dynamics.joint_limits
+            state = [serving.loaded, limits.position_lower, limits.position_upper,
+                     np.zeros(serving.dynamics.dof, dtype=np.int64), -math.inf]
+            self._limits_state = state
+        _, lower, upper, counts, last_warned = state
+        q = serving.merger.positions
+        outside = (q < lower) | (q > upper)
+        if not outside.any():
+            return
+        counts[outside] += 1
+        if now - last_warned >= 1.0:
+            state[4] = now
+            shown = ", ".join(f"{serving.joint_names[i]} = {q[i]:.4g} (limits [{lower[i]:.4g}, "
+                              f"{upper[i]:.4g}])" for i in np.flatnonzero(outside)[:10])
+            self._log("warning", f"joint position outside its URDF limits (torques still "
+                      f"computed): {shown}")
 
     def _joint_state_outputs(self, serving: ServingModel, has_efforts: bool, stamp_ns: int,
                              now: float, listening: Callable[[str], bool]) -> Outputs:
@@ -420,6 +498,10 @@ class DynamicsServer:
         """
         settings, merger, dof = serving.settings, serving.merger, serving.dynamics.dof
         state = self._residual_state
+        if state is not None and state[0] is serving and state[1] is None:  # after a stale
+            state = (serving, AccelerationFilter(dof, settings.residual_filter_time_constant),
+                     state[2])
+            self._residual_state = state
         if state is None or state[0] is not serving:
             state = (serving, AccelerationFilter(dof, settings.residual_filter_time_constant),
                      ResidualRms(dof, settings.residual_rms_window))
@@ -576,19 +658,28 @@ class DynamicsServer:
     def tick(self, now: float) -> Outputs | None:
         """Stale detection at ``now``: on going stale, zeros once (``on_stale: zero``) or None.
 
-        Only while active (an inactive node publishes nothing, not even zeros).
+        Only while active (an inactive node publishes nothing, not even zeros). Called
+        periodically (the node: every 20 ms); a gap between two calls longer than
+        ``stale_timeout`` is a stall of this node (counted, warned, in diagnostics).
         """
         timeout = self._settings.stale_timeout
+        previous, self._last_tick = self._last_tick, now
+        if previous is not None:
+            gap = now - previous
+            self._longest_stall = max(self._longest_stall, gap)
+            if gap > (timeout or STALL_THRESHOLD_WITHOUT_TIMEOUT):
+                self._stalls += 1
+                self._last_stall = (now, gap)
+                self._log("warning", f"this node stalled for {gap:.3f} s (stale-check timer "
+                          "late); joint_states older than stale_timeout by their stamp are "
+                          "refused")
         last = self._last_joint_state_time
         if not self._active or not timeout or last is None or self._stale:
             return None
         age = now - last
         if age <= timeout:
             return None
-        self._stale = True
-        zero = self._settings.on_stale == "zero"
-        self._log("error", f"joint_states stale ({age:.3f} s > stale_timeout {timeout} s): "
-                  f"torque outputs {'zeroed' if zero else 'stopped'}")
+        zero = self._go_stale(age, self._settings.on_stale == "zero")
         serving = self._serving
         if serving is None or not zero:
             return None
@@ -597,6 +688,20 @@ class DynamicsServer:
         self._output_rate.tick(2)
         return Outputs(serving.joint_names, gravity=zeros, gravity_command=command,
                        inverse_dynamics=zeros, inverse_dynamics_command=command)
+
+    def _go_stale(self, age: float, zero: bool | None) -> bool:
+        """Enter the stale state: every stored joint value is old (forgotten), log why."""
+        self._stale = True
+        timeout = self._settings.stale_timeout
+        what = {True: "zeroed", False: "stopped", None: "stopped until fresh data"}[zero]
+        self._log("error", f"joint_states stale ({age:.3f} s > stale_timeout {timeout} s): "
+                  f"torque outputs {what}")
+        serving = self._serving
+        if serving is not None:
+            serving.merger.forget()
+        if self._residual_state is not None:  # its last velocity is old: restart the filter
+            self._residual_state = (self._residual_state[0], None, self._residual_state[2])
+        return bool(zero)
 
     def diagnostics(self, now: float) -> Diagnostics:
         """Model, rates, latency, input age, staleness, rejections, saturations, residual RMS."""
@@ -614,6 +719,17 @@ class DynamicsServer:
                                     + ", ".join(serving.merger.missing_names()))
         else:
             level, message = OK, "publishing"
+        # WARN just after a stall, and while this robot's joint_states are refused for their
+        # stamp (good data may be among them): within the last two diagnostics periods, so
+        # each report covers the time since the one before. Malformed messages are counted and
+        # named in last_rejection but do not degrade the level (the good stream is served).
+        window = 2.0 * self._settings.diagnostics_period
+        rejection, stall = self._last_stamp_rejection, self._last_stall
+        if level == OK and stall is not None and 0.0 <= now - stall[0] <= window:
+            level, message = WARN, f"this node stalled for {stall[1]:.3f} s"
+        if level == OK and rejection is not None and 0.0 <= now - rejection[0] <= window:
+            level, message = WARN, f"publishing, but refusing {rejection[1]}: {rejection[2]}"
+        rejection = self._last_rejection
         latency = self._compute_latency
         values: dict[str, object] = {
             "model": serving.loaded.name if serving else "",
@@ -626,7 +742,11 @@ class DynamicsServer:
             "stale": self._stale,
             "forward_dynamics_requests": self._forward_dynamics_requests,
             "forward_dynamics_errors": self._forward_dynamics_errors,
+            "stalls": self._stalls,
+            "longest_stall_s": round(self._longest_stall, 4),
         }
+        if rejection is not None:
+            values["last_rejection"] = f"{rejection[1]}: {rejection[2]}"[:300]
         for reason, count in sorted(self._rejections.counts.items()):
             values[f"rejected.{reason}"] = count
         if serving is not None:
@@ -638,4 +758,9 @@ class DynamicsServer:
                 for name, rms in zip(serving.joint_names, residual_state[2].rms(), strict=True):
                     if math.isfinite(rms):  # N·m / N over the last residual.rms_window samples
                         values[f"residual_rms.{name}"] = round(float(rms), 6)
+            limits_state = self._limits_state
+            if limits_state is not None and limits_state[0] is serving.loaded:
+                for name, count in zip(serving.joint_names, limits_state[3], strict=True):
+                    if count:
+                        values[f"out_of_limits.{name}"] = int(count)
         return Diagnostics(level, message, serving.loaded.name if serving else "", values)

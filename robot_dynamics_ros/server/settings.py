@@ -206,6 +206,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               int_range=(1, 1_000_000)),
     ParamSpec("diagnostics_period", 1.0, T.DOUBLE,
               "Period of /diagnostics, s.", read_only=True, float_range=(0.05, 60.0)),
+    ParamSpec("stamp_check", True, T.BOOL,
+              "Refuse joint_states whose header stamp is more than stale_timeout older "
+              "(too_old) or newer (future_stamp) than this node's ROS clock; needs the "
+              "publisher's clock to agree (same machine, synchronised, or both sim time). "
+              "false: clocks that disagree (staleness is then judged by arrival only)."),
 )
 
 SPEC_BY_NAME = {spec.name: spec for spec in PARAMETERS}

@@ -1,0 +1,290 @@
+"""Stamp ordering, freshness of every field, header-stamp age and stalls (issue 11 items 5, 6, 9).
+
+Plain pytest on the ROS-free server: receive times (``now``, monotonic s) and the node clock
+(``clock_ns``, ROS time ns) are passed in, so every bound is checked exactly. Models: the
+lecture notes' planar 2R arm (closed-form ``g(q)``) and the example-robot-data Panda (the 2.7 N·m
+case of the issue). Tolerances: ``CLOSED_FORM = 1e-9`` N·m (RNEA and the printed formula on the
+same doubles differ by rounding only); ``SAME_CORE = 1e-12`` N·m where the server's number is
+compared with :class:`RobotDynamics` evaluating the same algorithm on the same doubles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from urdf_factory import planar_2r_closed_form, planar_2r_point_masses
+
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.server.dynamics_server import (
+    OK,
+    ORDERING_RESET_AFTER_MESSAGES,
+    ORDERING_RESET_AFTER_S,
+    WARN,
+    DynamicsServer,
+    Outputs,
+)
+from robot_dynamics_ros.server.settings import settings_from_values
+
+M1, M2, L1, L2 = 1.0, 2.0, 0.5, 0.4  # kg, kg, m, m
+NAMES = ("joint1", "joint2")
+URDF = planar_2r_point_masses(M1, M2, L1, L2)
+CLOSED_FORM = 1e-9
+SAME_CORE = 1e-12
+Q = np.array([0.3, -0.7])  # rad
+HOUR_NS = 3600 * 10**9
+MS = 1_000_000  # ns
+PANDA = {"robot": "panda", "locked_joints": ["panda_finger_joint1"], "locked_positions": [0.02]}
+#: Panda at rest in its "ready" pose (rad), inside every joint's URDF limits.
+PANDA_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+class Log(list):
+    """The server's log sink: (level, text) pairs."""
+
+    def __call__(self, level: str, text: str) -> None:
+        self.append((level, text))
+
+    def containing(self, text: str, level: str | None = None) -> list[str]:
+        return [line for lvl, line in self if text in line and (level is None or lvl == level)]
+
+
+def make_server(**values) -> tuple[DynamicsServer, Log]:
+    """A loaded server (planar 2R unless ``robot``); ``__`` in names stands for ``.``."""
+    values = {name.replace("__", "."): value for name, value in values.items()}
+    if "robot" not in values:
+        values.setdefault("robot_description", URDF)
+    log = Log()
+    server = DynamicsServer(settings_from_values(values), log, True, now=0.0)
+    assert server.load_initial(0.0), log
+    return server, log
+
+
+def feed(server, q, now, stamp_ns=0, names=NAMES, velocities=(), efforts=(), clock_ns=0,
+         **kwargs):
+    return server.on_joint_state(list(names), [float(x) for x in q],
+                                 [float(x) for x in velocities], [float(x) for x in efforts],
+                                 stamp_ns, now, clock_ns=clock_ns, **kwargs)
+
+
+def gravity_of(q) -> np.ndarray:
+    return planar_2r_closed_form(M1, M2, L1, L2, q, (0.0, 0.0), (0.0, 0.0)).g
+
+
+def everyone_listens(output: str) -> bool:
+    return True
+
+
+@pytest.fixture(scope="module")
+def panda() -> RobotDynamics:
+    return RobotDynamics(load_model(robot="panda", locked_joints={"panda_finger_joint1": 0.02}))
+
+
+# ------------------------------------------------------------------ item 5: stamp ordering
+def test_merger_other_robots_message_does_not_take_part_in_ordering():
+    merger = JointStateMerger(NAMES)
+    assert merger.update(["other_robot_joint"], [0.0], stamp_ns=HOUR_NS).accepted
+    update = merger.update(list(NAMES), list(Q), stamp_ns=1000)
+    assert update.accepted, update.detail
+    np.testing.assert_array_equal(merger.positions, Q)
+
+
+def test_other_robot_an_hour_ahead_blocks_nothing_with_stale_timeout_zero():
+    server, _ = make_server(stale_timeout=0.0)
+    assert feed(server, [0.0], now=1.0, stamp_ns=HOUR_NS, names=("other_joint",)) is None
+    for k in range(1, 101):  # 0.5 s of good data at 200 Hz
+        outputs = feed(server, Q, now=1.0 + k * 0.005, stamp_ns=k * 5 * MS)
+        assert type(outputs) is Outputs, outputs
+    np.testing.assert_allclose(outputs.gravity, gravity_of(Q), rtol=0, atol=CLOSED_FORM)
+    assert server.rejection_counts == {}
+
+
+def test_second_robot_50_ms_ahead_at_20_hz_rejects_no_good_message():
+    server, _ = make_server()
+    answered = 0
+    for k in range(1, 201):  # 1 s: this robot at 200 Hz, another robot at 20 Hz, 50 ms ahead
+        t_ms = k * 5
+        if t_ms % 50 == 0:
+            feed(server, [1.0, 2.0], now=t_ms / 1000, stamp_ns=(t_ms + 50) * MS,
+                 names=("other_a", "other_b"))
+        answered += type(feed(server, Q, now=t_ms / 1000, stamp_ns=t_ms * MS)) is Outputs
+    assert answered == 200 and server.rejection_counts == {}
+
+
+@pytest.mark.parametrize("stale_timeout", [0.0, 0.5])
+def test_a_stamp_far_ahead_for_this_robot_locks_out_good_data_for_a_bounded_time(stale_timeout):
+    """One message of this robot's joints stamped an hour ahead (no clock to compare with)."""
+    server, log = make_server(stale_timeout=stale_timeout)
+    feed(server, Q, now=1.0, stamp_ns=1000 * MS)
+    feed(server, Q, now=1.0, stamp_ns=1000 * MS + HOUR_NS)
+    refused_at, moved = [], Q + 0.1
+    for k in range(1, 201):  # 1 s of good data at 200 Hz
+        t_ms = 1000 + 5 * k
+        result = feed(server, moved, now=t_ms / 1000, stamp_ns=t_ms * MS)
+        if type(result) is not Outputs:
+            assert result.reason == "stamp_backwards"
+            refused_at.append(t_ms)
+            report = server.diagnostics(t_ms / 1000)
+            assert report.level == WARN and "stamp_backwards" in report.message
+            assert report.values["last_rejection"].startswith("stamp_backwards: ")
+    # Refused from the first message until both bounds are passed, then never again: the run
+    # started at 1005 ms; the reset comes with the first message at least the bound later.
+    bound_ms = ORDERING_RESET_AFTER_S * 1000
+    assert refused_at[0] == 1005 and refused_at == list(range(1005, refused_at[-1] + 1, 5))
+    assert bound_ms - 5 <= refused_at[-1] - refused_at[0] <= bound_ms
+    assert len(refused_at) >= ORDERING_RESET_AFTER_MESSAGES
+    assert log.containing("ordering reset", "warning")
+    np.testing.assert_allclose(result.gravity, gravity_of(moved), rtol=0, atol=CLOSED_FORM)
+    assert not server.stale
+
+
+def test_an_occasional_reordered_message_is_still_refused_and_ordering_kept():
+    server, log = make_server(stale_timeout=0.0)
+    for k, stamp_ms in enumerate((10, 30, 20, 40, 35, 50, 45, 60)):
+        result = feed(server, Q + 0.01 * k, now=1.0 + 0.1 * k, stamp_ns=stamp_ms * MS)
+        assert (type(result) is Outputs) == (stamp_ms not in (20, 35, 45)), stamp_ms
+    assert server.rejection_counts == {"stamp_backwards": 3}
+    assert not log.containing("ordering reset")
+
+
+def test_diagnostics_warn_with_the_last_rejection_while_refusing_then_ok():
+    server, _ = make_server()
+    feed(server, Q, now=1.0, stamp_ns=2000 * MS)
+    feed(server, Q, now=1.01, stamp_ns=1990 * MS)
+    report = server.diagnostics(1.02)
+    assert report.level == WARN
+    assert report.values["last_rejection"] == (
+        f"stamp_backwards: stamp {1990 * MS} ns is older than the last accepted {2000 * MS} "
+        "ns for these joints")
+    assert report.values["rejected.stamp_backwards"] == 1
+    feed(server, Q, now=3.5, stamp_ns=4500 * MS)
+    later = server.diagnostics(3.5)  # more than two diagnostics periods after the rejection
+    assert later.level == OK and later.values["rejected.stamp_backwards"] == 1
+
+
+# ------------------------------------------------------------------ item 6a: old fields
+def test_panda_at_rest_after_a_stale_period_uses_no_old_velocity(panda):
+    """The issue's case: moving, silent, then at rest without a velocity field."""
+    server, _ = make_server(**PANDA, stale_timeout=0.5, reference_timeout=0.0,
+                            publish__coriolis=True)
+    dof = panda.dof
+    server.set_reference(server.serving, PANDA_READY, np.zeros(dof), np.zeros(dof),
+                         np.ones(dof, dtype=bool), now=1.0)
+    moving = np.full(dof, 1.5)  # rad/s
+    feed(server, PANDA_READY, now=1.0, names=panda.joint_names, velocities=moving)
+    server.tick(1.6)
+    assert server.stale
+    outputs = feed(server, PANDA_READY, now=2.0, names=panda.joint_names)  # no velocity field
+    g = panda.gravity_torques(PANDA_READY)
+    np.testing.assert_allclose(outputs.inverse_dynamics, g, rtol=0, atol=SAME_CORE)
+    np.testing.assert_allclose(outputs.coriolis, np.zeros(dof), rtol=0, atol=SAME_CORE)
+
+
+def test_a_velocity_field_that_stops_ages_out_per_joint_after_stale_timeout():
+    server, _ = make_server(stale_timeout=0.5, publish__coriolis=True)
+    v = np.array([2.0, -1.0])
+    feed(server, Q, now=1.0, velocities=v)
+    used = feed(server, Q, now=1.5, names=NAMES)  # 0.5 s old: still counts as received
+    expected = RobotDynamics(load_model(urdf_xml=URDF)).coriolis_torques(Q, v)
+    np.testing.assert_allclose(used.coriolis, expected, rtol=0, atol=SAME_CORE)
+    feed(server, [Q[1]], now=1.5, names=("joint2",), velocities=[v[1]])  # joint2 keeps it
+    aged = feed(server, Q[:1], now=1.6, names=("joint1",))  # joint1's is 0.6 s old
+    expected = RobotDynamics(load_model(urdf_xml=URDF)).coriolis_torques(Q, [0.0, v[1]])
+    np.testing.assert_allclose(aged.coriolis, expected, rtol=0, atol=SAME_CORE)
+    assert not server.stale
+
+
+def test_an_effort_that_stops_ages_out_no_residual_for_that_joint():
+    """Two partial publishers; joint2's stops carrying an effort at 1.0 s, its positions go on."""
+    server, _ = make_server(stale_timeout=0.5, publish__residual=True)
+    feed(server, [Q[1]], now=1.0, names=("joint2",), efforts=[1.0])
+    for k in range(11):  # 1.0 s ... 2.0 s at 10 Hz
+        now = 1.0 + 0.1 * k
+        feed(server, [Q[1]], now=now, names=("joint2",))  # no effort field any more
+        outputs = feed(server, [Q[0]], now=now, names=("joint1",), efforts=[3.0])
+        expected = ["joint1", "joint2"] if now - 1.0 <= 0.5 else ["joint1"]
+        assert outputs.residual_names == expected, now
+    np.testing.assert_allclose(outputs.residual, [3.0 - gravity_of(Q)[0]], rtol=0,
+                               atol=CLOSED_FORM)
+
+
+def test_after_a_stale_period_no_old_position_velocity_or_effort_is_used():
+    server, _ = make_server(stale_timeout=0.5, publish__residual=True, publish__coriolis=True)
+    feed(server, Q, now=1.0, velocities=[2.0, 2.0], efforts=[5.0, 6.0])
+    server.tick(1.6)
+    assert server.stale
+    result = feed(server, [Q[0]], now=2.0, names=("joint1",), efforts=[3.0])
+    assert result.reason == "incomplete" and "joint2" in result.detail  # its q is from before
+    outputs = feed(server, [Q[1]], now=2.01, names=("joint2",))
+    np.testing.assert_allclose(outputs.coriolis, [0.0, 0.0], rtol=0, atol=SAME_CORE)
+    assert outputs.residual is None  # this message had no efforts
+    outputs = feed(server, [Q[0]], now=2.02, names=("joint1",), efforts=[3.0])
+    assert outputs.residual_names == ["joint1"]  # joint2's 6.0 N·m is from before the stale
+
+
+# ------------------------------------------------------------------ item 6b: old data, stalls
+def test_data_older_than_stale_timeout_by_the_header_stamp_is_refused():
+    server, _ = make_server(stale_timeout=0.5)
+    clock = 100 * 10**9
+    assert type(feed(server, Q, now=1.0, stamp_ns=clock - 500 * MS, clock_ns=clock)) is Outputs
+    result = feed(server, Q + 0.1, now=1.01, stamp_ns=clock - 501 * MS, clock_ns=clock)
+    assert result.reason == "too_old" and "0.501 s" in result.detail
+    np.testing.assert_array_equal(server.serving.merger.positions, Q)  # not merged
+    server.tick(1.6)
+    assert server.stale  # refused data is not fresh data
+    assert server.diagnostics(1.6).values["last_rejection"].startswith("too_old: ")
+
+
+def test_stamps_in_the_future_beyond_stale_timeout_are_refused():
+    server, _ = make_server(stale_timeout=0.5)
+    clock = 100 * 10**9
+    assert feed(server, Q, now=1.0, stamp_ns=clock + HOUR_NS, clock_ns=clock).reason == \
+        "future_stamp"
+    assert type(feed(server, Q, now=1.0, stamp_ns=clock + 500 * MS, clock_ns=clock)) is Outputs
+    assert feed(server, Q, now=1.0, stamp_ns=clock + 501 * MS, clock_ns=clock).reason == \
+        "future_stamp"
+
+
+def test_age_check_skipped_unstamped_unknown_clock_disabled_or_other_robot():
+    clock = 100 * 10**9
+    server, _ = make_server(stale_timeout=0.5)
+    assert type(feed(server, Q, now=1.0, stamp_ns=0, clock_ns=clock)) is Outputs
+    assert type(feed(server, Q, now=1.0, stamp_ns=5 * MS, clock_ns=0)) is Outputs
+    assert feed(server, [0.0], now=1.0, stamp_ns=1, clock_ns=clock,
+                names=("other_joint",)) is None
+    disabled, _ = make_server(stale_timeout=0.0)
+    assert type(feed(disabled, Q, now=1.0, stamp_ns=1, clock_ns=clock)) is Outputs
+    assert server.rejection_counts == {} and disabled.rejection_counts == {}
+
+
+def test_a_stall_of_the_tick_is_counted_and_reported():
+    server, _ = make_server(stale_timeout=0.5)
+    for k in range(50):
+        server.tick(1.0 + 0.02 * k)
+    values = server.diagnostics(2.0).values
+    assert values["stalls"] == 0 and values["longest_stall_s"] == pytest.approx(0.02)
+    server.tick(1.98 + 1.2)  # the timer came 1.2 s late
+    server.tick(3.2)
+    report = server.diagnostics(3.2)
+    assert report.values["stalls"] == 1
+    assert report.values["longest_stall_s"] == pytest.approx(1.2)
+    assert report.level >= WARN
+
+
+# ------------------------------------------------------------------ item 9: out of limits
+def test_positions_outside_the_urdf_limits_are_served_warned_and_counted(panda):
+    server, log = make_server(**PANDA)
+    limits = panda.joint_limits
+    beyond = PANDA_READY.copy()
+    beyond[3] = limits.position_upper[3] + 0.01  # panda_joint4 slightly past its upper limit
+    for k in range(150):  # 1.5 s at 100 Hz
+        outputs = feed(server, beyond, now=1.0 + 0.01 * k, names=panda.joint_names)
+        np.testing.assert_allclose(outputs.gravity, panda.gravity_torques(beyond), rtol=0,
+                                   atol=SAME_CORE)
+    values = server.diagnostics(2.5).values
+    assert values["out_of_limits.panda_joint4"] == 150
+    assert not any(key.startswith("out_of_limits.") and key != "out_of_limits.panda_joint4"
+                   for key in values)
+    warnings = log.containing("outside its URDF limits", "warning")
+    assert len(warnings) == 2 and "panda_joint4" in warnings[0]  # at 1.0 s and 2.0 s
