@@ -15,14 +15,14 @@ depth-10 queue (50 ms) through no fault of the node; on a robot the node has its
 
 Asserted: the node is alive; at least 99 % of the good messages are answered (best effort on
 loopback loses nothing in transit, so a loss means the node refused good data or was busy for
-longer than its queue lasts; 1 % of 1600 = 16 messages is one such 80 ms hiccup); every answer to a good
-message equals the core's ``g(q)`` of that message to 1e-9 N·m (same RNEA on the same doubles,
-float64 fields round-trip exactly); every torque published is finite and within the effort
-limits; the node's resident memory grows by less than 50 MB (the node's own tables are bounded:
-64 cached name tuples, 10 000 warned names, a 2048-sample latency ring; 50 MB is far below what
-an unbounded queue of 1600 messages or models would take, and far above allocator noise); each
-fault is counted in ``/diagnostics`` under its reason, and the level is WARN while this robot's
-joint_states are refused for their stamp.
+longer than its queue lasts; 1 % of 1600 = 16 messages is one such 80 ms hiccup); every answer to a
+good message equals the core's ``g(q)`` of that message to 1e-9 N·m (same RNEA on the same doubles,
+float64 fields round-trip exactly); every torque published is finite and within the effort limits;
+the node's resident memory grows by less than 50 MB (the node's own tables are bounded: 64 cached
+name tuples, 10 000 warned names, a 2048-sample latency ring; 50 MB is far below what an unbounded
+queue of 1600 messages or models would take, and far above allocator noise); each fault is counted
+in ``/diagnostics`` under its reason, and the level is WARN while this robot's joint_states are
+refused for their stamp.
 """
 
 from __future__ import annotations

@@ -10,6 +10,11 @@ compared with :class:`RobotDynamics` evaluating the same algorithm on the same d
 
 from __future__ import annotations
 
+import math
+import time
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 import numpy as np
 import pytest
 from urdf_factory import planar_2r_closed_form, planar_2r_point_masses
@@ -288,3 +293,134 @@ def test_positions_outside_the_urdf_limits_are_served_warned_and_counted(panda):
                    for key in values)
     warnings = log.containing("outside its URDF limits", "warning")
     assert len(warnings) == 2 and "panda_joint4" in warnings[0]  # at 1.0 s and 2.0 s
+
+
+def test_unconfigured_lifecycle_server_says_so_once_per_state_entry():
+    values = {"robot_description": URDF}
+    log = Log()
+    server = DynamicsServer(settings_from_values(values), log, active=False, now=0.0)
+    server.loading = False  # what the lifecycle node does before configure and after cleanup
+    for k in range(300):  # 3 s of joint_states at 100 Hz
+        assert feed(server, Q, now=1.0 + 0.01 * k).reason == "unconfigured"
+    assert len(log.containing("unconfigured")) == 1
+    assert server.rejection_counts == {"unconfigured": 300}
+    server.loading = True  # configure ... cleanup: unconfigured again
+    assert server.load_initial(5.0)
+    server.release()
+    server.loading = False
+    feed(server, Q, now=6.0)
+    assert len(log.containing("unconfigured")) == 2
+
+
+# ------------------------------------------------------------------ property-based
+@st.composite
+def server_calls(draw):
+    """One call of the server API with hostile arguments, and a time step (s) before it."""
+    names = list(PANDA_NAMES)
+    value = st.one_of(st.floats(-4.0, 4.0), st.sampled_from([math.nan, math.inf, 1e308, -1e308]))
+    kind = draw(st.sampled_from(["joint_state", "joint_state", "reference", "wrench", "tick"]))
+    step = draw(st.floats(0.0, 0.8))
+    if kind == "joint_state":
+        chosen = draw(st.lists(st.sampled_from(names + ["other_a", "other_b"]), max_size=10))
+        count = len(chosen) + draw(st.sampled_from([0, 0, 0, 1, -1]))
+        positions = draw(st.lists(value, min_size=max(count, 0), max_size=max(count, 0)))
+        velocities = draw(st.one_of(st.just([]), st.lists(value, min_size=len(positions),
+                                                          max_size=len(positions))))
+        efforts = draw(st.one_of(st.just([]), st.lists(value, min_size=len(chosen),
+                                                       max_size=len(chosen))))
+        stamp = draw(st.one_of(st.just(0), st.integers(0, 2**62)))
+        clock = draw(st.one_of(st.just(0), st.integers(0, 2**62)))
+        return step, ("joint_state", chosen, positions, velocities, efforts, stamp, clock)
+    if kind == "reference":
+        arrays = [np.array(draw(st.lists(value, min_size=7, max_size=7))) for _ in range(3)]
+        return step, ("reference", *arrays)
+    if kind == "wrench":
+        frame = draw(st.sampled_from(["panda_hand", "panda_link7", "no_such_frame", ""]))
+        return step, ("wrench", frame, draw(st.lists(value, min_size=6, max_size=6)))
+    return step, ("tick",)
+
+
+PANDA_NAMES = ("panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4", "panda_joint5",
+               "panda_joint6", "panda_joint7")
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(calls=st.lists(server_calls(), max_size=40))
+def test_any_call_sequence_raises_nothing_outputs_finite_within_limits_recovers(panda, calls):
+    server, _ = make_server(**PANDA, stale_timeout=0.5, reference_timeout=0.0,
+                            publish__coriolis=True, publish__residual=True)
+    limits, now = panda.effort_limits, 1.0
+    for step, call in calls:
+        now += step
+        if call[0] == "joint_state":
+            result = feed(server, call[2], now, call[5], call[1], call[3], call[4], call[6],
+                          listening=everyone_listens)
+        elif call[0] == "reference":
+            mask = np.ones(7, dtype=bool)
+            result = server.set_reference(server.serving, *call[1:], mask, now)
+        elif call[0] == "wrench":
+            result = server.set_tip_wrench(call[1], call[2], now)
+        else:
+            result = server.tick(now)
+        if type(result) is Outputs:
+            for name in ("gravity", "inverse_dynamics"):
+                torques = getattr(result, name)
+                if torques is not None:
+                    assert np.isfinite(torques).all() and (np.abs(torques) <= limits).all()
+            for name in ("coriolis", "residual"):
+                torques = getattr(result, name)
+                assert torques is None or np.isfinite(torques).all()
+        server.diagnostics(now)
+    server.tick(now + 0.6)  # a stale period (or an idle one, if nothing was accepted)
+    clock = 10**18
+    outputs = feed(server, PANDA_READY, now + 0.61, clock, PANDA_NAMES, clock_ns=clock)
+    assert type(outputs) is Outputs, outputs
+    np.testing.assert_allclose(outputs.gravity, panda.gravity_torques(PANDA_READY), rtol=0,
+                               atol=SAME_CORE)
+
+
+# ------------------------------------------------------------------ in-process node
+@pytest.mark.ros
+def test_node_other_robot_ahead_blocks_nothing_and_old_data_after_a_stall_is_refused(
+        ros_context, ros_rig):
+    """A real DynamicsNode: its ROS clock judges stamps; a stall of this process is seen."""
+    from rclpy.qos import QoSProfile
+    import ros_test_utils
+    from sensor_msgs.msg import JointState
+
+    node = ros_test_utils.dynamics_node(ros_context, robot="panda",
+                                        locked_joints=["panda_finger_joint1"],
+                                        locked_positions=[0.02], stale_timeout=0.5)
+    rig = ros_rig(node, "freshness_probe")
+    gravity = rig.collect(JointState, "/robot_dynamics/gravity", QoSProfile(depth=100))
+    publisher = rig.probe.create_publisher(JointState, "joint_states", 10)
+    assert rig.spin_until(lambda: publisher.get_subscription_count() >= 1
+                          and node.count_subscribers("/robot_dynamics/gravity") >= 1)
+    clock = rig.probe.get_clock()
+
+    def message(names, q, offset_ns=0):
+        state = JointState(name=list(names), position=[float(x) for x in q])
+        stamp_ns = clock.now().nanoseconds + offset_ns
+        state.header.stamp.sec, state.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+        return state
+
+    publisher.publish(message(("other_a", "other_b"), [0.0, 0.0], HOUR_NS))
+    rig.spin_for(0.1)
+    publisher.publish(message(PANDA_NAMES, PANDA_READY))
+    assert rig.spin_until(lambda: len(gravity) == 1), node.rejection_counts
+    panda = RobotDynamics(load_model(robot="panda",
+                                     locked_joints={"panda_finger_joint1": 0.02}))
+    np.testing.assert_allclose(gravity[0].effort, panda.gravity_torques(PANDA_READY), rtol=0,
+                               atol=SAME_CORE)
+    # This process stalls 0.8 s (no spinning) with a message queued for the node.
+    publisher.publish(message(PANDA_NAMES, PANDA_READY))
+    time.sleep(0.8)
+    assert rig.spin_until(lambda: node.rejection_counts.get("too_old", 0) == 1)
+    rig.spin_for(0.1)
+    assert len(gravity) == 1  # the 0.8 s old message did not become a torque
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    assert int(values["stalls"]) >= 1 and float(values["longest_stall_s"]) >= 0.75
+    age = float(values["last_rejection"].removeprefix("too_old: stamp is ").split(" s ")[0])
+    assert age >= 0.8  # s: the sleep, plus the time to publish and spin
+    publisher.publish(message(PANDA_NAMES, PANDA_READY))  # fresh data is served again
+    assert rig.spin_until(lambda: len(gravity) == 2)

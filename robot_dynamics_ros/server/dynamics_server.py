@@ -127,6 +127,7 @@ class DynamicsServer:
         #: installed (an unconfigured lifecycle node).
         self.loading = True
         self._ignored_description_logged = False
+        self._unconfigured_logged = False
         self._rejections = RejectionLog(period=1.0)
         self._warned_unknown: set[str] = set()
         self._input_rate, self._output_rate = RateMeter(now), RateMeter(now)
@@ -312,6 +313,7 @@ class DynamicsServer:
         self._serving = self._pending = self._reference = self._tip_wrench = None
         self._last_joint_state_time = None
         self._stale = False
+        self._unconfigured_logged = False  # said again once the node is unconfigured again
 
     def _install(self, serving: ServingModel) -> None:
         previous = self._serving
@@ -353,6 +355,14 @@ class DynamicsServer:
             (only other robots' joints, or outputs disabled).
         """
         serving = self._serving
+        if serving is None and not self.loading:
+            # An unconfigured lifecycle node: expected, counted, said once per state entry.
+            self._rejections.counts["unconfigured"] += 1
+            if not self._unconfigured_logged:
+                self._unconfigured_logged = True
+                self._log("info", "joint_states ignored while unconfigured (configure the "
+                          "node to serve torques)")
+            return Rejection("unconfigured", "the node is not configured (lifecycle)")
         if serving is None:
             return self.reject("no_model",
                                f"no robot model yet ({self.model_error or 'waiting'})", now)
