@@ -6,7 +6,8 @@ position (rad / m), velocity (rad/s / m/s) and effort (N·m / N) of every indepe
 model order. :class:`JointStateUpdate` is the outcome, with a reason code when refused.
 
 Freshness is per joint and per field: the merger records when (receive time, s, passed in)
-each joint's velocity and effort were last given, and :meth:`JointStateMerger.age_out` forgets
+each joint's velocity and effort were last given, and :meth:`JointStateMerger.age_out` (and
+:meth:`JointStateMerger.age_out_efforts`) forget
 the ones older than a bound (velocity → 0 as if never received, effort → unknown), so a field
 that messages stop carrying does not keep feeding old values. Only messages that name a joint
 of this model take part in the stamp ordering.
@@ -236,17 +237,20 @@ class JointStateMerger:
         return accepted
 
     def age_out(self, now: float, max_age: float) -> None:
-        """Forget velocities and efforts last given more than ``max_age`` s before ``now``.
+        """Forget velocities last given more than ``max_age`` s before ``now``: they become 0.
 
-        A forgotten velocity becomes 0 (as when never received), a forgotten effort unknown
-        (no residual for that joint). Positions are not touched (their freshness is the
-        caller's staleness rule). Cheap while full messages with velocities keep coming.
+        0 is what a joint whose velocity was never received gets. Positions are not touched
+        (their freshness is the caller's staleness rule). Scalar work only while full messages
+        with velocities keep coming.
         """
         oldest = now - max_age
         if self._all_velocities_at < oldest:
             received = np.maximum(self.velocity_received, self._all_velocities_at)
             self.velocities[received < oldest] = 0.0
-        self.efforts_known[self.effort_received < oldest] = False
+
+    def age_out_efforts(self, now: float, max_age: float) -> None:
+        """Mark efforts last given more than ``max_age`` s before ``now`` unknown."""
+        self.efforts_known[self.effort_received < now - max_age] = False
 
     def forget(self) -> None:
         """Forget every position, velocity and effort (after a stale period: all are old).

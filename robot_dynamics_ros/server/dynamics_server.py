@@ -522,6 +522,8 @@ class DynamicsServer:
             accelerations = acceleration_filter.update(stamp_ns * 1e-9 or now, v)
         else:
             accelerations = np.zeros(dof)
+        if settings.stale_timeout:  # an effort field that stopped ages out like q̇ does
+            merger.age_out_efforts(now, settings.stale_timeout)
         known = merger.efforts_known
         residual = merger.efforts - serving.dynamics.inverse_dynamics(merger.positions, v,
                                                                       accelerations)

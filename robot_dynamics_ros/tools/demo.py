@@ -111,6 +111,9 @@ def robot_setup(robot: str) -> RobotSetup:
         "subtract_gravity": False,          # the simulated drives do not compensate gravity
         "feedforward.state": "measured",
         "stale_timeout": 0.5,
+        # The lockstep simulator stamps simulated time (it slows down on a busy machine and
+        # publishes no /clock), so its stamps fall behind this node's ROS clock: no age check.
+        "stamp_check": False,
         "reference_timeout": 5.0,           # s: survives a lockstep stall on a busy machine
         "clamp_to_effort_limits": True,
         "friction.viscous": [dynamics.loaded.urdf_damping.get(n, 0.0) + SIM_DAMPING
