@@ -56,12 +56,13 @@ def test_info_json_panda(capsys):
     assert info['warnings'] == loaded.warnings
 
 
-def test_info_json_kinova_has_infinite_continuous_limits(capsys):
+def test_info_json_kinova_has_no_limits_on_continuous_joints(capsys):
+    # JSON convention (cli_common.finite_or_none): an absent limit is null, never Infinity.
     info = _run_json(capsys, ['info', 'kinova'])
     assert (info['nq'], info['nv'], info['dof']) == (9, 6, 6)
     joint1 = info['joints'][0]
     assert joint1['type'] == 'continuous'
-    assert joint1['lower'] == -float('inf') and joint1['upper'] == float('inf')
+    assert joint1['lower'] is None and joint1['upper'] is None
 
 
 def test_info_with_lock(capsys):

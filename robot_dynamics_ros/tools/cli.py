@@ -17,25 +17,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import os
 import sys
 
 import numpy as np
 
 from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, TipWrench
-from robot_dynamics_ros.core.model_loading import LoadedModel, ModelLoadError, load_model
+from robot_dynamics_ros.core.model_loading import LoadedModel, ModelLoadError
 from robot_dynamics_ros.core.payload import Payload, PayloadError
+from robot_dynamics_ros.tools.cli_common import (
+    add_lock_argument,
+    check_limits,
+    finite_or_none,
+    load_robot,
+    print_table,
+)
+from robot_dynamics_ros.tools.identification_cli import add_identify_parser, run_identify
 
-
-def _load(args) -> LoadedModel:
-    spec = args.robot
-    locked = {}
-    for item in args.lock or ():
-        name, _, value = item.partition("=")
-        locked[name] = float(value or 0.0)
-    if "/" in spec or spec.endswith(".urdf"):
-        return load_model(urdf_path=spec, locked_joints=locked)
-    return load_model(robot=spec, locked_joints=locked)
+#: Exit status when stdout is closed early (``robot-dynamics ... | head``): 128 + SIGPIPE, what
+#: the shell reports for a C filter killed by SIGPIPE.
+BROKEN_PIPE_EXIT = 141
 
 
 def _vector(values, dof: int, label: str) -> np.ndarray:
@@ -72,10 +73,11 @@ def _info(loaded: LoadedModel) -> dict:
             "type": loaded.joint_types.get(name, "?"),
             "independent": name in independent,
             "mimics": mimic[name].leader if name in mimic else None,
-            "lower": limits.lower if limits else None,
-            "upper": limits.upper if limits else None,
-            "velocity_limit": limits.velocity if limits else None,
-            "effort_limit": limits.effort if limits else None,
+            # No limit (continuous joint, absent attribute) is null, never +-Infinity.
+            "lower": finite_or_none(limits.lower) if limits else None,
+            "upper": finite_or_none(limits.upper) if limits else None,
+            "velocity_limit": finite_or_none(limits.velocity) if limits else None,
+            "effort_limit": finite_or_none(limits.effort) if limits else None,
             "child_body_mass": float(model.inertias[joint_id].mass),
         })
     return {
@@ -91,35 +93,19 @@ def _info(loaded: LoadedModel) -> dict:
     }
 
 
-def _print_table(headers: list[str], rows: list[list]) -> None:
-    def fmt(value):
-        if isinstance(value, float):
-            return "inf" if math.isinf(value) else f"{value:.6g}"
-        return "-" if value is None else str(value)
-
-    cells = [[fmt(value) for value in row] for row in rows]
-    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(headers)]
-    print("  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)))
-    print("  ".join("-" * w for w in widths))
-    for row in cells:
-        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))
-
-
 def _run(args) -> int:
     if args.command == "identify":
-        from robot_dynamics_ros.tools.identification_cli import run_identify
-
         return run_identify(args)
-    loaded = _load(args)
+    loaded = load_robot(args)
     if args.command == "info":
         info = _info(loaded)
         if args.json:
-            print(json.dumps(info, indent=2, default=str))
+            print(json.dumps(info, indent=2, default=str, allow_nan=False))
             return 0
         print(f"{info['robot']}  ({info['source']})")
         print(f"nq={info['nq']} nv={info['nv']} dof={info['dof']} "
               f"total mass={info['total_mass']:.4g} kg")
-        _print_table(
+        print_table(
             ["joint", "type", "mimics", "lower", "upper", "vel.lim", "eff.lim", "mass [kg]"],
             [[j["name"], j["type"], j["mimics"], j["lower"], j["upper"], j["velocity_limit"],
               j["effort_limit"], j["child_body_mass"]] for j in info["joints"]],
@@ -131,15 +117,18 @@ def _run(args) -> int:
     dynamics = _dynamics(args, loaded)
     dof = dynamics.dof
     q = _vector(args.positions, dof, "positions")
-    v = _vector(args.velocities, dof, "velocities")
+    check_limits(loaded, dynamics.joint_names, q, "--positions", args.strict_limits)
+    v = _vector(getattr(args, "velocities", None), dof, "velocities")
     columns: dict[str, np.ndarray] = {"position": q}
     if args.command == "gravity":
         columns["gravity_torque"] = dynamics.gravity_torques(q)
     elif args.command == "inverse":
         a = _vector(args.accelerations, dof, "accelerations")
         tip = None
+        if args.tip_wrench is not None and not args.tip_frame:
+            raise DynamicsError("--tip-wrench needs --tip-frame (the frame it is expressed in)")
         if args.tip_frame:
-            tip = TipWrench(args.tip_frame, tuple(args.tip_wrench))
+            tip = TipWrench(args.tip_frame, tuple(args.tip_wrench or (0.0,) * 6))
         columns.update(velocity=v, acceleration=a,
                        effort=dynamics.inverse_dynamics(q, v, a, tip))
     else:
@@ -154,7 +143,7 @@ def _run(args) -> int:
             **{key: value.tolist() for key, value in columns.items()},
         }, indent=2))
     else:
-        _print_table(["joint", *columns],
+        print_table(["joint", *columns],
                      [[name, *(float(col[i]) for col in columns.values())]
                       for i, name in enumerate(dynamics.joint_names)])
     return 0
@@ -169,37 +158,35 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("robot", help="example-robot-data name (panda, ur5, ...) or URDF path")
     common.add_argument("--json", action="store_true", help="machine-readable output")
-    common.add_argument("--lock", action="append", metavar="JOINT=VALUE",
-                        help="lock a joint at a position (rad or m); repeatable")
-    state = argparse.ArgumentParser(add_help=False)
-    state.add_argument("-q", "--positions", type=float, nargs="+", help="rad / m, joint order")
-    state.add_argument("-v", "--velocities", type=float, nargs="+", help="rad/s / m/s")
-    state.add_argument("--gravity", type=float, nargs=3, default=(0.0, 0.0, -9.81),
-                       metavar=("GX", "GY", "GZ"), help="world gravity, m/s^2")
-    state.add_argument("--payload-mass", type=float, default=0.0, help="kg")
-    state.add_argument("--payload-com", type=float, nargs=3, default=(0.0, 0.0, 0.0),
-                       help="centre of mass in the payload frame, m")
-    state.add_argument("--payload-inertia", type=float, nargs=6, default=(0.0,) * 6,
-                       metavar="I", help="ixx ixy ixz iyy iyz izz about the com, kg m^2")
-    state.add_argument("--payload-frame", default="", help="frame carrying the payload")
+    add_lock_argument(common)
+    # gravity takes a pose only; inverse and forward take velocities too (so that
+    # `gravity -v ...` is a usage error, not an ignored option).
+    pose = argparse.ArgumentParser(add_help=False)
+    pose.add_argument("-q", "--positions", type=float, nargs="+", help="rad / m, joint order")
+    pose.add_argument("--gravity", type=float, nargs=3, default=(0.0, 0.0, -9.81),
+                      metavar=("GX", "GY", "GZ"), help="world gravity, m/s^2")
+    pose.add_argument("--payload-mass", type=float, default=0.0, help="kg")
+    pose.add_argument("--payload-com", type=float, nargs=3, default=(0.0, 0.0, 0.0),
+                      help="centre of mass in the payload frame, m")
+    pose.add_argument("--payload-inertia", type=float, nargs=6, default=(0.0,) * 6,
+                      metavar="I", help="ixx ixy ixz iyy iyz izz about the com, kg m^2")
+    pose.add_argument("--payload-frame", default="", help="frame carrying the payload")
+    motion = argparse.ArgumentParser(add_help=False)
+    motion.add_argument("-v", "--velocities", type=float, nargs="+", help="rad/s / m/s")
     commands = parser.add_subparsers(dest="command", required=True)
     commands.add_parser("info", parents=[common], help="joints, nq/nv, masses, limits")
-    commands.add_parser("gravity", parents=[common, state], help="gravity torques g(q)")
-    inverse = commands.add_parser("inverse", parents=[common, state],
+    commands.add_parser("gravity", parents=[common, pose], help="gravity torques g(q)")
+    inverse = commands.add_parser("inverse", parents=[common, pose, motion],
                                   help="inverse dynamics tau = M qdd + c + g (+ friction, tip)")
     inverse.add_argument("-a", "--accelerations", type=float, nargs="+", help="rad/s^2")
     inverse.add_argument("--tip-frame", default="", help="frame of the tip wrench")
-    inverse.add_argument("--tip-wrench", type=float, nargs=6, default=(0.0,) * 6,
-                         metavar="W", help="fx fy fz tx ty tz the robot applies, N and N m")
-    forward = commands.add_parser("forward", parents=[common, state],
+    inverse.add_argument("--tip-wrench", type=float, nargs=6, default=None,
+                         metavar="W", help="fx fy fz tx ty tz the robot applies, N and N m "
+                                           "(needs --tip-frame)")
+    forward = commands.add_parser("forward", parents=[common, pose, motion],
                                   help="forward dynamics qdd = M^-1 (tau - h)")
     forward.add_argument("-t", "--efforts", type=float, nargs="+", help="N m / N")
-    try:
-        from robot_dynamics_ros.tools.identification_cli import add_identify_parser
-    except ImportError:
-        add_identify_parser = None
-    if add_identify_parser is not None:
-        add_identify_parser(commands)
+    add_identify_parser(commands)
     return parser
 
 
@@ -207,7 +194,16 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``robot-dynamics``; returns the process exit code (2 on bad input)."""
     args = build_parser().parse_args(argv)
     try:
-        return _run(args)
+        status = _run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return status
+    except BrokenPipeError:
+        # The reader left (`| head`): not an error of ours. Point stdout at /dev/null so that
+        # the interpreter's final flush does not print "Exception ignored ... Broken pipe".
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return BROKEN_PIPE_EXIT
     except (ModelLoadError, DynamicsError, PayloadError, ValueError, OSError) as error:
         print(f"robot-dynamics: error: {error}", file=sys.stderr)
         return 2

@@ -41,6 +41,7 @@ from robot_dynamics_ros.core.identification import (
     identify_payload,
 )
 from robot_dynamics_ros.core.recording import read_recording
+from robot_dynamics_ros.tools.cli_common import add_lock_argument, load_robot, print_table
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -65,8 +66,7 @@ def add_identify_parser(commands) -> None:
                         help="fit the inertia too (uses all samples, needs rich motion)")
     parser.add_argument("-o", "--output", help="write the payload as a node params YAML")
     parser.add_argument("--json", action="store_true", help="machine-readable report")
-    parser.add_argument("--lock", action="append", metavar="JOINT=VALUE",
-                        help="lock a joint at a position (rad or m); repeatable")
+    add_lock_argument(parser)
     parser.add_argument("--gravity", type=float, nargs=3, default=(0.0, 0.0, -9.81),
                         metavar=("GX", "GY", "GZ"), help="world gravity, m/s^2")
     parser.add_argument("--max-velocity", type=float, default=defaults.max_velocity,
@@ -113,8 +113,8 @@ def params_yaml(result: IdentificationResult, source: str) -> str:
     )
 
 
-def _print_report(result: IdentificationResult, robot: str, options: IdentificationOptions,
-                  print_table) -> None:
+def _print_report(result: IdentificationResult, robot: str,
+                  options: IdentificationOptions) -> None:
     mode = ("all samples, qdd estimated" if options.fit_inertia else
             f"quasi-static: |qd| <= {options.max_velocity} rad/s, |qdd| <= "
             f"{options.max_acceleration} rad/s^2")
@@ -152,9 +152,7 @@ def _print_report(result: IdentificationResult, robot: str, options: Identificat
 
 def run_identify(args) -> int:
     """Run ``robot-dynamics identify``; return the exit status (see the module docstring)."""
-    from robot_dynamics_ros.tools.cli import _load, _print_table
-
-    loaded = _load(args)
+    loaded = load_robot(args)
     dynamics = RobotDynamics(loaded, gravity=args.gravity)
     recording = read_recording(args.recording, dynamics.joint_names, args.topic)
     options = IdentificationOptions(
@@ -173,7 +171,7 @@ def run_identify(args) -> int:
                       skipped_messages=recording.skipped, written=written)
         print(json.dumps(report, indent=2))
     else:
-        _print_report(result, loaded.name, options, _print_table)
+        _print_report(result, loaded.name, options)
         if recording.skipped:
             print(f"skipped {recording.skipped} messages without every joint's position and "
                   "effort")

@@ -1,0 +1,122 @@
+"""Pieces shared by the ``robot-dynamics`` subcommands (:mod:`.cli`, :mod:`.identification_cli`).
+
+Both subcommand modules import this one and never each other, so the command-line layer has
+no import cycle. It holds the model loading from the command line (robot name or URDF path,
+``--lock JOINT=VALUE``), the URDF position-limit check, the plain-text table and the JSON
+convention for numbers that are not finite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+import numpy as np
+
+from robot_dynamics_ros.core.model_loading import LoadedModel, load_model
+
+
+class LimitError(ValueError):
+    """A position (or lock) outside the URDF limits with ``--strict-limits``."""
+
+
+def lock_item(text: str) -> tuple[str, float]:
+    """Parse one ``--lock`` argument ``JOINT=VALUE`` (rad or m) for argparse.
+
+    A bare ``JOINT`` is refused rather than locked at 0: a forgotten value must not silently
+    pick a pose.
+
+    >>> lock_item("panda_finger_joint1=0.02")
+    ('panda_finger_joint1', 0.02)
+    """
+    name, separator, value = text.partition("=")
+    if not name or not separator or not value.strip():
+        raise argparse.ArgumentTypeError(f"expected JOINT=VALUE, got {text!r}")
+    try:
+        position = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: {value!r} is not a number") from None
+    if not math.isfinite(position):
+        raise argparse.ArgumentTypeError(f"{text!r}: the position must be finite")
+    return name, position
+
+
+def add_lock_argument(parser: argparse.ArgumentParser) -> None:
+    """``--lock JOINT=VALUE`` (repeatable) and ``--strict-limits`` on ``parser``."""
+    parser.add_argument("--lock", action="append", type=lock_item, metavar="JOINT=VALUE",
+                        help="lock a joint at a position (rad or m); repeatable")
+    parser.add_argument("--strict-limits", action="store_true",
+                        help="refuse (exit 2) positions and locks outside the URDF limits "
+                             "instead of warning on stderr")
+
+
+def load_robot(args) -> LoadedModel:
+    """The model named by ``args.robot`` (example-robot-data name or URDF path) with locks.
+
+    Locks outside the URDF position limits are reported by :func:`check_limits`.
+    """
+    spec = args.robot
+    locked = dict(args.lock or ())
+    if "/" in spec or spec.endswith(".urdf"):
+        loaded = load_model(urdf_path=spec, locked_joints=locked)
+    else:
+        loaded = load_model(robot=spec, locked_joints=locked)
+    check_limits(loaded, list(locked), np.array(list(locked.values())), "--lock",
+                 getattr(args, "strict_limits", False))
+    return loaded
+
+
+def check_limits(loaded: LoadedModel, names, positions: np.ndarray, label: str,
+                 strict: bool) -> list[str]:
+    """Report the positions (rad or m) outside their joint's URDF ``[lower, upper]``.
+
+    The dynamics are defined outside the limits (a URDF's limits may be conservative, and a
+    what-if pose is a legitimate question), so by default each violation is a warning on
+    stderr and the command goes on; ``strict`` refuses instead.
+
+    :return: the warning lines written (empty when every position is within its limits).
+    :raises LimitError: ``strict`` and at least one position outside its limits.
+    """
+    problems = []
+    for name, value in zip(names, positions, strict=True):
+        limits = loaded.limits.get(name)
+        if limits is not None and not limits.lower <= value <= limits.upper:
+            problems.append(f"{label}: {name} = {value:g} is outside its URDF limits "
+                            f"[{limits.lower:g}, {limits.upper:g}]")
+    if problems and strict:
+        raise LimitError("; ".join(problems))
+    for line in problems:
+        print(f"robot-dynamics: warning: {line}", file=sys.stderr)
+    return problems
+
+
+def finite_or_none(value):
+    """JSON convention: a non-finite float (an absent limit) becomes ``None`` (JSON ``null``).
+
+    JSON has no infinity: ``json.dumps(math.inf)`` writes ``Infinity``, which strict parsers
+    (``jq``, ``JSON.parse``) refuse.
+
+    >>> finite_or_none(float("inf")) is None, finite_or_none(2.5)
+    (True, 2.5)
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def print_table(headers: list[str], rows: list[list]) -> None:
+    """Print ``rows`` as aligned columns; ``None`` (nothing to show) prints as ``-``."""
+    def fmt(value):
+        if value is None:
+            return "-"
+        if isinstance(value, float):
+            return f"{value:.6g}"
+        return str(value)
+
+    cells = [[fmt(value) for value in row] for row in rows]
+    widths = [max(len(h), *(len(row[i]) for row in cells)) for i, h in enumerate(headers)]
+    print("  ".join(h.ljust(w) for h, w in zip(headers, widths, strict=True)).rstrip())
+    print("  ".join("-" * w for w in widths))
+    for row in cells:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
