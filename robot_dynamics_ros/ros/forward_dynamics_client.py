@@ -23,11 +23,13 @@ Example (a node spun by an executor in another thread)::
 
 from __future__ import annotations
 
+import atexit
 from dataclasses import dataclass
 import itertools
 import threading
 import time
 from uuid import uuid4
+import weakref
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
@@ -45,6 +47,11 @@ FORWARD_DYNAMICS_QOS = request_qos()
 #: Period of the client's housekeeping timer while requests are pending (s): it sends held
 #: requests once the server is discovered and fails requests whose timeout has passed.
 CHECK_PERIOD = 0.02
+
+#: At interpreter exit with the timer still running, the client cancels it and waits this long
+#: (s) so that an executor spinning in a daemon thread is back in an endless wait before the
+#: interpreter finalizes (see :meth:`ForwardDynamicsClient._stop_at_exit`).
+EXIT_SETTLE = 3 * CHECK_PERIOD
 
 #: Extra time (s) :meth:`ForwardDynamicsClient.call` waits beyond ``timeout_sec`` for the timer
 #: to resolve the future before it concludes that the node is not being spun.
@@ -111,6 +118,13 @@ class ForwardDynamicsClient:
     running while requests are pending). Nothing is answered unless ``node`` is spun by an
     executor. Thread-safe: :meth:`call_async` may be called from any thread.
 
+    Teardown: :meth:`destroy` (idempotent, also usable as ``with ForwardDynamicsClient(node) as
+    client:``) cancels the pending futures and removes the entities. When the node's context
+    shuts down, or the interpreter exits, with requests still pending, the timer is cancelled
+    and the futures are cancelled, so a forgotten request does not keep waking an executor
+    that spins in a daemon thread (its wake-ups during interpreter finalization abort the
+    process: "terminate called without an active exception").
+
     :param node: the node that owns the entities (spun by the caller).
     :param server: fully qualified name of the dynamics node (``/robot_dynamics``).
     """
@@ -136,6 +150,17 @@ class ForwardDynamicsClient:
         self._timer = node.create_timer(CHECK_PERIOD, self.check_callback,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME),
                                         autostart=False)
+        self._destroyed = False
+        reference = weakref.ref(self)
+
+        def stop(settle: float) -> None:
+            client = reference()
+            if client is not None:
+                client._stop_pending(settle)
+
+        self._stop_at_exit = stop
+        atexit.register(stop, EXIT_SETTLE)
+        node.context.on_shutdown(lambda: stop(EXIT_SETTLE))
 
     @property
     def server(self) -> str:
@@ -197,7 +222,10 @@ class ForwardDynamicsClient:
         :param efforts: (N, n) or (n,) array-like, N·m or N.
         :param timeout_sec: seconds from now, or None.
         :raises ValueError: inconsistent shapes (nothing is sent).
+        :raises RuntimeError: the client was destroyed.
         """
+        if self._destroyed:
+            raise RuntimeError("this ForwardDynamicsClient was destroyed")
         message, count = self._request_message(joint_names, positions, velocities, efforts)
         request_id = f"{self._id_prefix}-{next(self._counter)}"
         message.header.frame_id = request_id
@@ -326,13 +354,44 @@ class ForwardDynamicsClient:
                     f"(request {request_id})")
             pending.future.set_exception(error)
 
-    def destroy(self) -> None:
-        """Remove the client's publisher, subscriptions and timer; cancel pending futures."""
+    def _stop_pending(self, settle: float) -> None:
+        """Cancel the timer and the pending futures; wait ``settle`` s if the timer was running.
+
+        Called at context shutdown and at interpreter exit: a cancelled timer no longer sets
+        the executor's wait timeout, so after at most one more period an executor spinning in
+        another thread waits without end (or, after a shutdown, leaves its spin loop) instead
+        of waking every :data:`CHECK_PERIOD` while the interpreter finalizes.
+        """
         with self._lock:
             pending, self._pending = list(self._pending.values()), {}
+            running = not self._destroyed and not self._timer.is_canceled()
+            if running:
+                self._timer.cancel()
         for request in pending:
             request.future.cancel()
+        if running and settle > 0:
+            time.sleep(settle)
+
+    def destroy(self) -> None:
+        """Cancel pending futures; remove the client's publisher, subscriptions and timer.
+
+        Idempotent. Call it before ``node.destroy_node()``; stop (and join) an executor that
+        spins the node in another thread before the interpreter exits.
+        """
+        if self._destroyed:
+            return
+        self._stop_pending(0.0)
+        self._destroyed = True
+        atexit.unregister(self._stop_at_exit)
         self._node.destroy_timer(self._timer)
         self._node.destroy_subscription(self._error_sub)
         self._node.destroy_subscription(self._response_sub)
         self._node.destroy_publisher(self._request_pub)
+
+    def __enter__(self) -> ForwardDynamicsClient:
+        """``with ForwardDynamicsClient(node) as client:`` destroys the client at the end."""
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        """Destroy the client (see :meth:`destroy`)."""
+        self.destroy()
