@@ -8,12 +8,21 @@ Two executors, chosen by measurement (``bench/run_bench.py``, README "Performanc
     traps this module works around: after rclpy's own SIGINT/SIGTERM handler shuts the context
     down, ``spin()`` neither returns nor sleeps (it busy-loops at 100 % CPU), ``shutdown`` from
     another thread deadlocks, and ``spin_until_future_complete`` without a timeout never runs a
-    callback. So rclpy is initialised without its signal handlers, SIGINT/SIGTERM only set a
-    flag, the main thread spins in ``spin_once(timeout_sec=0.1)`` slices and checks the flag,
-    and the executor, node and context are torn down from that same thread.
+    callback.
 ``single``
-    ``rclpy.executors.SingleThreadedExecutor`` with rclpy's signal handlers (the Jazzy ``main``
-    pattern), spun in the same ``spin_once`` slices.
+    ``rclpy.executors.SingleThreadedExecutor``.
+
+Both run the same way: rclpy is initialised WITHOUT its signal handlers, SIGINT/SIGTERM only
+set a flag (a Python handler, run by the main thread between two bytecodes), the main thread
+spins in ``spin_once(timeout_sec=0.1)`` slices and checks the flag, and the executor, node and
+context are torn down from that same thread, in order. With rclpy's own handlers (the former
+``single`` path) the context is shut down from rclpy's signal thread at any moment: a signal
+that arrived while the node was being built made the executor's construction fail
+("the given context is not valid", exit 1; test/test_shutdown.py reproduced it for
+lifecycle_dynamics_node and sim_node), and a shutdown racing the node's own teardown is the
+likely cause of the rare ``sim_node`` under ``ros2 launch`` that ignored SIGINT and SIGTERM.
+With the flag there is nothing to race: a signal during start-up lets the construction
+finish, skips the loop and tears down; the stop takes at most one slice plus the teardown.
 """
 
 from __future__ import annotations
@@ -55,16 +64,13 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
     stop = threading.Event()
-    previous = {}
     if executor == "events":
         from rclpy.experimental import EventsExecutor as spinner_type
-
-        previous = {number: signal.signal(number, lambda *_: stop.set())
-                    for number in (signal.SIGINT, signal.SIGTERM)}
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    else:  # rclpy's own handlers: a signal ends spin_once with ExternalShutdownException
+    else:
         spinner_type = SingleThreadedExecutor
-        rclpy.init(args=args)
+    previous = {number: signal.signal(number, lambda *_: stop.set())
+                for number in (signal.SIGINT, signal.SIGTERM)}
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = spinner = None
     try:
         node = make_node()

@@ -1,0 +1,125 @@
+"""Every executable stops with status 0 on SIGINT and on SIGTERM, repeatedly, also under launch.
+
+Each run waits until the node is on the graph (so the signal reaches the spinning node, not
+the interpreter start-up), sends one signal to the process alone (as ``ros2 launch`` does) and
+requires exit status 0 within :data:`STOP_BOUND`. ``SHUTDOWN_REPEATS`` (default 2) sets the
+number of runs per case; ``SHUTDOWN_REPEATS=10`` is the stress run of the report.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import ros2_cli
+import ros_test_utils
+
+pytestmark = pytest.mark.ros
+
+REPEATS = int(os.environ.get("SHUTDOWN_REPEATS", "2"))
+STOP_BOUND = 10.0  # s from the signal to the exit (measured: < 1 s when it works)
+STARTUP = 60.0
+EXECUTABLES = {
+    "dynamics_node": ["-p", "robot:=ur5"],
+    "lifecycle_dynamics_node": ["-p", "robot:=ur5"],
+    # Lockstep with no controller: the tick waits for commands and then for command_timeout.
+    "sim_node": ["-p", "robot:=ur5", "-p", "lockstep:=true", "-p", "wait_for_command:=false",
+                 "-p", "command_timeout:=0.5"],
+}
+NODE_NAMES = {"dynamics_node": "/robot_dynamics", "lifecycle_dynamics_node": "/robot_dynamics",
+              "sim_node": "/robot_sim"}
+
+
+@pytest.fixture
+def graph(ros_context):
+    import rclpy
+
+    node = rclpy.create_node("shutdown_probe", context=ros_context)
+    executor = ros_test_utils.executor_with(ros_context, node)
+
+    def wait_for(name: str, present: bool, timeout: float, why) -> None:
+        def check():
+            names = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
+            return (name in names) == present
+        ros_test_utils.spin_until_or_fail(executor, check, timeout, why)
+
+    yield wait_for
+    ros_test_utils.shutdown(executor, node)
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
+                         ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("executable", sorted(EXECUTABLES))
+def test_executable_stops_on_signal(executable, signal_number, graph, ros_env, tmp_path):
+    command = [str(Path(sys.executable).parent / executable), "--ros-args",
+               *EXECUTABLES[executable]]
+    for run in range(REPEATS):
+        log = tmp_path / f"{executable}-{run}.log"
+        process = ros_test_utils.start_in_session(command, ros_env, log)
+        try:
+            graph(NODE_NAMES[executable], True, STARTUP,
+                  lambda log=log: f"{executable} did not come up:\n{log.read_text()}")
+            time.sleep(0.5)  # well inside the spin loop, timers running
+            sent = time.monotonic()
+            process.send_signal(signal_number)  # the process alone, as ros2 launch does
+            try:
+                status = process.wait(timeout=STOP_BOUND)
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"run {run}: {executable} ignored {signal_number.name} for "
+                            f"{STOP_BOUND} s:\n{log.read_text()}")
+            assert status == 0, f"run {run}: exit {status}\n{log.read_text()}"
+            assert time.monotonic() - sent < STOP_BOUND
+        finally:
+            ros_test_utils.kill_process_group(process)
+        graph(NODE_NAMES[executable], False, 30.0, "the stopped node stayed on the graph")
+
+
+LIFECYCLE_LAUNCH = """
+from launch import LaunchDescription
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    return LaunchDescription([Node(package="robot_dynamics_ros",
+                                   executable="lifecycle_dynamics_node",
+                                   parameters=[{"robot": "ur5"}], output="screen")])
+"""
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
+                         ids=["SIGINT", "SIGTERM"])
+def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
+    """demo.launch.py (sim_node + dynamics_node in lockstep) and a lifecycle node, stopped."""
+    ros2 = ros2_cli.ros2_executable(need_launch=True)
+    env = ros2_cli.cli_env(ros_env, ros2)
+    lifecycle_file = tmp_path / "lifecycle.launch.py"
+    lifecycle_file.write_text(LIFECYCLE_LAUNCH)
+    cases = [(["launch", "robot_dynamics_ros", "demo.launch.py"],
+              ["/robot_sim", "/robot_dynamics"]),
+             (["launch", str(lifecycle_file)], ["/robot_dynamics"])]
+    for run in range(REPEATS):
+        for arguments, names in cases:
+            log = tmp_path / f"launch-{run}-{len(arguments)}.log"
+            process = ros_test_utils.start_in_session([ros2, *arguments], env, log,
+                                                      cwd=ros2_cli.REPO)
+            try:
+                for name in names:
+                    graph(name, True, STARTUP, lambda log=log, name=name:
+                          f"{name} did not come up:\n{log.read_text()}")
+                time.sleep(1.0)
+                process.send_signal(signal_number)
+                try:
+                    status = process.wait(timeout=2 * STOP_BOUND)
+                except subprocess.TimeoutExpired:
+                    pytest.fail(f"run {run}: ros2 launch did not stop:\n{log.read_text()}")
+            finally:
+                ros_test_utils.kill_process_group(process)
+            text = log.read_text()
+            assert status == 0, f"run {run}: ros2 launch exit {status}\n{text}"
+            assert text.count("process has finished cleanly") == len(names), text
+            assert "process has died" not in text, text
