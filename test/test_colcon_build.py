@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.colcon, pytest.mark.ros]
 PKG = 'robot_dynamics_ros'
 REPO = Path(__file__).resolve().parents[1]
 # What colcon needs from the source tree; everything else (tests, venv, bench) stays out.
-SOURCES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', PKG, 'config']
+SOURCES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', PKG, 'config', 'launch']
 EXECUTABLES = ['robot-dynamics', 'dynamics_node', 'sim_node', 'lifecycle_dynamics_node']
 
 PANDA_JOINTS = [f'panda_joint{i}' for i in range(1, 8)] + [
@@ -32,6 +32,9 @@ PANDA_JOINTS = [f'panda_joint{i}' for i in range(1, 8)] + [
     'panda_finger_joint2',
 ]
 PANDA_READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.02, 0.02]
+#: The README's colcon line, run as written after `source install/setup.bash`.
+README_ROS2_RUN = ('ros2 run robot_dynamics_ros dynamics_node --ros-args --params-file '
+                   'install/robot_dynamics_ros/share/robot_dynamics_ros/config/panda.yaml')
 
 
 def _colcon_env(workspace: Path) -> dict[str, str]:
@@ -118,6 +121,9 @@ def test_install_layout(colcon_ws):
     assert configs, 'no config/*.yaml in the repository'
     installed = sorted(p.name for p in (share / PKG / 'config').glob('*.yaml'))
     assert installed == configs
+    launch_files = sorted(p.name for p in (REPO / 'launch').glob('*.launch.py'))
+    assert {'dynamics.launch.py', 'demo.launch.py'} <= set(launch_files)
+    assert sorted(p.name for p in (share / PKG / 'launch').glob('*.launch.py')) == launch_files
 
 
 def test_shebang_is_venv_python(colcon_ws):
@@ -176,18 +182,28 @@ def _stop(proc: subprocess.Popen, sig: int, timeout: float) -> int | None:
         return None
 
 
-def test_dynamics_node_publishes_gravity(colcon_ws, ros_context):
+@pytest.mark.parametrize('how', ['lib', 'ros2 run'])
+def test_dynamics_node_publishes_gravity(colcon_ws, ros_context, how):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
 
     ws, env = colcon_ws.path, colcon_ws.env
-    log_path = ws / 'dynamics_node.log'
+    command = f'install/{PKG}/lib/{PKG}/dynamics_node --ros-args -p robot:=panda'
+    if how == 'ros2 run':
+        import ros2_cli
+
+        ros2_cli.ros2_executable()  # on PATH (the venv's bin is first in env), or skip
+        prefix = subprocess.run(_sourced(f'ros2 pkg prefix {PKG}'), cwd=ws, env=env,
+                                capture_output=True, text=True, timeout=60)
+        assert prefix.stdout.strip() == str(ws / 'install' / PKG), prefix
+        command = README_ROS2_RUN
+    log_path = ws / f'dynamics_node_{how.replace(" ", "_")}.log'
     with open(log_path, 'w') as log:
         # bash execs the script and the script's python keeps that pid (the rclpy wheels'
         # bootstrapper re-executes with os.execve), so the new session holds just the node.
         proc = subprocess.Popen(
-            _sourced(f'install/{PKG}/lib/{PKG}/dynamics_node --ros-args -p robot:=panda'),
+            _sourced(command),
             cwd=ws,
             env=env,
             stdout=log,
