@@ -2,8 +2,10 @@
 #
 #   make venv    create .venv and install the pinned deps + this package (editable)
 #   make test    ruff + pytest (PYTEST_ARGS='-m "not colcon"' to skip the colcon build test)
-#   make demo    scripts/demo.sh $(ROBOT)  (closed-loop demo, default robot panda)
-#   make bench   bench/run_bench.py $(BENCH_ARGS)
+#   make demo    scripts/demo.sh $(ROBOT)  (closed-loop demo, default robot panda; out/demo.png)
+#   make bench   bench/run_bench.py $(BENCH_ARGS)  (results in out/bench)
+#   make demo-docs / bench-record   the same, writing the tracked docs/demo.png / bench/results
+#   make sample-recording   out/sample_calib: a rosbag2 of sim_node for `robot-dynamics identify`
 #   make soak    scripts/soak.py --duration $(DURATION)
 #   make lint    ruff only
 #   make clean   build/test leftovers (keeps .venv);  make distclean also removes .venv
@@ -21,6 +23,12 @@ BIN := $(abspath $(VENV))/bin
 # The console scripts (robot-dynamics, dynamics_node, ...) are in $(BIN): put it first.
 export PATH := $(BIN):$(PATH)
 STAMP := $(VENV)/.robot_dynamics_ros.stamp
+# The venv is also an ament prefix holding this package (index entry, share/, lib/<pkg>/*),
+# so `ros2 run robot_dynamics_ros ...` and `ros2 launch robot_dynamics_ros ...` work on the pip
+# path with AMENT_PREFIX_PATH=$(VENV) (exported here; README "Install").
+AMENT_MARKER := $(VENV)/share/ament_index/resource_index/packages/robot_dynamics_ros
+export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+EXECUTABLES := robot-dynamics dynamics_node sim_node lifecycle_dynamics_node
 
 PYTEST_ARGS ?=
 BENCH_ARGS ?=
@@ -28,12 +36,12 @@ DURATION ?= 30
 # make demo ROBOT=ur5 runs the demo on another example-robot-data robot (default: panda).
 ROBOT ?=
 
-.PHONY: all venv test lint demo bench soak clean distclean
+.PHONY: all venv test lint demo demo-docs bench bench-record sample-recording soak clean distclean
 .DELETE_ON_ERROR:
 
 all: test
 
-venv: $(STAMP)
+venv: $(STAMP) $(AMENT_MARKER)
 
 # Reinstall only when the inputs of the install change.
 #
@@ -52,6 +60,17 @@ $(STAMP): requirements.txt requirements-dev.txt constraints.txt setup.py setup.c
 	test -x $(BIN)/robot-dynamics && test -x $(BIN)/dynamics_node
 	touch $@
 
+# Symlinks into the source tree (the package is installed editable): edits show at once.
+# File by file: `ros2 launch PKG FILE` searches share/PKG with os.walk, which does not enter
+# symlinked folders.
+SHARE := $(VENV)/share/robot_dynamics_ros
+$(AMENT_MARKER): $(STAMP) setup.py $(wildcard launch/*.launch.py config/*.yaml)
+	rm -rf $(SHARE) && mkdir -p $(VENV)/lib/robot_dynamics_ros $(SHARE)/config $(SHARE)/launch $(dir $@)
+	for exe in $(EXECUTABLES); do ln -sfn ../../bin/$$exe $(VENV)/lib/robot_dynamics_ros/$$exe; done
+	ln -sfn $(CURDIR)/package.xml $(SHARE)/package.xml
+	for file in config/*.yaml launch/*.launch.py; do ln -sfn $(CURDIR)/$$file $(SHARE)/$$file; done
+	touch $@
+
 # Lint problems do not hide test results: both run, either failing fails the target.
 test: venv
 	@status=0; \
@@ -62,17 +81,28 @@ test: venv
 lint: venv
 	$(BIN)/ruff check .
 
+# Generated files go to out/ (ignored); only the explicit *-docs / *-record targets rewrite
+# tracked files.
 demo: venv
 	bash scripts/demo.sh $(ROBOT)
 
+demo-docs: venv
+	bash scripts/demo.sh panda --plot docs/demo.png
+
 bench: venv
-	$(BIN)/python bench/run_bench.py $(BENCH_ARGS)
+	$(BIN)/python bench/run_bench.py --output out/bench $(BENCH_ARGS)
+
+bench-record: venv
+	$(BIN)/python bench/run_bench.py --output bench/results $(BENCH_ARGS)
+
+sample-recording: venv
+	$(BIN)/python scripts/sample_recording.py out/sample_calib
 
 soak: venv
 	$(BIN)/python scripts/soak.py --duration $(DURATION)
 
 clean:
-	rm -rf build install log .pytest_cache .ruff_cache .hypothesis *.egg-info
+	rm -rf build install log out .pytest_cache .ruff_cache .hypothesis *.egg-info
 	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
 
 distclean: clean
