@@ -119,6 +119,37 @@ def documented_ros2_commands() -> dict[str, list[str]]:
     return found
 
 
+def stop_daemon(ros2: str, env: dict) -> None:
+    """Stop the ``ros2`` daemon that ``ros2 param`` / ``ros2 lifecycle`` start (if any)."""
+    subprocess.run([ros2, "daemon", "stop"], env=env, capture_output=True, timeout=60)
+
+
+def stop_tree(process: subprocess.Popen, timeout: float = 20.0) -> int:
+    """Stop ``process`` (e.g. ``ros2 launch``) and every process below it; its exit status.
+
+    ``ros2 launch`` starts its nodes in their own sessions, so signalling its process group
+    does not reach them: SIGINT to the launch first (it stops its nodes), then SIGKILL to
+    whatever is left of the tree.
+    """
+    import psutil
+
+    try:
+        tree = psutil.Process(process.pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        tree = []
+    if process.poll() is None:
+        process.send_signal(2)
+        try:
+            process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+    _, alive = psutil.wait_procs(tree, timeout=timeout)
+    for child in alive:
+        child.kill()
+    psutil.wait_procs(alive, timeout=5)
+    return process.wait(timeout=5)
+
+
 def documented(command: str) -> str:
     """``command`` itself, after checking that the docs show it exactly so."""
     assert command in documented_ros2_commands(), f"not in the docs as written: {command}"

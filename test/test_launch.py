@@ -24,7 +24,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 
 REPO = ros2_cli.REPO
 STARTUP = 90.0  # s: launch + node start + model load on 2 busy cores
-STOP = (("INT", 20.0), ("KILL", 5.0))
 
 LAUNCH_LEFT_UR5 = "ros2 launch robot_dynamics_ros dynamics.launch.py robot:=ur5 namespace:=left"
 LAUNCH_UR5 = "ros2 launch robot_dynamics_ros dynamics.launch.py robot:=ur5"
@@ -43,8 +42,6 @@ def ros2():
 @pytest.fixture
 def launcher(ros2, ros_env, tmp_path):
     """Start documented ``ros2 launch`` lines; stop them (SIGINT, as Ctrl-C) afterwards."""
-    import signal
-
     env = ros2_cli.cli_env(ros_env, ros2)
     started = []
 
@@ -61,8 +58,7 @@ def launcher(ros2, ros_env, tmp_path):
                              for p, log in started)
 
         def stop_all(self) -> list[int]:
-            steps = tuple((getattr(signal, f"SIG{name}"), wait) for name, wait in STOP)
-            return [ros_test_utils.stop_process_group(p, steps) for p, _ in started]
+            return [ros2_cli.stop_tree(p) for p, _ in started]
 
     launcher = Launcher()
     yield launcher

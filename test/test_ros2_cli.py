@@ -165,6 +165,7 @@ def cli(ros2, ros_env, tmp_path):
     yield Cli()
     for process, _ in reversed(started):
         ros_test_utils.stop_process_group(process)
+    ros2_cli.stop_daemon(ros2, env)
 
 
 def _echoed(text: str) -> dict:

@@ -19,7 +19,7 @@ import pytest
 import ros2_cli
 import ros_test_utils
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(600)]
 
 REPEATS = int(os.environ.get("SHUTDOWN_REPEATS", "2"))
 STOP_BOUND = 10.0  # s from the signal to the exit (measured: < 1 s when it works)
@@ -94,7 +94,16 @@ def generate_launch_description():
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
                          ids=["SIGINT", "SIGTERM"])
 def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
-    """demo.launch.py (sim_node + dynamics_node in lockstep) and a lifecycle node, stopped."""
+    """demo.launch.py (sim_node + dynamics_node in lockstep) and a lifecycle node, stopped.
+
+    SIGINT goes to ``ros2 launch`` (Ctrl-C), which forwards it to its nodes. SIGTERM goes to
+    the nodes themselves (what launch escalates to after 5 s, and what a system shutdown
+    sends): ``ros2 launch`` itself has no SIGTERM handler in this version and would just die.
+    Either way every node must end cleanly (launch logs "process has finished cleanly") and
+    launch must exit 0 (after SIGTERM it ends by itself: nothing is left to run).
+    """
+    import psutil
+
     ros2 = ros2_cli.ros2_executable(need_launch=True)
     env = ros2_cli.cli_env(ros_env, ros2)
     lifecycle_file = tmp_path / "lifecycle.launch.py"
@@ -112,13 +121,23 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
                     graph(name, True, STARTUP, lambda log=log, name=name:
                           f"{name} did not come up:\n{log.read_text()}")
                 time.sleep(1.0)
-                process.send_signal(signal_number)
+                if signal_number == signal.SIGINT:
+                    process.send_signal(signal.SIGINT)
+                else:
+                    children = [child for child in
+                                psutil.Process(process.pid).children(recursive=True)
+                                if any(Path(part).name in EXECUTABLES
+                                       for part in child.cmdline())]
+                    assert len(children) == len(names), children
+                    for child in children:
+                        child.send_signal(signal.SIGTERM)
+                    # launch ends by itself once none of its processes is left
                 try:
                     status = process.wait(timeout=2 * STOP_BOUND)
                 except subprocess.TimeoutExpired:
                     pytest.fail(f"run {run}: ros2 launch did not stop:\n{log.read_text()}")
             finally:
-                ros_test_utils.kill_process_group(process)
+                ros2_cli.stop_tree(process)
             text = log.read_text()
             assert status == 0, f"run {run}: ros2 launch exit {status}\n{text}"
             assert text.count("process has finished cleanly") == len(names), text
