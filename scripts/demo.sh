@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The control-stack demo: simulator + dynamics node on one URDF (default: the Panda, fingers
 # locked), gravity hold -> fall -> inverse-dynamics tracking. Prints a per-phase summary with
-# PASS/FAIL and writes docs/demo.png. Usage: scripts/demo.sh [robot] [demo options]
+# PASS/FAIL and writes out/demo.png (docs/demo.png only via `make demo-docs`). Usage: scripts/demo.sh [robot] [demo options]
 # (python -m robot_dynamics_ros.tools.demo --help). Run via `make demo`, or directly: uses
 # .venv/bin when it exists. Everything it starts stops by itself.
 set -euo pipefail

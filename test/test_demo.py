@@ -33,3 +33,29 @@ def test_demo_holds_the_pose_then_lets_it_fall(tmp_path, ros_env):
     assert 'phase 3 track' in output
     assert plot.is_file() and 0 < plot.stat().st_size <= 150_000
     assert plot.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
+def test_make_demo_and_bench_write_only_ignored_files():
+    """`make demo ROBOT=ur5` / `make bench` write to out/ (ignored); tracked files need *-docs."""
+    import shutil
+
+    from robot_dynamics_ros.tools.demo import build_parser
+
+    if shutil.which('make') is None or shutil.which('git') is None:
+        pytest.skip('needs make and git')
+    plot = build_parser().parse_args(['ur5']).plot
+    assert plot == Path('out') / 'demo.png'
+
+    def ignored(path):
+        return subprocess.run(['git', 'check-ignore', '-q', path], cwd=ROOT).returncode == 0
+
+    def dry_run(*target):
+        return subprocess.run(['make', '-n', *target], cwd=ROOT, capture_output=True,
+                              text=True, timeout=60).stdout
+
+    assert ignored('out/demo.png') and ignored('out/bench/bench.json')
+    assert not ignored('docs/demo.png') and not ignored('bench/results/bench.json')
+    assert 'docs/demo.png' not in dry_run('demo', 'ROBOT=ur5')
+    assert '--output out/bench' in dry_run('bench')
+    assert '--plot docs/demo.png' in dry_run('demo-docs')
+    assert '--output bench/results' in dry_run('bench-record')

@@ -2,7 +2,8 @@
 
 Starts two nodes as subprocesses, the simulator ``robot_sim``
 (:mod:`robot_dynamics_ros.ros.sim_node`) and the dynamics node ``robot_dynamics``, both on the
-same URDF, and runs a small controller node in this process that closes the loop through
+same URDF, and runs the controller node (:mod:`robot_dynamics_ros.ros.demo_controller`) in this
+process; it closes the loop through
 ``/robot_sim/effort_command``:
 
 1. **hold**: forwards ``/robot_dynamics/gravity/command`` (``g(q)`` of the measured state) to
@@ -14,15 +15,16 @@ same URDF, and runs a small controller node in this process that closes the loop
    (``M(q) q̈_d + c(q, q̇) + g(q)``, measured mode) plus a small joint PD. The tracking error is
    checked against :data:`TRACK_ERROR_BOUND`.
 
-It prints one line per phase with PASS/FAIL and writes a PNG (joint positions and applied
-torques over time, phases shaded). Every process it starts is stopped before it returns; each
+It prints one line per phase with PASS/FAIL and writes a PNG (``out/demo.png`` by default):
+actual and desired joint positions, the tracking error q - q_d, and the applied torques over
+time, phases shaded. Every process it starts is stopped before it returns; each
 wait has a deadline. Run: ``python -m robot_dynamics_ros.tools.demo [robot] [--duration-scale S]``.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import os
 from pathlib import Path
 import signal
@@ -34,15 +36,17 @@ import time
 import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 import yaml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.demo_controller import (  # noqa: F401 - quintic, pd_gains re-exported
+    STATE_PERIOD,
+    DemoController,
+    RobotSetup,
+    pd_gains,
+    quintic,
+)
 
 #: Max |q - q_start| over the hold phase, rad. The simulator integrates the very model the
 #: dynamics node compensates, and the arm starts at rest, so τ = g(q) gives q̈ = 0 up to
@@ -62,25 +66,10 @@ TRACK_ERROR_BOUND = 0.05
 #: it (``friction.viscous`` = URDF damping + this), so its feedforward matches the simulator.
 SIM_DAMPING = 0.5
 
-#: Default (unscaled) phase durations, s.
-HOLD_TIME, FALL_TIME, MOVE_TIME, SETTLE_TIME = 3.0, 0.8, 3.0, 1.0
-STATE_PERIOD = 1.0 / 250.0  # s, simulated time between two joint_states (publish_rate)
 STARTUP_TIMEOUT = 60.0  # s: both nodes up and the first gravity command seen
 
 PANDA_READY = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]  # rad, the Panda's "ready" pose
 REPO = Path(__file__).resolve().parents[2]
-
-
-@dataclass
-class RobotSetup:
-    """What the two nodes need for one robot: params sections and the start pose."""
-
-    name: str
-    joint_names: tuple[str, ...]
-    start: np.ndarray
-    locked_joints: list[str] = field(default_factory=list)
-    locked_positions: list[float] = field(default_factory=list)
-    dynamics_params: dict = field(default_factory=dict)
 
 
 def robot_setup(robot: str) -> RobotSetup:
@@ -152,29 +141,6 @@ def params_file(setup: RobotSetup, directory: Path, integrator: str) -> Path:
     return path
 
 
-def quintic(start: np.ndarray, start_velocity: np.ndarray, goal: np.ndarray,
-            duration: float, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Position, velocity and acceleration of a quintic at time ``t`` (s).
-
-    It goes from (``start``, ``start_velocity``, zero acceleration) to (``goal``, 0, 0) in
-    ``duration`` s and holds the goal afterwards.
-    """
-    if t >= duration:
-        zeros = np.zeros_like(goal)
-        return goal.copy(), zeros, zeros
-    t = max(t, 0.0)
-    T = duration  # noqa: N806 - the usual symbol
-    q0, v0, d = start, start_velocity, goal - start
-    # q(t) = q0 + v0 t + c3 t^3 + c4 t^4 + c5 t^5 with q(T) = goal, q'(T) = 0, q''(T) = 0.
-    c3 = (10 * d - 6 * v0 * T) / T ** 3
-    c4 = (-15 * d + 8 * v0 * T) / T ** 4
-    c5 = (6 * d - 3 * v0 * T) / T ** 5
-    position = q0 + v0 * t + c3 * t ** 3 + c4 * t ** 4 + c5 * t ** 5
-    velocity = v0 + 3 * c3 * t ** 2 + 4 * c4 * t ** 3 + 5 * c5 * t ** 4
-    acceleration = 6 * c3 * t + 12 * c4 * t ** 2 + 20 * c5 * t ** 3
-    return position, velocity, acceleration
-
-
 @dataclass
 class PhaseResult:
     """One phase: name, start/end on the demo clock (s), the number checked, and the verdict."""
@@ -185,149 +151,6 @@ class PhaseResult:
     value: float = float("nan")
     passed: bool = False
     line: str = ""
-
-
-def pd_gains(joint_count: int, inertia_diagonal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Small joint PD: 1.5 Hz bandwidth, critically damped for each joint's own inertia.
-
-    ``Kp = I ω²``, ``Kd = 2 I ω`` with ``ω = 2π·1.5 rad/s`` and ``I`` the diagonal of the mass
-    matrix at the start pose: slow next to the loop delay (4 to 12 ms), so it stays stable, and
-    it only corrects the residual of the feedforward.
-    """
-    omega = 2 * np.pi * 1.5
-    inertia = np.maximum(inertia_diagonal, 1e-3)
-    return inertia * omega ** 2, 2 * inertia * omega
-
-
-class DemoController:
-    """The in-process controller node; all logic runs in its callbacks (one thread)."""
-
-    def __init__(self, context, setup: RobotSetup, scale: float):
-        self.node = Node("demo_controller", context=context)
-        self.setup = setup
-        self.dof = len(setup.joint_names)
-        locked = dict(zip(setup.locked_joints, setup.locked_positions or
-                          [0.0] * len(setup.locked_joints), strict=True))
-        dynamics = RobotDynamics(load_model(robot=setup.name, locked_joints=locked))
-        self.kp, self.kd = pd_gains(self.dof, np.diag(dynamics.mass_matrix(setup.start)))
-        self.hold_time, self.fall_time = HOLD_TIME * scale, FALL_TIME * scale
-        self.move_time, self.settle_time = MOVE_TIME * scale, SETTLE_TIME * scale
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-        self._effort_pub = self.node.create_publisher(Float64MultiArray,
-                                                      "/robot_sim/effort_command", reliable)
-        self._reference_pub = self.node.create_publisher(JointTrajectory,
-                                                         "/robot_dynamics/reference", reliable)
-        self.node.create_subscription(JointState, "joint_states", self.joint_states_callback,
-                                      reliable)
-        self.node.create_subscription(Float64MultiArray, "/robot_dynamics/gravity/command",
-                                      self.gravity_callback, reliable)
-        self.node.create_subscription(Float64MultiArray,
-                                      "/robot_dynamics/inverse_dynamics/command",
-                                      self.inverse_callback, reliable)
-        self.phase = "startup"
-        self.t0: int | None = None  # demo clock origin: stamp (ns) of the state held first
-        self.q = self.v = None
-        self.samples: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, q, applied effort)
-        self.desired: list[tuple[float, np.ndarray]] = []  # (t, q_d) in the tracking phase
-        self.phase_start: dict[str, float] = {}
-        self.hold_pose: np.ndarray | None = None
-        self.track_from: tuple[np.ndarray, np.ndarray] | None = None
-        self.gravity_commands = 0
-        self.first_track_state = False
-        self.state_stamp_ns: int | None = None  # header stamp of the latest joint_states
-        self.state_received: float | None = None  # monotonic receive time of that state
-        self.latencies: list[float] = []  # wall s, from receiving a state to a command sent
-
-    # ------------------------------------------------------------------ helpers
-    def now(self) -> float:
-        """Seconds on the demo clock: simulated time of the latest state since the hold began."""
-        if self.t0 is None or self.state_stamp_ns is None:
-            return 0.0
-        return (self.state_stamp_ns - self.t0) * 1e-9
-
-    def _send(self, torques) -> None:
-        if self.state_received is not None:
-            self.latencies.append(time.monotonic() - self.state_received)
-        self._effort_pub.publish(Float64MultiArray(data=[float(x) for x in torques]))
-
-    def _enter(self, phase: str) -> None:
-        self.phase = phase
-        self.phase_start[phase] = self.now()
-
-    def _advance(self) -> None:
-        t = self.now()
-        if self.phase == "hold" and t - self.phase_start["hold"] >= self.hold_time:
-            self._enter("fall")
-        elif self.phase == "fall" and t - self.phase_start["fall"] >= self.fall_time:
-            self.track_from = (self.q.copy(), self.v.copy())
-            self._enter("track")
-            self.first_track_state = True
-        elif self.phase == "track" and (t - self.phase_start["track"]
-                                         >= self.move_time + self.settle_time):
-            self._enter("done")
-
-    def desired_state(self, ahead: float = 0.0):
-        """(q_d, v_d, a_d) of the tracking trajectory at the latest state's time + ``ahead`` s."""
-        start, start_velocity = self.track_from
-        return quintic(start, start_velocity, self.setup.start, self.move_time,
-                       self.now() + ahead - self.phase_start["track"])
-
-    # ------------------------------------------------------------------ callbacks
-    def joint_states_callback(self, message) -> None:
-        """Record the state; in the fall phase send zeros, in tracking publish the reference.
-
-        The reference is published one state period ahead (for the next state's time), so it
-        is in the dynamics node before the state it belongs to: each ``~/inverse_dynamics``
-        then answers a state with that state's q̈_d, and every state gets a command (the
-        simulator runs in lockstep).
-        """
-        if len(message.position) != self.dof or list(message.name) != list(
-                self.setup.joint_names):
-            return
-        self.q = np.array(message.position)
-        self.state_received = time.monotonic()
-        stamp = message.header.stamp
-        self.state_stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        self.v = np.array(message.velocity)
-        if self.t0 is None:
-            return
-        self.samples.append((self.now(), self.q.copy(), np.array(message.effort)))
-        self._advance()
-        if self.phase == "fall":
-            self._send(np.zeros(self.dof))
-        elif self.phase == "track":
-            self.desired.append((self.now(), self.desired_state()[0]))
-            q_d, v_d, a_d = self.desired_state(ahead=STATE_PERIOD)
-            reference = JointTrajectory(joint_names=list(self.setup.joint_names))
-            reference.points = [JointTrajectoryPoint(
-                positions=[float(x) for x in q_d], velocities=[float(x) for x in v_d],
-                accelerations=[float(x) for x in a_d])]
-            self._reference_pub.publish(reference)
-
-    def gravity_callback(self, message) -> None:
-        """Hold phase (and startup): forward g(q) to the simulator."""
-        self.gravity_commands += 1
-        if self.phase == "startup" and self.q is not None:
-            self.t0 = self.state_stamp_ns
-            self.hold_pose = self.q.copy()
-            self._enter("hold")
-        if self.phase == "hold":
-            self._send(message.data)
-        elif self.phase == "track" and self.first_track_state:
-            # No reference reached the dynamics node before this first tracking state, so no
-            # ~/inverse_dynamics answers it: g(q) + PD once (q̈_d(0) = 0 anyway).
-            self.first_track_state = False
-            self._send(np.asarray(message.data) + self._feedback())
-
-    def inverse_callback(self, message) -> None:
-        """Tracking phase: feedforward M q̈_d + c + g plus the PD on the latest state."""
-        if self.phase != "track" or self.q is None or self.first_track_state:
-            return
-        self._send(np.asarray(message.data) + self._feedback())
-
-    def _feedback(self) -> np.ndarray:
-        q_d, v_d, _ = self.desired_state()
-        return self.kp * (q_d - self.q) + self.kd * (v_d - self.v)
 
 
 def _start(module: str, params: Path, log_path: Path, env: dict) -> subprocess.Popen:
@@ -380,11 +203,8 @@ def evaluate(controller: DemoController) -> list[PhaseResult]:
     fall.line = (f"phase 2 fall  (τ = 0,    {fall.end - fall.start:4.1f} s): max drift "
                  f"{fall.value:.2e} rad   (must exceed {FALL_MIN_DRIFT:g} rad)")
     if controller.desired:
-        desired_t = np.array([d[0] for d in controller.desired])
-        desired_q = np.array([d[1] for d in controller.desired])
-        in_track = (times >= track.start) & (times <= desired_t[-1])
-        index = np.clip(np.searchsorted(desired_t, times[in_track]), 0, desired_t.size - 1)
-        errors = np.abs(positions[in_track] - desired_q[index])
+        _, _, error = tracking_error(controller)
+        errors = np.abs(error)
         track.value = float(errors.max()) if errors.size else float("nan")
         final = float(np.abs(positions[-1] - controller.setup.start).max())
         track.passed = bool(errors.size) and track.value < TRACK_ERROR_BOUND
@@ -396,8 +216,25 @@ def evaluate(controller: DemoController) -> list[PhaseResult]:
     return results
 
 
+def tracking_error(controller: DemoController) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t [s], q_d [rad], q - q_d [rad]) at every recorded state of the tracking phase.
+
+    q_d at a state is the desired position the controller computed for that state's time.
+    """
+    if not controller.desired:
+        empty = np.zeros((0, len(controller.setup.joint_names)))
+        return np.zeros(0), empty, empty
+    times = np.array([sample[0] for sample in controller.samples])
+    positions = np.array([sample[1] for sample in controller.samples])
+    desired_t = np.array([d[0] for d in controller.desired])
+    desired_q = np.array([d[1] for d in controller.desired])
+    in_track = (times >= desired_t[0]) & (times <= desired_t[-1])
+    index = np.clip(np.searchsorted(desired_t, times[in_track]), 0, desired_t.size - 1)
+    return times[in_track], desired_q[index], positions[in_track] - desired_q[index]
+
+
 def plot(controller: DemoController, results: list[PhaseResult], path: Path) -> None:
-    """Joint positions and applied torques over time, phases shaded; a small PNG."""
+    """Positions (actual, and desired while tracking), tracking error, torques; a small PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -406,19 +243,28 @@ def plot(controller: DemoController, results: list[PhaseResult], path: Path) -> 
     times = np.array([sample[0] for sample in controller.samples])
     positions = np.array([sample[1] for sample in controller.samples])
     efforts = np.array([sample[2] for sample in controller.samples])
-    figure, (top, bottom) = plt.subplots(2, 1, sharex=True, figsize=(8, 5.2), dpi=80)
+    track_t, desired, error = tracking_error(controller)
+    figure, (top, middle, bottom) = plt.subplots(
+        3, 1, sharex=True, figsize=(8, 6.6), dpi=80, gridspec_kw={"height_ratios": [3, 1.6, 2]})
     for joint, name in enumerate(controller.setup.joint_names):
         label = name.replace(f"{controller.setup.name}_", "")
-        top.plot(times, positions[:, joint], linewidth=1.0, label=label)
+        line, = top.plot(times, positions[:, joint], linewidth=1.0, label=label)
+        if track_t.size:
+            top.plot(track_t, desired[:, joint], linewidth=1.0, linestyle="--",
+                     color=line.get_color())
+            middle.plot(track_t, error[:, joint] * 1e3, linewidth=0.8, color=line.get_color())
         bottom.plot(times, efforts[:, joint], linewidth=1.0)
+    if track_t.size:
+        top.plot([], [], color="grey", linestyle="--", label="desired q_d")
     colours = {"hold": "#d8ecd8", "fall": "#f4d8d8", "track": "#d8e0f4"}
     for result in results:
         if np.isfinite(result.start):
-            for axis in (top, bottom):
+            for axis in (top, middle, bottom):
                 axis.axvspan(result.start, result.end, color=colours[result.name], zorder=0)
             top.text((result.start + result.end) / 2, 1.02, result.name, ha="center",
                      va="bottom", transform=top.get_xaxis_transform())
-    top.set_ylabel("position (rad)")
+    top.set_ylabel("position (rad)\nsolid q, dashed q_d")
+    middle.set_ylabel("q - q_d (mrad)")
     bottom.set_ylabel("applied torque (N m)")
     bottom.set_xlabel("simulated time (s)")
     top.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
@@ -479,19 +325,25 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
     return results, np.array(controller.latencies)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line: run, print the summary, write the plot; 0 if every phase passed."""
+def build_parser() -> argparse.ArgumentParser:
+    """The demo's command line (``python -m robot_dynamics_ros.tools.demo --help``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("robot", nargs="?", default="panda",
                         help="example-robot-data robot (default: panda, fingers locked)")
     parser.add_argument("--duration-scale", type=float, default=1.0,
                         help="multiply every phase duration (default 1: 3 + 0.8 + 4 s)")
-    parser.add_argument("--plot", type=Path, default=REPO / "docs" / "demo.png",
-                        help="PNG to write (default docs/demo.png)")
+    parser.add_argument("--plot", type=Path, default=Path("out") / "demo.png",
+                        help="PNG to write (default out/demo.png; `make demo-docs` writes "
+                             "the tracked docs/demo.png)")
     parser.add_argument("--no-plot", action="store_true", help="do not write the PNG")
     parser.add_argument("--integrator", choices=("semi_implicit", "rk4"),
                         default="semi_implicit")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: run, print the summary, write the plot; 0 if every phase passed."""
+    args = build_parser().parse_args(argv)
     started = time.monotonic()
     results, latencies = run(args.robot, args.duration_scale, None if args.no_plot else args.plot,
                   args.integrator)
