@@ -15,8 +15,9 @@ libraries) runs, with every figure side by side with its baseline:
 4. start-up time (process spawn → first ``~/gravity``) and RSS.
 5. the peers' compute cost per call on the same URDF (``bench/peers.py``).
 
-Results go to ``bench/results/bench.json`` and ``bench/results/bench.md``; the targets of
-issue 4 are printed as PASS/FAIL. Nothing here is a test: no assertion, only reports.
+Results go to ``out/bench/bench.json`` and ``out/bench/bench.md`` (ignored by git; ``make
+bench-record`` writes the tracked ``bench/results/`` instead); the targets of issue 4 are
+printed as PASS/FAIL. Nothing here is a test: no assertion, only reports.
 
 Every rclpy process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the
 ``ROS_DOMAIN_ID`` of the environment (77 if unset, like the Makefile).
@@ -755,7 +756,7 @@ def markdown(report: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the benchmark; write ``bench/results/bench.{json,md}``; print PASS/FAIL."""
+    """Run the benchmark; write ``<output>/bench.{json,md}``; print PASS/FAIL."""
     parser = argparse.ArgumentParser(description="robot_dynamics_ros benchmark (issue 4)")
     parser.add_argument("--quick", action="store_true",
                         help="short run (2 000 messages per server, fewer requests)")
@@ -768,7 +769,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="install the peer libraries into .venv-bench-peers first")
     parser.add_argument("--skip", nargs="*", default=[],
                         choices=["streams", "sustained", "batch", "peers"])
-    parser.add_argument("--output", type=Path, default=BENCH_DIR / "results")
+    parser.add_argument("--output", type=Path, default=BENCH_DIR.parent / "out" / "bench",
+                        help="results folder (default out/bench; bench/results is tracked)")
     options = parser.parse_args(argv)
     messages = options.messages or (2000 if options.quick else 10_000)
     rounds = 2 if messages >= 2000 else 1

@@ -1,9 +1,10 @@
 """Print the markdown tables of the nodes' parameters (from their ParamSpec tables).
 
-``python scripts/param_table.py`` prints them; ``--write README.md`` replaces the text between
-each table's ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` markers (dynamics node, lifecycle
-extras, simulator). test/test_docs.py checks that the
-README holds exactly this table, so the documentation cannot drift from the code.
+``python scripts/param_table.py`` prints them; ``--write`` replaces the text between each
+table's ``<!-- NAME:begin -->`` and ``<!-- NAME:end -->`` markers in its page (:data:`PAGES`:
+dynamics node in ``docs/parameters.md``, lifecycle extras in ``docs/ros2_control.md``,
+simulator in ``docs/simulator.md``). test/test_docs.py checks that the pages hold exactly
+these tables, so the documentation cannot drift from the code.
 """
 
 from __future__ import annotations
@@ -18,11 +19,18 @@ from robot_dynamics_ros.ros.lifecycle_dynamics_node import ACTIVATION_RAMP  # no
 from robot_dynamics_ros.ros.sim_node import SIM_PARAMETERS  # noqa: E402
 from robot_dynamics_ros.server.parameters import PARAMETERS  # noqa: E402
 
-#: Marker name in the README → the parameter specs whose table goes between its markers.
+#: Marker name → the parameter specs whose table goes between its markers.
 TABLES = {
     "parameters": PARAMETERS,
     "lifecycle-parameters": (ACTIVATION_RAMP,),
     "sim-parameters": SIM_PARAMETERS,
+}
+ROOT = Path(__file__).resolve().parents[1]
+#: Marker name → the page (relative to the repository) that holds the table.
+PAGES = {
+    "parameters": Path("docs/parameters.md"),
+    "lifecycle-parameters": Path("docs/ros2_control.md"),
+    "sim-parameters": Path("docs/simulator.md"),
 }
 
 
@@ -63,18 +71,20 @@ def param_table(specs=PARAMETERS) -> str:
 def main() -> int:
     """Print the table, or write it into a file between the markers."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", type=Path, help="file to update between the markers")
+    parser.add_argument("--write", action="store_true",
+                        help="update the tables between their markers in the docs pages")
     args = parser.parse_args()
-    if args.write is None:
+    if not args.write:
         for name, specs in TABLES.items():
             print(f"{name}:\n{param_table(specs)}\n")
         return 0
-    text = args.write.read_text(encoding="utf-8")
     for name, specs in TABLES.items():
+        page = ROOT / PAGES[name]
+        text = page.read_text(encoding="utf-8")
         begin, end = markers(name)
         start, stop = text.index(begin) + len(begin), text.index(end)
         text = text[:start] + "\n" + param_table(specs) + "\n" + text[stop:]
-    args.write.write_text(text, encoding="utf-8")
+        page.write_text(text, encoding="utf-8")
     return 0
 
 
