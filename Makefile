@@ -5,7 +5,8 @@
 #   make demo    scripts/demo.sh $(ROBOT)  (closed-loop demo, default robot panda; out/demo.png)
 #   make bench   bench/run_bench.py $(BENCH_ARGS)  (results in out/bench)
 #   make demo-docs / bench-record   the same, writing the tracked docs/demo.png / bench/results
-#   make sample-recording   out/sample_calib: a rosbag2 of sim_node for `robot-dynamics identify`
+#   make sample-recording   out/sample_calib: a sample rosbag2 for `robot-dynamics identify`
+#   make ros2-cli  the real ros2 / ros2 launch into $(VENV) from ../shared/tools (once)
 #   make soak    scripts/soak.py --duration $(DURATION)
 #   make lint    ruff only
 #   make clean   build/test leftovers (keeps .venv);  make distclean also removes .venv
@@ -36,7 +37,7 @@ DURATION ?= 30
 # make demo ROBOT=ur5 runs the demo on another example-robot-data robot (default: panda).
 ROBOT ?=
 
-.PHONY: all venv test lint demo demo-docs bench bench-record sample-recording soak clean distclean
+.PHONY: all venv test lint demo demo-docs bench bench-record sample-recording ros2-cli soak clean distclean
 .DELETE_ON_ERROR:
 
 all: test
@@ -94,6 +95,16 @@ bench: venv
 
 bench-record: venv
 	$(BIN)/python bench/run_bench.py --output bench/results $(BENCH_ARGS)
+
+# The real ros2 CLI and ros2 launch (Jazzy sources in ../shared/vendor) into the venv, once:
+# the tests that run the documented ros2 commands use it (or a ros2 on PATH; else they skip).
+SHARED_TOOLS ?= $(abspath ..)/shared/tools
+ros2-cli: venv
+	@if [ -x $(BIN)/ros2 ] && $(BIN)/ros2 launch --help >/dev/null 2>&1; then \
+	  echo "ros2-cli: $(BIN)/ros2 already has launch"; \
+	elif [ -f $(SHARED_TOOLS)/install-ros2-launch ]; then \
+	  bash $(SHARED_TOOLS)/install-ros2-launch $(VENV); \
+	else echo "ros2-cli: no $(SHARED_TOOLS)/install-ros2-launch; ros2 tests will skip" >&2; fi
 
 sample-recording: venv
 	$(BIN)/python scripts/sample_recording.py out/sample_calib
