@@ -169,8 +169,14 @@ def cli(ros2, ros_env, tmp_path):
 
 
 def _echoed(text: str) -> dict:
-    """The first message printed by ``ros2 topic echo`` (YAML, ended by ``---``)."""
-    return yaml.safe_load(text.split("\n---")[0])
+    """The first message printed by ``ros2 topic echo`` (YAML, ended by ``---``).
+
+    Without the lines of echo's "A message was lost!!!" notice (printed when the sender's
+    sequence numbers jump, e.g. an echo that joins a 50 Hz stream), which are not YAML.
+    """
+    lines = [line for line in text.splitlines()
+             if not line.startswith(("A message was lost", "\t"))]
+    return yaml.safe_load("\n".join(lines).split("\n---")[0])
 
 
 def _wait_for_subscriber(probe, executor, topic: str, count: int, timeout: float = 30.0):
@@ -259,18 +265,28 @@ def test_documented_node_commands(cli, probe):
 @pytest.mark.timeout(400)
 def test_documented_lifecycle_commands(cli):
     cli.start(RUN_LIFECYCLE)
-    deadline = time.monotonic() + CLI_TIMEOUT
-    while True:  # the node needs a few seconds to come up; `get` fails until it does
-        try:
-            state = cli.run(LIFECYCLE_GET, timeout=20)
-            break
-        except AssertionError:
-            if time.monotonic() > deadline:
-                raise
+
+    def until_found(command: str) -> str:
+        """Run ``command`` until the CLI finds the node.
+
+        ("Node not found" while the discovery of the just-started node, or the ros2
+        daemon's view of it, is incomplete.)
+        """
+        deadline = time.monotonic() + CLI_TIMEOUT
+        while True:
+            try:
+                return cli.run(command, timeout=30)
+            except AssertionError as error:
+                if "Node not found" not in str(error) and "not available" not in str(error):
+                    raise
+                if time.monotonic() > deadline:
+                    raise
+
+    state = until_found(LIFECYCLE_GET)
     assert state.strip() == "unconfigured [1]", state
     for command in LIFECYCLE_SETS:
-        assert "Transitioning successful" in cli.run(command), command
-    assert cli.run(LIFECYCLE_GET).strip() == "inactive [2]"
+        assert "Transitioning successful" in until_found(command), command
+    assert until_found(LIFECYCLE_GET).strip() == "inactive [2]"
 
 
 def test_documented_ros2_control_command_starts_the_node(cli, probe):

@@ -34,6 +34,7 @@ import weakref
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.task import Future
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -364,9 +365,12 @@ class ForwardDynamicsClient:
         """
         with self._lock:
             pending, self._pending = list(self._pending.values()), {}
-            running = not self._destroyed and not self._timer.is_canceled()
-            if running:
-                self._timer.cancel()
+            try:
+                running = not self._destroyed and not self._timer.is_canceled()
+                if running:
+                    self._timer.cancel()
+            except InvalidHandle:  # the node (and its timer) was destroyed before the client
+                running = False
         for request in pending:
             request.future.cancel()
         if running and settle > 0:
