@@ -143,9 +143,16 @@ def cli(ros2, ros_env, tmp_path):
             return process
 
         def run(self, command: str, timeout: float = CLI_TIMEOUT) -> str:
-            process, out, _ = ros_test_utils.communicate_in_session(
-                ["bash", "-c", documented(command)], env, timeout, cwd=REPO,
-                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            deadline = time.monotonic() + timeout
+            while True:
+                process, out, _ = ros_test_utils.communicate_in_session(
+                    ["bash", "-c", documented(command)], env, timeout, cwd=REPO,
+                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                # A fresh `ros2 topic echo` may not have discovered the topic's type yet
+                # (its own discovery, not the probe's): as a user would, try again.
+                if ("Could not determine the type" not in out
+                        or time.monotonic() > deadline):
+                    break
             assert process.returncode == 0, f"{command} exited {process.returncode}:\n{out}"
             return out
 
