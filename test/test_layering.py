@@ -60,10 +60,6 @@ ROS_SUFFIXES = ('_msgs', '_srvs', '_interfaces')
 #: target design today. Each entry names the change that removes it; the lead deletes the entry
 #: at that merge (test_known_violations_are_still_real then insists).
 KNOWN_VIOLATIONS = {
-    # Issue 10 item 6: cli and identification_cli import each other (lazily); a shared helper
-    # module breaks the cycle.
-    (f'{PACKAGE}.tools.identification_cli', f'{PACKAGE}.tools.cli'):
-        'issue 10 item 6: the cli cycle broken by a shared helper module',
 }
 #: Modules outside core that still read the Pinocchio model (``.model``), with the fix.
 KNOWN_MODEL_READERS = {

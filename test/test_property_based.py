@@ -13,7 +13,7 @@ arbitrary names (model joints, other names, duplicates), arbitrary lengths and a
 
 from __future__ import annotations
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 import numpy as np
 import pytest
@@ -154,11 +154,22 @@ def test_joint_states_never_raise_never_publish_non_finite(rig, messages):
     rig.check_outputs()
 
 
+#: A well-formed reference and complete, unstamped joint state: hypothesis runs this example
+#: first, so ~/inverse_dynamics is exercised whatever the generated examples happen to hit.
+GOOD_REFERENCE = JointTrajectory(joint_names=PANDA_JOINTS, points=[JointTrajectoryPoint(
+    positions=[0.1] * 7, velocities=[0.2] * 7, accelerations=[0.3] * 7)])
+GOOD_STATE = JointState(name=PANDA_JOINTS, position=[0.1, -0.5, 0.2, -2.0, 0.1, 1.5, 0.7],
+                        velocity=[0.1] * 7)
+
+
 @HYPOTHESIS
 @given(reference=trajectories(effort=False), state=joint_state_messages())
+@example(reference=GOOD_REFERENCE, state=GOOD_STATE)
 def test_references_never_raise_never_publish_non_finite(rig, reference, state):
     rig.node.reference_callback(reference)
     rig.node.joint_states_callback(state)
+    if reference is GOOD_REFERENCE:  # its answer must arrive, however loaded the machine
+        assert rig.spin_until(lambda: rig.received["inverse_dynamics"])
     rig.drain()
     rig.check_outputs()
 
