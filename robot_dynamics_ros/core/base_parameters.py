@@ -80,7 +80,7 @@ def body_links(dynamics: RobotDynamics) -> tuple[str, ...]:
     for joint_id in range(1, model.njoints):
         candidates = [frame for frame in model.frames
                       if frame.type == pin.FrameType.BODY and frame.parentJoint == joint_id
-                      and frame.previousFrame == model.getFrameId(model.names[joint_id])]
+                      and frame.parentFrame == model.getFrameId(model.names[joint_id])]
         if not candidates:
             candidates = [frame for frame in model.frames
                           if frame.type == pin.FrameType.BODY and frame.parentJoint == joint_id]

@@ -4,7 +4,11 @@ Pipeline of :func:`identify_arm`, on a :class:`~robot_dynamics_ros.core.recordin
 (positions, velocities, measured efforts in the model's joint order):
 
 1. **Samples.** ``q̈`` from the velocities (central differences + centred moving average,
-   :func:`~robot_dynamics_ros.core.identification.estimate_accelerations`). The last
+   :func:`~robot_dynamics_ros.core.identification.estimate_accelerations`). Samples within
+   ``reversal_guard`` samples of a velocity sign change of any joint are dropped: there Coulomb
+   friction flips, the true ``q̈`` jumps by ``2·f_c/M`` and the smoothed estimate, which
+   straddles the jump, is wrong by up to half of it (measured on the UR5 under a tracking
+   controller: torque errors of 1–2 N·m at reversals, 0.03 N·m elsewhere). The last
    ``validation_fraction`` of the recording (by time) is held out: never fitted, only predicted.
 2. **Regressor.** ``τ = Y_b(q, q̇, q̈)·β`` with the numerical base parameters ``β = B·π`` of
    :mod:`robot_dynamics_ros.core.base_parameters` (rigid bodies, viscous and Coulomb friction,
@@ -63,6 +67,7 @@ from robot_dynamics_ros.core.physical_parameters import (
     log_cholesky_from_parameters,
     log_cholesky_jacobian,
     parameters_from_log_cholesky,
+    parameters_from_pseudo_inertia,
     physical_violations,
     pseudo_inertia,
 )
@@ -88,6 +93,8 @@ class ArmIdentificationOptions:
     :param physical: fit a physically consistent model (False: the calibrated model is the
         nominal one moved by the least change that reproduces ``β̂``; may be unphysical).
     :param seed: seed of the random states of the base-parameter reduction.
+    :param reversal_guard: samples dropped on each side of a velocity sign change of any
+        joint (None: ``acceleration_window // 2 + 2``); see the module docstring, step 1.
     """
 
     fit_offsets: bool = False
@@ -98,6 +105,7 @@ class ArmIdentificationOptions:
     prior_scale: float = 1.0
     physical: bool = True
     seed: int = 0
+    reversal_guard: int | None = None
 
 
 @dataclass
@@ -116,6 +124,7 @@ class ArmIdentification:
     samples_validation: int
     condition_number: float
     relative_singular_values: np.ndarray
+    samples_excluded: int = 0
     problems: list[str] = field(default_factory=list)
     weak_directions: list[str] = field(default_factory=list)
     base_estimates: np.ndarray | None = None
@@ -160,6 +169,7 @@ class ArmIdentification:
             "samples_total": self.samples_total,
             "samples_fit": self.samples_fit,
             "samples_validation": self.samples_validation,
+            "samples_excluded": self.samples_excluded,
             "parameter_count": self.regressor.count,
             "rank": self.basis.rank,
             "condition_number": (self.condition_number if math.isfinite(self.condition_number)
@@ -229,10 +239,11 @@ def _rms(residuals: np.ndarray) -> np.ndarray:
 
 
 def _least_squares(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Full-rank least squares by the column-scaled normal equations (see identify_arm)."""
     scale = np.linalg.norm(matrix, axis=0)
     scale = np.where(scale > 0.0, scale, 1.0)
-    solution, *_ = np.linalg.lstsq(matrix / scale, rhs, rcond=None)
-    return solution / scale
+    gram = matrix.T @ matrix / np.outer(scale, scale)
+    return np.linalg.solve(gram, (matrix.T @ rhs) / scale) / scale
 
 
 def _weak_directions(vt: np.ndarray, relative: np.ndarray, rcond: float,
@@ -244,6 +255,19 @@ def _weak_directions(vt: np.ndarray, relative: np.ndarray, rcond: float,
         terms = " ".join(f"{vector[k]:+.2f}·[{names[k]}]" for k in top)
         lines.append(f"relative singular value {relative[index]:.2e}: {terms}")
     return lines
+
+
+def near_reversals(velocities: np.ndarray, guard: int) -> np.ndarray:
+    """(N,) True for samples within ``guard`` samples of a sign change of any joint's q̇."""
+    signs = np.sign(velocities)
+    flips = np.flatnonzero((signs[1:] != signs[:-1]).any(axis=1))  # between k and k+1
+    mask = np.zeros(velocities.shape[0], dtype=bool)
+    if guard <= 0 or flips.size == 0:
+        return mask
+    marks = np.zeros(velocities.shape[0] + 1, dtype=int)
+    np.add.at(marks, np.clip(flips - guard + 1, 0, None), 1)
+    np.add.at(marks, np.clip(flips + guard + 1, None, velocities.shape[0]), -1)
+    return np.cumsum(marks[:-1]) > 0
 
 
 def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
@@ -263,16 +287,24 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
     regressor = ArmRegressor(dynamics, options.fit_offsets, options.coulomb_velocity_scale)
     basis = basis or base_parameters(regressor, seed=options.seed)
     dof = dynamics.dof
-    times = recording.times
-    accelerations = estimate_accelerations(times, recording.velocities,
+    accelerations = estimate_accelerations(recording.times, recording.velocities,
                                            options.acceleration_window)
-    count = recording.count
+    count_total = recording.count
+    guard = (options.reversal_guard if options.reversal_guard is not None
+             else max(int(options.acceleration_window), 1) // 2 + 2)
+    keep = ~near_reversals(recording.velocities, guard)
+    times = recording.times[keep]
+    positions, velocities = recording.positions[keep], recording.velocities[keep]
+    accelerations, efforts = accelerations[keep], recording.efforts[keep]
+    count = int(keep.sum())
     split = count
-    if options.validation_fraction > 0.0 and count > 1:
-        cut_time = times[0] + (1.0 - options.validation_fraction) * (times[-1] - times[0])
+    if options.validation_fraction > 0.0 and count_total > 1:
+        start, end = recording.times[0], recording.times[-1]
+        cut_time = start + (1.0 - options.validation_fraction) * (end - start)
         split = int(np.searchsorted(times, cut_time, side="right"))
-    result = ArmIdentification(regressor, basis, tuple(dynamics.joint_names), count, split,
-                               count - split, math.inf, np.zeros(0))
+    result = ArmIdentification(regressor, basis, tuple(dynamics.joint_names), count_total,
+                               split, count - split, math.inf, np.zeros(0),
+                               samples_excluded=count_total - count)
     names = basis.names(digits=2)
     if split * dof < 3 * basis.rank:
         result.problems.append(
@@ -280,13 +312,19 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
             f"base parameters: record at least {3 * basis.rank // dof + 1} samples before the "
             "validation segment")
         return result
-    stacked = regressor.stacked(recording.positions, recording.velocities, accelerations)
+    stacked = regressor.stacked(positions, velocities, accelerations)
     base = stacked[:, basis.base_columns]
     fit_rows = slice(0, split * dof)
-    fit_matrix, fit_efforts = base[fit_rows], recording.efforts[:split].reshape(-1)
+    fit_matrix, fit_efforts = base[fit_rows], efforts[:split].reshape(-1)
+    # Everything below works on Gram matrices (rank × rank): a tall SVD or QR is ~100 times
+    # slower under a multithreaded BLAS on a busy machine. With unit-norm columns and a
+    # condition number ≤ 1/rcond = 1e4 the Gram's is ≤ 1e8, leaving ~8 correct digits.
     norms = np.linalg.norm(fit_matrix, axis=0)
-    scaled = fit_matrix / np.where(norms > 0.0, norms, 1.0)
-    _, singular, vt = np.linalg.svd(scaled, full_matrices=False)
+    norms = np.where(norms > 0.0, norms, 1.0)
+    gram = fit_matrix.T @ fit_matrix / np.outer(norms, norms)
+    eigenvalues, eigenvectors = np.linalg.eigh(gram)
+    singular = np.sqrt(np.clip(eigenvalues[::-1], 0.0, None))
+    vt = eigenvectors[:, ::-1].T
     relative = singular / singular[0] if singular[0] > 0.0 else np.zeros_like(singular)
     result.relative_singular_values = relative
     result.condition_number = float(1.0 / relative[-1]) if relative[-1] > 0.0 else math.inf
@@ -294,7 +332,7 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
         weak = int((relative < options.rcond).sum())
         result.weak_directions = _weak_directions(vt, relative, options.rcond, names)
         still = [name for name, moved in zip(dynamics.joint_names,
-                                             np.ptp(recording.positions[:split], axis=0) > 1e-3,
+                                             np.ptp(positions[:split], axis=0) > 1e-3,
                                              strict=True) if not moved]
         hint = f"; joints that never move: {', '.join(still)}" if still else ""
         result.problems.append(
@@ -342,7 +380,7 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
             result.link_problems[link] = problems
 
     # torques: nominal and calibrated, fit and validation
-    measured = recording.efforts
+    measured = efforts
     predicted_nominal = (stacked @ nominal).reshape(count, dof)
     predicted = (stacked @ parameters).reshape(count, dof)
     result.rms_fit_nominal = _rms(measured[:split] - predicted_nominal[:split])
@@ -366,9 +404,17 @@ def _physical_fit(regressor: ArmRegressor, basis: BaseParameters, bodies: _BodyM
     """
     body_count = regressor.body_count
     inertial = regressor.inertial_count
-    joint_values_nominal = nominal[inertial:].copy()
-    start = np.concatenate([np.concatenate([bodies.start(b) for b in range(body_count)]),
-                            joint_values_nominal])
+    # Prior centre: the nominal model. Start: the least-change model reproducing β̂, each main
+    # link projected onto the physical set (pseudo-inertia eigenvalues floored), so the
+    # iterations begin next to the optimum instead of at the far-off nominal.
+    prior_centre = np.concatenate([np.concatenate([bodies.start(b) for b in range(body_count)]),
+                                   nominal[inertial:]])
+    unconstrained = basis.to_full(estimate, nominal)
+    start = np.concatenate([
+        np.concatenate([_projected_theta(unconstrained[10 * b:10 * b + 10] - bodies.welded[b],
+                                         prior_centre[10 * b:10 * b + 10])
+                        for b in range(body_count)]),
+        unconstrained[inertial:]])
     per_joint = len(regressor.joint_parameters)
     suffixes = [regressor.joint_parameters[k % per_joint]
                 for k in range(regressor.count - inertial)]
@@ -390,7 +436,7 @@ def _physical_fit(regressor: ArmRegressor, basis: BaseParameters, bodies: _BodyM
 
     def residuals(x):
         data = data_map @ full_parameters(x) - data_target
-        return np.concatenate([data, (x - start) / widths])
+        return np.concatenate([data, (x - prior_centre) / widths])
 
     def jacobian(x):
         derivative = np.zeros((regressor.count, x.size))
@@ -406,6 +452,7 @@ def _physical_fit(regressor: ArmRegressor, basis: BaseParameters, bodies: _BodyM
     nonnegative = np.zeros(start.size, dtype=bool)
     nonnegative[10 * body_count:] = [s in _NONNEGATIVE for s in suffixes]
     x = start.copy()
+    x[nonnegative] = np.maximum(x[nonnegative], 0.0)
     for _ in range(regressor.count):  # active set: at most one pass per coefficient
         x = _levenberg_marquardt(residuals, jacobian, x, free)
         negative = nonnegative & free & (x < 0.0)
@@ -420,8 +467,26 @@ def _physical_fit(regressor: ArmRegressor, basis: BaseParameters, bodies: _BodyM
     return values, float(gap @ information @ gap), clamped
 
 
+def _projected_theta(parameters: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """θ of the body nearest to π among physical ones (pseudo-inertia eigenvalues floored)."""
+    eigenvalues, vectors = np.linalg.eigh(pseudo_inertia(parameters))
+    if not np.isfinite(eigenvalues).all() or eigenvalues[-1] <= 0.0:
+        return fallback
+    floored = np.maximum(eigenvalues, 1e-6 * eigenvalues[-1])
+    try:
+        return log_cholesky_from_parameters(
+            parameters_from_pseudo_inertia(vectors @ np.diag(floored) @ vectors.T))
+    except ValueError:
+        return fallback
+
+
 def _levenberg_marquardt(residuals, jacobian, x, free, iterations: int = 200):
-    """Minimise ``|r(x)|²`` over the ``free`` entries of x (Marquardt scaling, adaptive λ)."""
+    """Minimise ``|r(x)|²`` over the ``free`` entries of x (Marquardt scaling, adaptive λ).
+
+    The residuals are whitened (noise units), so the cost is a χ²: iterations stop once one
+    improves it by less than 1e-3, far below what the data can distinguish (after ~10–30
+    iterations; the tail that follows creeps along flat, prior-only directions).
+    """
     x = x.copy()
     r = residuals(x)
     cost = float(r @ r)
@@ -447,7 +512,8 @@ def _levenberg_marquardt(residuals, jacobian, x, free, iterations: int = 200):
         decrease = cost - cost_new
         x, r, cost = candidate, r_new, cost_new
         damping = max(damping / 10.0, 1e-12)
-        if decrease <= 1e-10 * max(cost, 1.0):
+        if decrease <= 1e-3:  # χ² in noise units: 1e-3 is statistically nothing
+
             break
     return x
 

@@ -7,6 +7,8 @@ Subcommands::
     robot-dynamics inverse ur5 -q ... -v ... -a ... [--tip-frame tool0 --tip-wrench 0 0 10 0 0 0]
     robot-dynamics forward ur5 -q ... -v ... -t ...
     robot-dynamics identify recording.mcap --frame panda_link8 -o payload.yaml
+    robot-dynamics excite ur5 -o excitation            # trajectory for --model full
+    robot-dynamics identify ur5 bag --model full -o calibration/
 
 The robot is an example-robot-data name or a URDF path (anything containing ``/`` or ending in
 ``.urdf``). Positions default to zero, velocities, accelerations and efforts too. ``--json``
@@ -110,6 +112,10 @@ def _run(args) -> int:
         from robot_dynamics_ros.tools.identification_cli import run_identify
 
         return run_identify(args)
+    if args.command == "excite":
+        from robot_dynamics_ros.tools.excitation_cli import run_excite
+
+        return run_excite(args)
     loaded = _load(args)
     if args.command == "info":
         info = _info(loaded)
@@ -200,6 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
         add_identify_parser = None
     if add_identify_parser is not None:
         add_identify_parser(commands)
+    from robot_dynamics_ros.tools.excitation_cli import add_excite_parser
+
+    add_excite_parser(commands)
     return parser
 
 

@@ -41,6 +41,7 @@ from robot_dynamics_ros.core.identification import (
     identify_payload,
 )
 from robot_dynamics_ros.core.recording import read_recording
+from robot_dynamics_ros.tools.full_identification_cli import add_full_arguments, run_full_identify
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -56,7 +57,7 @@ def add_identify_parser(commands) -> None:
         description=__doc__.split("\n\n")[0])
     parser.add_argument("robot", help="example-robot-data name (panda, ur5, ...) or URDF path")
     parser.add_argument("recording", help="rosbag2 directory, .mcap, .db3, or CSV file")
-    parser.add_argument("--frame", required=True, help="model frame carrying the payload")
+    parser.add_argument("--frame", help="model frame carrying the payload (payload model)")
     parser.add_argument("--topic", default="/joint_states", help="JointState topic in the bag")
     parser.add_argument("--offsets", action="store_true", help="fit a torque offset per joint")
     parser.add_argument("--scales", action="store_true",
@@ -79,6 +80,7 @@ def add_identify_parser(commands) -> None:
     parser.add_argument("--rcond", type=float, default=defaults.rcond,
                         help="relative singular value below which data does not identify "
                              "(default %(default)s)")
+    add_full_arguments(parser)
 
 
 def _number(value: float | None, digits: int = 6) -> str:
@@ -152,6 +154,10 @@ def _print_report(result: IdentificationResult, robot: str, options: Identificat
 
 def run_identify(args) -> int:
     """Run ``robot-dynamics identify``; return the exit status (see the module docstring)."""
+    if args.model == "full":
+        return run_full_identify(args)
+    if not args.frame:
+        raise ValueError("identify --model payload needs --frame (the link carrying it)")
     from robot_dynamics_ros.tools.cli import _load, _print_table
 
     loaded = _load(args)

@@ -1,0 +1,294 @@
+r"""``robot-dynamics identify ROBOT RECORDING --model full``: calibrate the whole arm.
+
+::
+
+    robot-dynamics identify ur5 excitation.mcap --model full -o calibration/ \
+        [--offsets] [--validation-fraction 0.25] [--topic /joint_states] [--json]
+
+Fits the base parameters of every link, viscous and Coulomb friction and armature per joint
+(optionally torque offsets) to the recording by
+:func:`robot_dynamics_ros.core.full_identification.identify_arm` (weighted least squares, then a
+physically consistent model), holding out the last ``--validation-fraction`` of the recording.
+With ``-o DIR`` it writes:
+
+* ``DIR/<robot>_calibrated.urdf``: the input URDF with calibrated ``<inertial>`` of every moving
+  link and ``<dynamics damping friction>`` of every joint (loads in the node, the CLI and
+  Pinocchio);
+* ``DIR/calibration.yaml``: node params (``urdf_path`` of that URDF, ``friction.viscous``,
+  ``friction.coulomb``, ``armature``, and ``torque_offsets``, which the node does not take yet)::
+
+      dynamics_node --ros-args --params-file config/ur5.yaml --params-file DIR/calibration.yaml
+
+* ``DIR/report.md`` with ``DIR/validation.png`` (measured vs predicted torque per joint on the
+  held-out segment, nominal and calibrated) and ``DIR/rms.png``; ``DIR/identification.json``.
+
+Exit status: 0 calibrated, 3 the recording cannot identify the model (the reason is printed,
+nothing is written), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.full_identification import (
+    ArmIdentification,
+    ArmIdentificationOptions,
+    calibrated_model_urdf,
+    identify_arm,
+    link_report,
+    node_parameters,
+)
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.recording import read_recording
+
+NOT_IDENTIFIED_EXIT = 3
+
+
+def add_full_arguments(parser) -> None:
+    """Add the ``--model full`` options to the ``identify`` parser."""
+    defaults = ArmIdentificationOptions()
+    parser.add_argument("--model", choices=("payload", "full"), default="payload",
+                        help="payload (default): a payload on --frame; full: every link's "
+                             "inertia, friction and armature, a calibrated URDF (-o is then a "
+                             "directory)")
+    parser.add_argument("--validation-fraction", type=float,
+                        default=defaults.validation_fraction,
+                        help="full: last fraction of the recording held out for validation "
+                             "(default %(default)s)")
+    parser.add_argument("--coulomb-velocity-scale", type=float,
+                        default=defaults.coulomb_velocity_scale,
+                        help="full: Coulomb column tanh(qd/eps) with this eps in rad/s "
+                             "(default 0: sign(qd), the node's model)")
+    parser.add_argument("--no-physical", action="store_true",
+                        help="full: skip the physically consistent fit (report only)")
+
+
+def load_robot(spec: str, lock_items) -> tuple:
+    """(LoadedModel, locked dict) from a robot name or URDF path and ``JOINT=VALUE`` items."""
+    locked = {}
+    for item in lock_items or ():
+        name, _, value = item.partition("=")
+        locked[name] = float(value or 0.0)
+    if "/" in spec or spec.endswith(".urdf"):
+        return load_model(urdf_path=spec, locked_joints=locked), locked
+    return load_model(robot=spec, locked_joints=locked), locked
+
+
+def _yaml_float(value: float) -> str:
+    """A float YAML (and rcl) reads back as a double: a dot, no exponent."""
+    text = f"{value:.12f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
+def calibration_yaml(result: ArmIdentification, urdf_path: Path, source: str) -> str:
+    """The node params-file text of the calibration (see the module docstring)."""
+    values = node_parameters(result)
+    lines = [
+        f"# Calibrated by robot-dynamics identify --model full from {source}",
+        f"# {result.samples_fit} fit samples, {result.basis.rank} base parameters, condition "
+        f"number {result.condition_number:.4g}; joint order: {', '.join(result.joint_names)}",
+        "# torque_offsets (N m) is not a node parameter yet: the node ignores it.",
+        "robot_dynamics:",
+        "  ros__parameters:",
+        f"    urdf_path: \"{urdf_path.resolve()}\"",
+    ]
+    units = {"friction.viscous": "N m s/rad", "friction.coulomb": "N m", "armature": "kg m^2",
+             "torque_offsets": "N m"}
+    for key, array in values.items():
+        lines.append(f"    {key}: [{', '.join(_yaml_float(x) for x in array)}]  # {units[key]}")
+    return "\n".join(lines) + "\n"
+
+
+def joint_parameter_std(result: ArmIdentification, joint: str, suffix: str) -> float | None:
+    """Standard deviation of a joint coefficient when it is a base parameter on its own."""
+    column = result.regressor.joint_column(result.joint_names.index(joint), suffix)
+    rows = np.flatnonzero(result.basis.base_columns == column)
+    if rows.size == 0:
+        return None
+    row = result.basis.combination[rows[0]]
+    if np.count_nonzero(np.abs(row) > 1e-9) != 1:
+        return None
+    return float(result.base_std[rows[0]])
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return f"{value:.{digits}g}"
+
+
+def report_markdown(result: ArmIdentification, dynamics: RobotDynamics, robot: str,
+                    source: str) -> str:
+    """The markdown report (tables of RMS, links, joints, base parameters)."""
+    lines = [f"# Calibration of {robot}", "",
+             f"Recording: `{source}`: {result.samples_total} samples, {result.samples_fit} "
+             f"fitted, {result.samples_validation} held out for validation (the last part).",
+             f"Base parameters: {result.basis.rank} of {result.regressor.count} (numerical "
+             "reduction), condition number of the unit-column base regressor "
+             f"{result.condition_number:.4g}.", ""]
+    rms_nominal = result.rms_validation_nominal
+    rms_calibrated = result.rms_validation_calibrated
+    lines += ["## Torque RMS per joint, validation segment (measured - predicted)", "",
+              "| joint | noise std [N m] | nominal [N m] | calibrated [N m] |",
+              "|---|---|---|---|"]
+    for j, joint in enumerate(result.joint_names):
+        lines.append(f"| {joint} | {_fmt(result.noise_std[j])} | "
+                     f"{_fmt(None if rms_nominal is None else rms_nominal[j])} | "
+                     f"{_fmt(None if rms_calibrated is None else rms_calibrated[j])} |")
+    if rms_nominal is not None:
+        lines += ["", f"Overall: nominal {_fmt(float(np.sqrt(np.mean(rms_nominal ** 2))))} N m, "
+                  f"calibrated {_fmt(float(np.sqrt(np.mean(rms_calibrated ** 2))))} N m.", "",
+                  "![measured vs predicted](validation.png)", "", "![RMS](rms.png)"]
+    lines += ["", "## Joints", "",
+              "| joint | viscous [N m s/rad] | Coulomb [N m] | armature [kg m^2] "
+              "| offset [N m] |", "|---|---|---|---|---|"]
+    for joint in result.joint_names:
+        cells = []
+        for suffix in ("viscous", "coulomb", "armature", "offset"):
+            if suffix not in result.regressor.joint_parameters:
+                cells.append("not fitted")
+                continue
+            std = joint_parameter_std(result, joint, suffix)
+            value = _fmt(result.joint_parameter(joint, suffix))
+            cells.append(f"{value} ± {_fmt(std, 2)}" if std is not None
+                         else f"{value} (in a combination)")
+        lines.append(f"| {joint} | " + " | ".join(cells) + " |")
+    if result.clamped_to_zero:
+        lines += ["", "Held at 0 (the fit wanted them negative): "
+                  + ", ".join(result.clamped_to_zero) + "."]
+    lines += ["", "## Links (physically consistent fit, link frames)", "",
+              "| link | mass nominal [kg] | mass [kg] | com [m] | principal moments [kg m^2] "
+              "| physical |", "|---|---|---|---|---|---|"]
+    for row in link_report(result, dynamics):
+        com = ", ".join(f"{x:.4f}" for x in row["com"])
+        moments = ", ".join(f"{x:.3g}" for x in row["principal_moments"])
+        lines.append(f"| {row['link']} | {row['mass_nominal']:.4g} | {row['mass']:.4g} | "
+                     f"({com}) | {moments} | {'yes' if row['physical'] else 'NO'} |")
+    lines += ["", f"Excess cost of the physical model over the unconstrained fit: "
+              f"{result.consistency_cost:.3g} (chi-square, in noise units; about the number "
+              "of base parameters or less means the constraint cost nothing).", "",
+              "## Base parameters (weighted least squares)", "",
+              "| # | combination | value | std | relative std |", "|---|---|---|---|---|"]
+    for k, (name, value, std) in enumerate(zip(result.basis.names(digits=3),
+                                               result.base_estimates, result.base_std,
+                                               strict=True)):
+        relative = abs(std / value) if value else math.inf
+        lines.append(f"| {k} | `{name}` | {value:.6g} | {std:.2g} | {relative:.1%} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
+    """validation.png (measured vs predicted per joint) and rms.png; needs matplotlib."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    if result.validation_times is not None:
+        dof = len(result.joint_names)
+        figure, axes = plt.subplots(dof, 1, figsize=(9, 1.8 * dof), sharex=True)
+        axes = np.atleast_1d(axes)
+        times = result.validation_times - result.validation_times[0]
+        for j, axis in enumerate(axes):
+            axis.plot(times, result.validation_measured[:, j], color="0.6", lw=0.8,
+                      label="measured")
+            axis.plot(times, result.validation_nominal[:, j], "--", color="tab:red", lw=1.0,
+                      label="nominal")
+            axis.plot(times, result.validation_calibrated[:, j], color="tab:blue", lw=1.0,
+                      label="calibrated")
+            axis.set_ylabel(f"{result.joint_names[j]}\n[N m]", fontsize=7)
+        axes[0].legend(loc="upper right", fontsize=7, ncol=3)
+        axes[-1].set_xlabel("time in the validation segment [s]")
+        figure.tight_layout()
+        path = directory / "validation.png"
+        figure.savefig(path, dpi=90)
+        plt.close(figure)
+        written.append(path)
+        figure, axis = plt.subplots(figsize=(8, 3))
+        index = np.arange(dof)
+        axis.bar(index - 0.2, result.rms_validation_nominal, 0.4, label="nominal",
+                 color="tab:red")
+        axis.bar(index + 0.2, result.rms_validation_calibrated, 0.4, label="calibrated",
+                 color="tab:blue")
+        axis.set_yscale("log")
+        axis.set_xticks(index, result.joint_names, rotation=30, fontsize=7)
+        axis.set_ylabel("validation RMS [N m]")
+        axis.legend(fontsize=8)
+        figure.tight_layout()
+        path = directory / "rms.png"
+        figure.savefig(path, dpi=90)
+        plt.close(figure)
+        written.append(path)
+    return written
+
+
+def _print_summary(result: ArmIdentification, robot: str) -> None:
+    print(f"identify --model full: {robot}: {result.samples_fit} fit + "
+          f"{result.samples_validation} validation samples; {result.basis.rank} base "
+          f"parameters of {result.regressor.count}; condition number "
+          f"{result.condition_number:.4g}")
+    for problem in result.problems:
+        print(f"not identified: {problem}")
+    for line in result.weak_directions:
+        print(f"  weak direction: {line}")
+    if not result.identified:
+        return
+    print("joint                          noise     rms nominal  rms calibrated  [N m, "
+          "validation]")
+    for j, joint in enumerate(result.joint_names):
+        nominal = (result.rms_validation_nominal[j] if result.rms_validation_nominal is not None
+                   else math.nan)
+        calibrated = (result.rms_validation_calibrated[j]
+                      if result.rms_validation_calibrated is not None else math.nan)
+        print(f"{joint:30s} {result.noise_std[j]:8.4g}  {nominal:11.4g}  {calibrated:14.4g}")
+    for link, problems in result.link_problems.items():
+        print(f"warning: link {link}: {'; '.join(problems)}")
+
+
+def run_full_identify(args) -> int:
+    """Run ``identify --model full``; return the exit status (see the module docstring)."""
+    loaded, _ = load_robot(args.robot, args.lock)
+    dynamics = RobotDynamics(loaded, gravity=args.gravity)
+    recording = read_recording(args.recording, dynamics.joint_names, args.topic)
+    options = ArmIdentificationOptions(
+        fit_offsets=args.offsets, coulomb_velocity_scale=args.coulomb_velocity_scale,
+        validation_fraction=args.validation_fraction,
+        acceleration_window=args.acceleration_window,
+        physical=not args.no_physical)
+    result = identify_arm(dynamics, recording, options)
+    written = []
+    if result.identified and args.output:
+        directory = Path(args.output)
+        directory.mkdir(parents=True, exist_ok=True)
+        urdf_path = directory / f"{loaded.name}_calibrated.urdf"
+        urdf_path.write_text(calibrated_model_urdf(dynamics, result), encoding="utf-8")
+        params_path = directory / "calibration.yaml"
+        params_path.write_text(calibration_yaml(result, urdf_path, recording.source),
+                               encoding="utf-8")
+        report_path = directory / "report.md"
+        report_path.write_text(report_markdown(result, dynamics, loaded.name, recording.source),
+                               encoding="utf-8")
+        json_path = directory / "identification.json"
+        json_path.write_text(json.dumps(result.summary(), indent=2), encoding="utf-8")
+        written = [urdf_path, params_path, report_path, json_path,
+                   *write_plots(result, directory)]
+    if args.json:
+        report = result.summary()
+        report.update(robot=loaded.name, recording=recording.source,
+                      skipped_messages=recording.skipped, written=[str(p) for p in written])
+        print(json.dumps(report, indent=2))
+    else:
+        _print_summary(result, loaded.name)
+        for path in written:
+            print(f"wrote {path}")
+        if args.output and not written:
+            print(f"{args.output}: nothing written (not identified)")
+    return 0 if result.identified else NOT_IDENTIFIED_EXIT
