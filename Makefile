@@ -5,6 +5,7 @@
 #   make demo    scripts/demo.sh $(ROBOT)  (closed-loop demo, default robot panda)
 #   make bench   bench/run_bench.py $(BENCH_ARGS)
 #   make soak    scripts/soak.py --duration $(DURATION)
+#   make calibrate-demo  true robot in sim_node -> excitation -> rosbag2 -> identify --model full
 #   make lint    ruff only
 #   make clean   build/test leftovers (keeps .venv);  make distclean also removes .venv
 
@@ -28,7 +29,7 @@ DURATION ?= 30
 # make demo ROBOT=ur5 runs the demo on another example-robot-data robot (default: panda).
 ROBOT ?=
 
-.PHONY: all venv test lint demo bench soak clean distclean
+.PHONY: all venv test lint demo bench soak calibrate-demo clean distclean
 .DELETE_ON_ERROR:
 
 all: test
@@ -70,6 +71,10 @@ bench: venv
 
 soak: venv
 	$(BIN)/python scripts/soak.py --duration $(DURATION)
+
+# ROBOT=ur5 (default), panda (fingers locked), kinova, xarm7; outputs in calibration_demo/.
+calibrate-demo: venv
+	$(BIN)/python -m robot_dynamics_ros.tools.calibration_demo $(or $(ROBOT),ur5) -o calibration_demo
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache .hypothesis *.egg-info

@@ -44,6 +44,7 @@ from robot_dynamics_ros.core.recording import JointRecording
 from robot_dynamics_ros.core.simulation import SimState, Simulator
 from robot_dynamics_ros.server.parameters import settings_from_values
 from robot_dynamics_ros.tools import cli
+from robot_dynamics_ros.tools.full_identification_cli import flat_parameters
 from robot_dynamics_ros.tools.true_robot import perturbed_urdf
 
 PANDA_LOCK = {"panda_finger_joint1": 0.02}
@@ -356,8 +357,7 @@ def test_cli_excite_then_identify_writes_a_calibration_the_node_accepts(robots, 
     names = sorted(p.name for p in output.iterdir())
     assert names == ["calibration.yaml", "identification.json", "panda_calibrated.urdf",
                      "report.md", "rms.png", "validation.png"]
-    params = yaml.safe_load((output / "calibration.yaml").read_text())
-    values = params["robot_dynamics"]["ros__parameters"]
+    values = flat_parameters((output / "calibration.yaml").read_text())
     assert Path(values["urdf_path"]) == (output / "panda_calibrated.urdf").resolve()
     assert len(values["torque_offsets"]) == 7
     known = {key: value for key, value in values.items() if key != "torque_offsets"}

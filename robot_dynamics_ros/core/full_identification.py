@@ -34,13 +34,18 @@ Pipeline of :func:`identify_arm`, on a :class:`~robot_dynamics_ros.core.recordin
 
        (B·π(x) − β̂)ᵀ·C⁻¹·(B·π(x) − β̂)  +  Σ_k ((x_k − x_k,nominal) / s_k)²
 
-   with prior widths ``s = prior_scale × (1 for α and d (log mass, log size), 0.1 m for s and t,
-   10 N·m·s/rad, 10 N·m, 1 kg·m², 10 N·m for viscous, Coulomb, armature, offset)``. The data term
-   weighs ``~N/σ²`` per identified direction, so the prior only decides what the data cannot
-   (which combination of an Izz and an armature, say). Minimised by Levenberg–Marquardt in numpy
-   (Marquardt's diagonal scaling, from the nominal model). The physical solution's excess cost
-   over ``β̂`` (:attr:`ArmIdentification.consistency_cost`, a χ² in units of the noise) says how
-   far the constraint had to pull.
+   with prior widths ``s = prior_scale × (1 for α and d (log mass, log size), 0.1 m for s and t
+   (shape, centre of mass), 10 N·m·s/rad, 10 N·m, 1 kg·m², 10 N·m for viscous, Coulomb,
+   armature, offset)``. The data term weighs ``~N/σ²`` per identified direction, so the prior
+   only decides what the data cannot (which combination of an Izz and an armature, the mass
+   of a link turning about a vertical axis through its centre of mass, say). It is weak: such
+   unidentifiable values are where the iterations stopped, near but not at nominal; they
+   change no torque. Tighter widths pin them closer but slow the iterations down 3–5 times.
+   Minimised by Levenberg–Marquardt in numpy (Marquardt's diagonal scaling), starting from the
+   least-change model that reproduces ``β̂`` with each main link projected onto the physical
+   set. The physical solution's excess cost over ``β̂``
+   (:attr:`ArmIdentification.consistency_cost`, a χ² in units of the noise) says how far the
+   constraint had to pull.
 6. **Validation.** RMS per joint of measured − predicted torque on the held-out segment, for the
    nominal and the calibrated model.
 

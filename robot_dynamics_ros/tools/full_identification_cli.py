@@ -86,7 +86,11 @@ def _yaml_float(value: float) -> str:
 
 
 def calibration_yaml(result: ArmIdentification, urdf_path: Path, source: str) -> str:
-    """The node params-file text of the calibration (see the module docstring)."""
+    """The node params-file text of the calibration (see the module docstring).
+
+    Nested like the node's other params files (``friction: {viscous: [...]}``); read back
+    flat (:func:`flat_parameters`) the names are the node's ``friction.viscous`` etc.
+    """
     values = node_parameters(result)
     lines = [
         f"# Calibrated by robot-dynamics identify --model full from {source}",
@@ -97,11 +101,30 @@ def calibration_yaml(result: ArmIdentification, urdf_path: Path, source: str) ->
         "  ros__parameters:",
         f"    urdf_path: \"{urdf_path.resolve()}\"",
     ]
-    units = {"friction.viscous": "N m s/rad", "friction.coulomb": "N m", "armature": "kg m^2",
-             "torque_offsets": "N m"}
-    for key, array in values.items():
-        lines.append(f"    {key}: [{', '.join(_yaml_float(x) for x in array)}]  # {units[key]}")
+    def line(key, indent):
+        unit = {"viscous": "N m s/rad", "coulomb": "N m", "armature": "kg m^2",
+                "torque_offsets": "N m"}[key.split(".")[-1]]
+        array = ", ".join(_yaml_float(x) for x in values[key])
+        return f"{indent}{key.split('.')[-1]}: [{array}]  # {unit}"
+
+    lines += ["    friction:", line("friction.viscous", "      "),
+              line("friction.coulomb", "      "), line("armature", "    "),
+              line("torque_offsets", "    ")]
     return "\n".join(lines) + "\n"
+
+
+def flat_parameters(params_text: str, node: str = "robot_dynamics") -> dict:
+    """A params file's ``ros__parameters`` of ``node`` as ``{"a.b": value}`` (like rcl)."""
+    import yaml
+
+    def flatten(tree, prefix=""):
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                yield from flatten(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", value
+
+    return dict(flatten(yaml.safe_load(params_text)[node]["ros__parameters"]))
 
 
 def joint_parameter_std(result: ArmIdentification, joint: str, suffix: str) -> float | None:
