@@ -258,7 +258,7 @@ class BaseParameters:
     tolerance: float
     relative_pivots: np.ndarray
 
-    def names(self, digits: int = 3, threshold: float = 1e-9) -> list[str]:
+    def names(self, digits: int = 3, threshold: float = 1e-6) -> list[str]:
         """Each base parameter written as the combination of full parameters it stands for."""
         labels = []
         for row, column in zip(self.combination, self.base_columns, strict=True):

@@ -5,7 +5,8 @@ Pipeline of :func:`identify_arm`, on a :class:`~robot_dynamics_ros.core.recordin
 
 1. **Samples.** ``q̈`` from the velocities (central differences + centred moving average,
    :func:`~robot_dynamics_ros.core.identification.estimate_accelerations`). Samples within
-   ``reversal_guard`` samples of a velocity sign change of any joint are dropped: there Coulomb
+   ``reversal_guard`` samples of a velocity sign change of any joint (or of a time step longer
+   than 1.5 × the median: a dropped message) are dropped: at a reversal Coulomb
    friction flips, the true ``q̈`` jumps by ``2·f_c/M`` and the smoothed estimate, which
    straddles the jump, is wrong by up to half of it (measured on the UR5 under a tracking
    controller: torque errors of 1–2 N·m at reversals, 0.03 N·m elsewhere). The last
@@ -275,6 +276,20 @@ def near_reversals(velocities: np.ndarray, guard: int) -> np.ndarray:
     return np.cumsum(marks[:-1]) > 0
 
 
+def near_gaps(times: np.ndarray, guard: int, factor: float = 1.5) -> np.ndarray:
+    """(N,) True within ``guard`` samples of a time step longer than ``factor`` × the median.
+
+    A dropped message leaves a gap that the ``q̈`` estimate straddles, like a reversal.
+    """
+    steps = np.diff(times)
+    mask = np.zeros(times.size, dtype=bool)
+    if steps.size == 0 or guard <= 0:
+        return mask
+    for gap in np.flatnonzero(steps > factor * np.median(steps)):
+        mask[max(gap - guard + 1, 0):gap + guard + 1] = True
+    return mask
+
+
 def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
                  options: ArmIdentificationOptions = ArmIdentificationOptions(),
                  basis: BaseParameters | None = None) -> ArmIdentification:
@@ -297,7 +312,8 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
     count_total = recording.count
     guard = (options.reversal_guard if options.reversal_guard is not None
              else max(int(options.acceleration_window), 1) // 2 + 2)
-    keep = ~near_reversals(recording.velocities, guard)
+    keep = ~(near_reversals(recording.velocities, guard)
+             | near_gaps(recording.times, guard))
     times = recording.times[keep]
     positions, velocities = recording.positions[keep], recording.velocities[keep]
     accelerations, efforts = accelerations[keep], recording.efforts[keep]

@@ -96,15 +96,17 @@ class ExcitationPlayer:
         q = np.array(message.position)
         v = np.array(message.velocity)
         stamp = message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
-        if self.started:
+        effort = np.array(message.effort)
+        # The simulator publishes its frozen start state (effort exactly 0) until our first
+        # command arrives, and some of those messages may still be queued after it: recording
+        # starts with the first message that carries a command, in stamp order only.
+        running = self.started and (self.samples or np.any(effort != 0.0))
+        if running and (not self.samples or stamp > self.samples[-1][0]):
             if self.start_ns is None:
                 self.start_ns = stamp - round(1e9 * self.period)
-            effort = np.array(message.effort)
             self.samples.append((stamp, q, v, effort + self._rng.normal(0.0, self.noise,
                                                                          effort.shape)))
-            elapsed = (stamp - self.start_ns) * 1e-9
-        else:
-            elapsed = 0.0
+        elapsed = (stamp - self.start_ns) * 1e-9 if self.start_ns is not None else 0.0
         if elapsed >= self.trajectory.period:
             self.done = True
             return

@@ -134,7 +134,7 @@ def joint_parameter_std(result: ArmIdentification, joint: str, suffix: str) -> f
     if rows.size == 0:
         return None
     row = result.basis.combination[rows[0]]
-    if np.count_nonzero(np.abs(row) > 1e-9) != 1:
+    if np.count_nonzero(np.abs(row) > 1e-6) != 1:  # numerical dust of K = R11⁻¹R12 aside
         return None
     return float(result.base_std[rows[0]])
 
