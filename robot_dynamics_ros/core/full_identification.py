@@ -69,7 +69,6 @@ from robot_dynamics_ros.core.base_parameters import (
 from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics
 from robot_dynamics_ros.core.identification import estimate_accelerations
 from robot_dynamics_ros.core.physical_parameters import (
-    inertia_about_com,
     log_cholesky_from_parameters,
     log_cholesky_jacobian,
     parameters_from_log_cholesky,
@@ -594,8 +593,3 @@ def link_report(result: ArmIdentification, dynamics: RobotDynamics) -> list[dict
         })
     return rows
 
-
-__all__ = [
-    "ArmIdentification", "ArmIdentificationOptions", "calibrated_model_urdf", "identify_arm",
-    "inertia_about_com", "link_report", "node_parameters", "pseudo_inertia",
-]

@@ -220,16 +220,25 @@ def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
         figure, axes = plt.subplots(dof, 1, figsize=(9, 1.8 * dof), sharex=True)
         axes = np.atleast_1d(axes)
         times = result.validation_times - result.validation_times[0]
+        # samples left out (reversals, gaps) leave holes: break the lines there
+        steps = np.diff(times)
+        holes = np.flatnonzero(steps > 1.5 * np.median(steps)) + 1 if steps.size else []
+        times = np.insert(times, holes, np.nan)
+
+        def broken(values):
+            return np.insert(values, holes, np.nan)
+
         for j, axis in enumerate(axes):
-            axis.plot(times, result.validation_measured[:, j], color="0.6", lw=0.8,
+            axis.plot(times, broken(result.validation_measured[:, j]), color="0.6", lw=0.8,
                       label="measured")
-            axis.plot(times, result.validation_nominal[:, j], "--", color="tab:red", lw=1.0,
-                      label="nominal")
-            axis.plot(times, result.validation_calibrated[:, j], color="tab:blue", lw=1.0,
-                      label="calibrated")
+            axis.plot(times, broken(result.validation_nominal[:, j]), "--", color="tab:red",
+                      lw=1.0, label="nominal")
+            axis.plot(times, broken(result.validation_calibrated[:, j]), color="tab:blue",
+                      lw=1.0, label="calibrated")
             axis.set_ylabel(f"{result.joint_names[j]}\n[N m]", fontsize=7)
         axes[0].legend(loc="upper right", fontsize=7, ncol=3)
-        axes[-1].set_xlabel("time in the validation segment [s]")
+        axes[-1].set_xlabel("time in the validation segment [s] (gaps: samples near velocity "
+                            "reversals, not used)")
         figure.tight_layout()
         path = directory / "validation.png"
         figure.savefig(path, dpi=90)
