@@ -11,6 +11,7 @@ model, and predict the held-out last quarter of the recording.
 import json
 import math
 from pathlib import Path
+import xml.etree.ElementTree as ET
 
 import numpy as np
 import pinocchio as pin
@@ -47,6 +48,7 @@ from robot_dynamics_ros.tools import cli
 from robot_dynamics_ros.tools.full_identification_cli import flat_parameters
 from robot_dynamics_ros.tools.true_robot import perturbed_urdf
 
+ROOT = Path(__file__).resolve().parents[1]
 PANDA_LOCK = {"panda_finger_joint1": 0.02}
 #: Robot, locked joints, injected effort noise (N m): Kinova is the lightest arm, so its
 #: nominal-model error is smaller and the noise of its (better) sensors too.
@@ -316,8 +318,34 @@ def test_a_recording_that_cannot_identify_is_refused(robots, tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------- CLI
-def test_cli_excite_then_identify_writes_a_calibration_the_node_accepts(robots, tmp_path,
-                                                                        capsys):
+@pytest.fixture(scope="module")
+def panda_calibration(robots, tmp_path_factory):
+    """``identify --model full`` on a CSV recording of the true Panda: (output dir, stdout)."""
+    import contextlib
+    import io
+
+    nominal, truth, excitation = robots["panda"]
+    recording = synthetic_recording(nominal, truth, excitation, 0.1)
+    header = ["t"] + [f"{n}.{k}" for n in nominal.joint_names
+                      for k in ("position", "velocity", "effort")]
+    columns = [recording.times] + [x[:, j] for j in range(7) for x in
+                                   (recording.positions, recording.velocities,
+                                    recording.efforts)]
+    directory = tmp_path_factory.mktemp("panda_calibration")
+    path = directory / "rec.csv"
+    np.savetxt(path, np.column_stack(columns), delimiter=",", header=",".join(header),
+               comments="")
+    output = directory / "calibration"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        status = cli.main(["identify", "panda", str(path), "--model", "full", "--lock",
+                           "panda_finger_joint1=0.02", "-o", str(output)])
+    assert status == 0, stdout.getvalue()
+    return output, stdout.getvalue()
+
+
+def test_cli_excite_then_identify_writes_a_calibration_the_node_accepts(panda_calibration,
+                                                                        tmp_path, capsys):
     prefix = tmp_path / "exc" / "panda"
     status = cli.main(["excite", "panda", "--lock", "panda_finger_joint1=0.02", "-o",
                        str(prefix), "--candidates", "4", "--iterations", "8", "--rate", "50",
@@ -338,22 +366,8 @@ def test_cli_excite_then_identify_writes_a_calibration_the_node_accepts(robots, 
     table = np.loadtxt(prefix.with_suffix(".csv"), delimiter=",", skiprows=1)
     assert table.shape == (501, 1 + 3 * 7)
 
-    # identify on a recording of the true Panda (CSV), then check every output
-    nominal, truth, excitation = robots["panda"]
-    recording = synthetic_recording(nominal, truth, excitation, 0.1)
-    header = ["t"] + [f"{n}.{k}" for n in nominal.joint_names
-                      for k in ("position", "velocity", "effort")]
-    columns = [recording.times] + [x[:, j] for j in range(7) for x in
-                                   (recording.positions, recording.velocities,
-                                    recording.efforts)]
-    path = tmp_path / "rec.csv"
-    np.savetxt(path, np.column_stack(columns), delimiter=",", header=",".join(header),
-               comments="")
-    output = tmp_path / "calibration"
-    status = cli.main(["identify", "panda", str(path), "--model", "full", "--lock",
-                       "panda_finger_joint1=0.02", "-o", str(output)])
-    text = capsys.readouterr().out
-    assert status == 0, text
+    # identify on a recording of the true Panda (CSV): see the panda_calibration fixture
+    output, text = panda_calibration
     names = sorted(p.name for p in output.iterdir())
     assert names == ["calibration.yaml", "identification.json", "panda_calibrated.urdf",
                      "report.md", "rms.png", "validation.png"]
@@ -369,3 +383,49 @@ def test_cli_excite_then_identify_writes_a_calibration_the_node_accepts(robots, 
     summary = json.loads((output / "identification.json").read_text())
     assert summary["identified"] and max(summary["rms_validation_calibrated"]) < 0.2
     assert math.isfinite(summary["condition_number"])
+
+
+def test_calibrated_urdf_keeps_the_structure_of_the_input(panda_calibration):
+    nominal = load_model(robot="panda")
+    calibrated_text = (panda_calibration[0] / "panda_calibrated.urdf").read_text()
+
+    def outline(root):  # every element but the contents of <inertial> and <dynamics>
+        return [(element.tag, element.get("name")) for element in root.iter()
+                if element.tag not in ("origin", "mass", "inertia", "dynamics")]
+
+    assert outline(ET.fromstring(calibrated_text)) == outline(ET.fromstring(nominal.urdf_xml))
+    calibrated = load_model(urdf_xml=calibrated_text, locked_joints=PANDA_LOCK)
+    # same kinematics: every joint placement and axis as in the input
+    reference = load_model(robot="panda", locked_joints=PANDA_LOCK)
+    for placement, expected in zip(calibrated.model.jointPlacements,
+                                   reference.model.jointPlacements, strict=True):
+        np.testing.assert_allclose(placement.homogeneous, expected.homogeneous, atol=1e-12)
+    # what changed is dynamics: link masses differ from the nominal ones
+    masses = [calibrated.model.inertias[i].mass for i in range(1, 8)]
+    nominal_masses = [reference.model.inertias[i].mass for i in range(1, 8)]
+    assert not np.allclose(masses, nominal_masses, rtol=1e-3)
+
+
+@pytest.mark.ros
+def test_the_node_serves_the_calibration_params_file(panda_calibration, ros_context):
+    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+
+    output = panda_calibration[0]
+    values = flat_parameters((output / "calibration.yaml").read_text())
+    node = DynamicsNode(context=ros_context, cli_args=[
+        "--ros-args", "--params-file", str(ROOT / "config" / "panda.yaml"),
+        "--params-file", str(output / "calibration.yaml")])
+    try:
+        served = node.serving_model
+        assert served is not None, "the node refused the calibration params file"
+        dynamics = served.dynamics
+        assert dynamics.loaded.source == str(output / "panda_calibrated.urdf")
+        velocity_index = [dynamics.velocity_index(name) for name in dynamics.joint_names]
+        np.testing.assert_allclose(dynamics.friction.viscous[velocity_index],
+                                   values["friction.viscous"], rtol=1e-9)
+        np.testing.assert_allclose(dynamics.friction.coulomb[velocity_index],
+                                   values["friction.coulomb"], rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(dynamics.model.armature)[velocity_index],
+                                   values["armature"], rtol=1e-9, atol=1e-15)
+    finally:
+        node.destroy_node()
