@@ -194,6 +194,18 @@ def report_markdown(result: ArmIdentification, dynamics: RobotDynamics, robot: s
         moments = ", ".join(f"{x:.3g}" for x in row["principal_moments"])
         lines.append(f"| {row['link']} | {row['mass_nominal']:.4g} | {row['mass']:.4g} | "
                      f"({com}) | {moments} | {'yes' if row['physical'] else 'NO'} |")
+    combination = result.basis.combination
+    unseen = [name for name, column in zip(result.regressor.names, combination.T, strict=True)
+              if not np.any(np.abs(column) > 1e-6)]
+    combined = [name for k, name in enumerate(result.regressor.names)
+                if name not in unseen and k not in set(result.basis.base_columns.tolist())]
+    lines += ["", "## Identifiability", "",
+              f"- rank {result.basis.rank} of {result.regressor.count} parameters; condition "
+              f"number of this recording's base regressor {result.condition_number:.4g}",
+              f"- no torque depends on ({len(unseen)}): " + (", ".join(unseen) or "none"),
+              f"- identifiable only in the combinations below ({len(combined)}): "
+              + (", ".join(combined) or "none"),
+              f"- samples not used (near velocity reversals or gaps): {result.samples_excluded}"]
     lines += ["", f"Excess cost of the physical model over the unconstrained fit: "
               f"{result.consistency_cost:.3g} (chi-square, in noise units; about the number "
               "of base parameters or less means the constraint cost nothing).", "",
