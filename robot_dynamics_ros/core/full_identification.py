@@ -19,7 +19,9 @@ Pipeline of :func:`identify_arm`, on a :class:`~robot_dynamics_ros.core.recordin
    (:attr:`ArmIdentification.problems`) and the report names the base parameters that dominate
    the weak directions (:attr:`ArmIdentification.weak_directions`). Fewer fit rows than
    ``3·rank`` are refused too.
-4. **Weighted least squares.** Ordinary least squares first; its residuals give a noise
+4. **Weighted least squares.** Ordinary least squares first (fit samples with a residual
+   beyond 5 robust standard deviations on any joint are dropped as outliers and the fit
+   repeated, :attr:`ArmIdentification.samples_outliers`); its residuals give a noise
    estimate per joint, ``σ_j² = Σ_k r_kj² / (N − rank/dof)``; then rows are weighted by
    ``1/σ_j`` and solved again: ``β̂``, covariance ``C = (Y_bᵀ·W·Y_b)⁻¹`` with
    ``W = diag(1/σ_j²)``, standard deviation ``sqrt(C_kk)`` per base parameter.
@@ -130,6 +132,7 @@ class ArmIdentification:
     condition_number: float
     relative_singular_values: np.ndarray
     samples_excluded: int = 0
+    samples_outliers: int = 0
     problems: list[str] = field(default_factory=list)
     weak_directions: list[str] = field(default_factory=list)
     base_estimates: np.ndarray | None = None
@@ -175,6 +178,7 @@ class ArmIdentification:
             "samples_fit": self.samples_fit,
             "samples_validation": self.samples_validation,
             "samples_excluded": self.samples_excluded,
+            "samples_outliers": self.samples_outliers,
             "parameter_count": self.regressor.count,
             "rank": self.basis.rank,
             "condition_number": (self.condition_number if math.isfinite(self.condition_number)
@@ -365,10 +369,24 @@ def identify_arm(dynamics: RobotDynamics, recording: JointRecording,
     # ordinary, then weighted least squares
     ordinary = _least_squares(fit_matrix, fit_efforts)
     residual = (fit_efforts - fit_matrix @ ordinary).reshape(split, dof)
-    dof_left = max(split - basis.rank / dof, 1.0)
+    # Outliers (a glitch in the recording: a torque spike, a stalled drive): samples with a
+    # residual beyond 5 robust standard deviations (1.4826 × median |r|) on any joint are
+    # dropped and the ordinary fit repeated. Gaussian noise alone exceeds 5σ once in ~3e6.
+    robust = 1.4826 * np.median(np.abs(residual), axis=0)
+    inliers = ~(np.abs(residual) > 5.0 * np.maximum(robust, 1e-12)).any(axis=1)
+    used = int(inliers.sum())
+    if used < split and used * dof >= 3 * basis.rank:
+        rows = np.repeat(inliers, dof)
+        fit_matrix, fit_efforts = fit_matrix[rows], fit_efforts[rows]
+        ordinary = _least_squares(fit_matrix, fit_efforts)
+        residual = (fit_efforts - fit_matrix @ ordinary).reshape(used, dof)
+        result.samples_outliers = split - used
+    else:
+        used = split
+    dof_left = max(used - basis.rank / dof, 1.0)
     noise = np.sqrt((residual ** 2).sum(axis=0) / dof_left)
     noise = np.maximum(noise, 1e-9 * max(noise.max(), 1e-12))
-    row_weights = np.tile(1.0 / noise, split)
+    row_weights = np.tile(1.0 / noise, used)
     weighted = fit_matrix * row_weights[:, None]
     estimate = _least_squares(weighted, fit_efforts * row_weights)
     information = weighted.T @ weighted

@@ -100,7 +100,10 @@ class ExcitationPlayer:
         # The simulator publishes its frozen start state (effort exactly 0) until our first
         # command arrives, and some of those messages may still be queued after it: recording
         # starts with the first message that carries a command, in stamp order only.
-        running = self.started and (self.samples or np.any(effort != 0.0))
+        # Later, an all-zero effort means the simulator's command_timeout fired under load
+        # (a stalled player): that step is not what the player commanded. It is left out;
+        # the identification then skips the samples around the gap.
+        running = self.started and np.any(effort != 0.0)
         if running and (not self.samples or stamp > self.samples[-1][0]):
             if self.start_ns is None:
                 self.start_ns = stamp - round(1e9 * self.period)

@@ -205,7 +205,8 @@ def report_markdown(result: ArmIdentification, dynamics: RobotDynamics, robot: s
               f"- no torque depends on ({len(unseen)}): " + (", ".join(unseen) or "none"),
               f"- identifiable only in the combinations below ({len(combined)}): "
               + (", ".join(combined) or "none"),
-              f"- samples not used (near velocity reversals or gaps): {result.samples_excluded}"]
+              f"- samples not used: {result.samples_excluded} near velocity reversals or time "
+              f"gaps, {result.samples_outliers} outliers (> 5 robust std)"]
     lines += ["", f"Excess cost of the physical model over the unconstrained fit: "
               f"{result.consistency_cost:.3g} (chi-square, in noise units; about the number "
               "of base parameters or less means the constraint cost nothing).", "",
