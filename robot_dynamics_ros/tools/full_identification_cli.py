@@ -52,7 +52,8 @@ NOT_IDENTIFIED_EXIT = 3
 def add_full_arguments(parser) -> None:
     """Add the ``--model full`` options to the ``identify`` parser."""
     defaults = ArmIdentificationOptions()
-    parser.add_argument("--model", choices=("payload", "full"), default="payload",
+    parser.add_argument("--model", dest="identified_model", choices=("payload", "full"),
+                        default="payload",
                         help="payload (default): a payload on --frame; full: every link's "
                              "inertia, friction and armature, a calibrated URDF (-o is then a "
                              "directory)")

@@ -154,7 +154,7 @@ def _print_report(result: IdentificationResult, robot: str, options: Identificat
 
 def run_identify(args) -> int:
     """Run ``robot-dynamics identify``; return the exit status (see the module docstring)."""
-    if args.model == "full":
+    if args.identified_model == "full":
         return run_full_identify(args)
     if not args.frame:
         raise ValueError("identify --model payload needs --frame (the link carrying it)")
