@@ -36,10 +36,13 @@ from robot_dynamics_ros.core.full_identification import (
 )
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.physical_parameters import (
+    inertia_about_com,
     log_cholesky_from_parameters,
     log_cholesky_jacobian,
+    parameters_from_inertia_about_com,
     parameters_from_log_cholesky,
     physical_violations,
+    transformed_parameters,
 )
 from robot_dynamics_ros.core.recording import JointRecording
 from robot_dynamics_ros.core.simulation import SimState, Simulator
@@ -177,6 +180,45 @@ def test_log_cholesky_round_trip_and_jacobian():
             for e in np.eye(10)])
         # central differences: error ~ step^2 x third derivative ~ 1e-12 x O(10)
         np.testing.assert_allclose(log_cholesky_jacobian(theta), numeric, atol=1e-8)
+
+
+def test_parameter_transforms_match_pinocchio():
+    # The numpy pseudo-inertia transform replaced pin.Inertia / SE3.act in the identification
+    # core: both are exact algebra, so they agree to rounding (values O(1): atol 1e-12).
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        mass, com = rng.uniform(0.1, 3.0), rng.normal(size=3)
+        factor = rng.normal(size=(3, 3))
+        inertia = factor @ factor.T
+        reference = pin.Inertia(mass, com, inertia)
+        parameters = parameters_from_inertia_about_com(mass, com, inertia)
+        np.testing.assert_allclose(parameters, reference.toDynamicParameters(), atol=1e-12)
+        placement = pin.SE3.Random()
+        np.testing.assert_allclose(
+            transformed_parameters(parameters, placement.homogeneous),
+            placement.act(reference).toDynamicParameters(), atol=1e-12)
+        back = inertia_about_com(
+            transformed_parameters(parameters, np.linalg.inv(placement.homogeneous)))
+        local = placement.actInv(reference)
+        np.testing.assert_allclose(back[0], local.mass, atol=1e-12)
+        np.testing.assert_allclose(back[1], local.lever, atol=1e-12)
+        np.testing.assert_allclose(back[2], local.inertia, atol=1e-12)
+
+
+def test_robot_dynamics_regressor_faces_fold_mimic_joints():
+    # panda unlocked: finger_joint2 mimics finger_joint1, so Pinocchio has one body more than
+    # the independent joints; rows are G^T Y and Y pi is the rigid-body inverse dynamics.
+    dynamics = RobotDynamics(load_model(robot="panda"))
+    for joint in (*dynamics.joint_names, *(m.name for m in dynamics.loaded.mimic_joints)):
+        dynamics.set_friction(joint, viscous=0.0, coulomb=0.0)  # URDF damping: not in Y
+    assert dynamics.body_count == dynamics.nv == dynamics.dof + 1
+    assert len(dynamics.body_links()) == dynamics.body_count
+    parameters = dynamics.body_inertial_parameters().reshape(-1)
+    for q, v, a in zip(*random_states(dynamics, 3, seed=1), strict=True):
+        regressor = dynamics.joint_torque_regressor(q, v, a)
+        assert regressor.shape == (dynamics.dof, 10 * dynamics.body_count)
+        np.testing.assert_allclose(regressor @ parameters, dynamics.inverse_dynamics(q, v, a),
+                                   rtol=0, atol=1e-10)
 
 
 def test_physical_violations_name_the_broken_condition():

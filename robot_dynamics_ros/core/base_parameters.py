@@ -42,12 +42,34 @@ is far below any sensor's noise, so they count as dependent. The first
 ``β`` are the base parameters: what torque data can ever identify. :meth:`BaseParameters.names`
 writes each as the combination it stands for, e.g. ``shoulder_link.Izz + 1·shoulder_pan.armature``.
 
-Example (UR5: 60 inertial + 18 friction/armature columns, 52 identifiable combinations)::
+Example (the planar 2R of :func:`~robot_dynamics_ros.core.example_models.planar_2r_urdf`, with
+friction on joint 1: 2 × 10 inertial + 2 × 3 joint columns, and ``Y·π`` is the inverse dynamics,
+friction included; ``robot="ur5"`` gives 60 + 18 columns and rank 52 the same way)::
 
-    >>> regressor = ArmRegressor(RobotDynamics(load_model(robot="ur5")))
+    >>> from robot_dynamics_ros.core.dynamics import RobotDynamics
+    >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+    >>> dyn.set_friction("joint1", viscous=0.5, coulomb=2.0)
+    >>> regressor = ArmRegressor(dyn)
+    >>> regressor.count, regressor.names[10], regressor.names[-1]
+    (26, 'link2.m', 'joint2.armature')
+    >>> state = ([0.3, -0.5], [0.2, 1.0], [0.5, -1.0])
+    >>> (regressor.regressor(*state) @ regressor.nominal_parameters()).round(6).tolist()
+    [31.629351, 9.534067]
+    >>> dyn.inverse_dynamics(*state).round(6).tolist()
+    [31.629351, 9.534067]
+
+Its 11 base parameters are the textbook ones: ``link1.Iyy + m2·L1² + joint1.armature`` (all
+three only ever multiply ``q̈1``), ``link1.mcx + m2·L1``, ``link1.mcz``, ``link2.mcx``,
+``link2.mcz``, ``link2.Iyy``, both joints' viscous and Coulomb friction and ``joint2.armature``.
+Which column of a dependent set is the representative depends on the random states; the torques
+``Y_b·β`` do not::
+
     >>> basis = base_parameters(regressor)
     >>> basis.rank
-    52
+    11
+    >>> base_values = basis.combination @ regressor.nominal_parameters()
+    >>> (regressor.regressor(*state)[:, basis.base_columns] @ base_values).round(6).tolist()
+    [31.629351, 9.534067]
 """
 
 from __future__ import annotations
@@ -56,9 +78,8 @@ from dataclasses import dataclass
 import math
 
 import numpy as np
-import pinocchio as pin
 
-from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics
+from robot_dynamics_ros.core.dynamics import RobotDynamics
 
 #: Suffixes of the 10 body parameters (Pinocchio order, about the joint frame origin).
 BODY_PARAMETERS = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
@@ -68,26 +89,6 @@ BODY_UNITS = ("kg", "kg m", "kg m", "kg m", "kg m^2", "kg m^2", "kg m^2", "kg m^
 JOINT_PARAMETERS = ("viscous", "coulomb", "armature", "offset")
 JOINT_UNITS = {"viscous": "N m s/rad", "coulomb": "N m", "armature": "kg m^2", "offset": "N m"}
 DEFAULT_RANK_TOLERANCE = 1e-4
-
-
-def body_links(dynamics: RobotDynamics) -> tuple[str, ...]:
-    """URDF child link of every Pinocchio joint 1..n: the link whose frame is the joint frame.
-
-    :raises DynamicsError: a joint without a BODY frame attached to it.
-    """
-    model = dynamics.model
-    links = []
-    for joint_id in range(1, model.njoints):
-        candidates = [frame for frame in model.frames
-                      if frame.type == pin.FrameType.BODY and frame.parentJoint == joint_id
-                      and frame.parentFrame == model.getFrameId(model.names[joint_id])]
-        if not candidates:
-            candidates = [frame for frame in model.frames
-                          if frame.type == pin.FrameType.BODY and frame.parentJoint == joint_id]
-        if not candidates:
-            raise DynamicsError(f"joint {model.names[joint_id]!r} carries no link")
-        links.append(candidates[0].name)
-    return tuple(links)
 
 
 class ArmRegressor:
@@ -107,7 +108,7 @@ class ArmRegressor:
         self.dynamics = dynamics
         self.fit_offsets = bool(fit_offsets)
         self.coulomb_velocity_scale = float(coulomb_velocity_scale)
-        self.links = body_links(dynamics)
+        self.links = dynamics.body_links()
         self.body_count = len(self.links)
         self.dof = dynamics.dof
         self.joint_parameters = JOINT_PARAMETERS if fit_offsets else JOINT_PARAMETERS[:3]
@@ -137,15 +138,11 @@ class ArmRegressor:
     def regressor(self, q, v, a) -> np.ndarray:
         """``Y`` (dof × P) at one state (independent joints, rad, rad/s, rad/s²)."""
         dynamics = self.dynamics
-        layout = dynamics.layout
         q = dynamics.check_joint_vector(q, "positions")
         v = dynamics.check_joint_vector(v, "velocities")
         a = dynamics.check_joint_vector(a, "accelerations")
-        full = pin.computeJointTorqueRegressor(
-            dynamics.model, dynamics.data, layout.configuration(q), layout.full_velocities(v),
-            layout.full_velocities(a))
         rows = np.zeros((self.dof, self.count))
-        rows[:, :self.inertial_count] = full if layout.is_identity else layout.coupling.T @ full
+        rows[:, :self.inertial_count] = dynamics.joint_torque_regressor(q, v, a)
         per_joint = len(self.joint_parameters)
         joints = np.arange(self.dof)
         base = self.inertial_count + per_joint * joints
@@ -174,14 +171,12 @@ class ArmRegressor:
         the leader's coordinate (``Σ multiplier²·value`` over the leader and its followers).
         """
         dynamics = self.dynamics
-        model = dynamics.model
         values = np.zeros(self.count)
-        for body in range(self.body_count):
-            values[10 * body:10 * body + 10] = model.inertias[body + 1].toDynamicParameters()
+        values[:self.inertial_count] = dynamics.body_inertial_parameters().reshape(-1)
         coupling_squared = dynamics.layout.coupling ** 2  # (nv, dof)
         viscous = coupling_squared.T @ dynamics.friction.viscous
         coulomb = np.abs(dynamics.layout.coupling).T @ dynamics.friction.coulomb
-        armature = coupling_squared.T @ np.asarray(model.armature)
+        armature = coupling_squared.T @ dynamics.armature
         for joint in range(self.dof):
             values[self.joint_column(joint, "viscous")] = viscous[joint]
             values[self.joint_column(joint, "coulomb")] = coulomb[joint]
@@ -202,13 +197,10 @@ def random_states(dynamics: RobotDynamics, count: int, seed: int = 0,
 
 def position_bounds(dynamics: RobotDynamics) -> tuple[np.ndarray, np.ndarray]:
     """URDF position limits of the independent joints (rad / m); ±π where there are none."""
-    limits = dynamics.loaded.limits
-    lower = np.array([limits[name].lower if name in limits else -math.inf
-                      for name in dynamics.joint_names])
-    upper = np.array([limits[name].upper if name in limits else math.inf
-                      for name in dynamics.joint_names])
-    return np.where(np.isfinite(lower), lower, -math.pi), np.where(np.isfinite(upper), upper,
-                                                                   math.pi)
+    limits = dynamics.joint_limits
+    lower, upper = limits.position_lower, limits.position_upper
+    return (np.where(np.isfinite(lower), lower, -math.pi),
+            np.where(np.isfinite(upper), upper, math.pi))
 
 
 def pivoted_qr(matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

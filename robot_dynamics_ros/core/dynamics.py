@@ -151,6 +151,108 @@ class RobotDynamics:
         """Names of all model frames (links, joints, fixed frames) usable for wrenches/payloads."""
         return [frame.name for frame in self.model.frames]
 
+    # ------------------------------------------------------------------ inertial parameters
+    @property
+    def body_count(self) -> int:
+        """Moving rigid bodies: one per Pinocchio joint (mimic followers included)."""
+        return int(self.model.njoints) - 1
+
+    def body_links(self) -> tuple[str, ...]:
+        """URDF link of each moving body, bodies in Pinocchio joint order (``1 … body_count``).
+
+        Body ``i`` is the child link of Pinocchio joint ``i`` plus every link welded to it by a
+        fixed or locked joint; the name is the link whose frame is the joint frame.
+
+        :raises DynamicsError: a joint that carries no link.
+
+        >>> RobotDynamics(load_model(urdf_xml=planar_2r_urdf())).body_links()
+        ('link1', 'link2')
+        """
+        model = self.model
+        body = pin.FrameType.BODY
+        links = []
+        for joint_id in range(1, model.njoints):
+            joint_frame = model.getFrameId(model.names[joint_id])
+            carried = [frame for frame in model.frames
+                       if frame.type == body and frame.parentJoint == joint_id]
+            own = [frame for frame in carried if frame.parentFrame == joint_frame]
+            if not carried:
+                raise DynamicsError(f"joint {model.names[joint_id]!r} carries no link")
+            links.append((own or carried)[0].name)
+        return tuple(links)
+
+    def link_placement(self, link: str) -> np.ndarray:
+        """4×4 homogeneous transform (m) of ``link``'s frame in the frame of the joint moving it.
+
+        ``p_joint = T · p_link``: the identity for the links of :meth:`body_links`, the fixed
+        offset for a link welded to one of them.
+
+        :raises DynamicsError: no link of that name.
+
+        Example (the 2R's massless ``tool`` link is welded 1 m along link 2)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.link_placement("tool")[:3, 3].round(6).tolist()
+            [1.0, 0.0, 0.0]
+        """
+        if not self.model.existFrame(link, pin.FrameType.BODY):
+            raise DynamicsError(f"{link!r} is not a link of the model")
+        frame = self.model.frames[self.model.getFrameId(link, pin.FrameType.BODY)]
+        return np.array(frame.placement.homogeneous)
+
+    def body_inertial_parameters(self) -> np.ndarray:
+        """(body_count, 10) inertial parameters of the moving bodies (:meth:`body_links` order).
+
+        Each row is one body about the origin of its joint frame, in its axes, in Pinocchio's
+        ``Inertia.toDynamicParameters`` order ``(m, m·cx, m·cy, m·cz, Ixx, Ixy, Iyy, Ixz, Iyz,
+        Izz)`` (kg, kg·m, kg·m²), with ``I`` about the joint-frame origin. Attached payloads
+        (:meth:`set_payloads`) are included; armature is not (see :attr:`armature`).
+
+        Example (2R: link 2 is 1 kg at 1 m along x, so ``m·cx = 1`` and ``Iyy = Izz = m·1²``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.body_inertial_parameters()[1].round(6).tolist()
+            [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0]
+        """
+        return np.array([self.model.inertias[joint_id].toDynamicParameters()
+                         for joint_id in range(1, self.model.njoints)]).reshape(-1, 10)
+
+    @property
+    def armature(self) -> np.ndarray:
+        """Rotor inertia per Pinocchio velocity coordinate (nv,), kg·m² (kg for prismatic)."""
+        return np.array(self.model.armature, dtype=float)
+
+    def joint_torque_regressor(self, q, v, a) -> np.ndarray:
+        """Rigid-body regressor ``Y(q, q̇, q̈)`` (dof × 10·body_count), N·m per parameter unit.
+
+        ``M q̈ + c + g = Y · π`` with ``π = body_inertial_parameters().reshape(-1)``: the
+        rigid-body torques are linear in the bodies' inertial parameters. Friction, armature
+        and tip wrenches are not in ``Y`` (each is linear in its own coefficient: columns
+        ``q̇``, ``sign q̇``, ``q̈``). Inputs and rows are the independent joints, as everywhere
+        here: mimic followers are folded onto their leaders (rows ``Gᵀ·Y``), continuous joints
+        take angles.
+
+        :param q: positions (rad / m); :param v: velocities; :param a: accelerations.
+
+        Example (2R straight, joint 1 accelerating at 1 rad/s²: ``Y·π`` is the inverse
+        dynamics ``[34.43, 11.81]``; the column of link 2's mass is what 1 kg at link 2's
+        frame origin (the elbow, 1 m out) costs: gravity ``1·9.81`` plus ``1·1²·q̈1``)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> regressor = dyn.joint_torque_regressor([0.0, 0.0], [0.0, 0.0], [1.0, 0.0])
+            >>> regressor.shape
+            (2, 20)
+            >>> (regressor @ dyn.body_inertial_parameters().reshape(-1)).round(6).tolist()
+            [34.43, 11.81]
+            >>> regressor[:, 10].round(6).tolist()
+            [10.81, 0.0]
+        """
+        q_full, v_full = self._state(q, v)
+        a_full = self.layout.full_velocities(self.check_joint_vector(a, "accelerations"))
+        full = np.array(pin.computeJointTorqueRegressor(self.model, self.data, q_full, v_full,
+                                                        a_full))
+        return full if self.layout.is_identity else self.layout.coupling.T @ full
+
     # ------------------------------------------------------------------ configuration
     @property
     def gravity(self) -> np.ndarray:

@@ -27,10 +27,36 @@ then ``iterations`` steps of a random coordinate descent (perturb one joint's co
 time, keep the change only if the criterion drops; the step shrinks by 0.98 per step, grows
 by 1.2 on success). Same seed, same trajectory.
 
-Example::
+Example (one joint, one harmonic, ``T = 2π`` s, ``c = 0.5``, ``a = 1``, ``b = 0``:
+``q = 0.5 + sin t``, ``q̇ = cos t``, ``q̈ = −sin t``, at ``t = 0`` and ``π/2``)::
 
-    >>> trajectory = design_excitation(RobotDynamics(load_model(robot="ur5")), seed=1)
-    >>> q, v, a = trajectory.evaluate(np.linspace(0, trajectory.period, 501))
+    >>> wave = FourierTrajectory(("joint1",), 2 * math.pi, np.array([0.5]), np.array([[1.0]]),
+    ...                          np.array([[0.0]]))
+    >>> [values.round(6).ravel().tolist() for values in wave.evaluate([0.0, math.pi / 2])]
+    [[0.5, 1.5], [1.0, 0.0], [0.0, -1.0]]
+
+Designed for the planar 2R (a short search: 4 random starts and 20 descent steps, 24
+evaluations; the defaults make 144): the limits are the URDF's ±3 rad and 5 rad/s and the
+4 rad/s² default, each with the 10 % margin; all hold, the trajectory starts and ends at rest,
+and the search does no worse than its best random start::
+
+    >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+    >>> options = ExcitationOptions(period=4.0, harmonics=3, candidates=4, iterations=20,
+    ...                             condition_samples=40, seed=1)
+    >>> excitation = design_excitation(dyn, options)
+    >>> limits = (excitation.lower, excitation.upper, excitation.velocity_limit,
+    ...           excitation.acceleration_limit)
+    >>> [limit.round(6).tolist() for limit in limits]
+    [[-2.4, -2.4], [2.4, 2.4], [4.5, 4.5], [3.6, 3.6]]
+    >>> check_limits(excitation.trajectory, *limits)
+    []
+    >>> q, v, a = excitation.trajectory.evaluate([0.0, options.period])
+    >>> bool(np.abs(v).max() < 1e-9 and np.abs(a).max() < 1e-9)
+    True
+    >>> excitation.evaluations
+    24
+    >>> bool(excitation.condition_number <= excitation.initial_condition_number)
+    True
 """
 
 from __future__ import annotations
@@ -44,6 +70,7 @@ from robot_dynamics_ros.core.base_parameters import (
     ArmRegressor,
     BaseParameters,
     base_parameters,
+    position_bounds,
 )
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 
@@ -135,17 +162,12 @@ class Excitation:
 
 def excitation_limits(dynamics: RobotDynamics, options: ExcitationOptions):
     """(lower, upper, velocity, acceleration) limits with the margin applied (dof,) each."""
-    limits = dynamics.loaded.limits
-    names = dynamics.joint_names
-    lower = np.array([limits[n].lower if n in limits else -math.inf for n in names])
-    upper = np.array([limits[n].upper if n in limits else math.inf for n in names])
-    lower = np.where(np.isfinite(lower), lower, -math.pi)
-    upper = np.where(np.isfinite(upper), upper, math.pi)
+    lower, upper = position_bounds(dynamics)  # ±π where a joint has no position limit
     middle, half = 0.5 * (lower + upper), 0.5 * (upper - lower)
     half = np.minimum(half * (1.0 - 2.0 * options.margin), options.max_half_range)
-    velocity = np.array([limits[n].velocity if n in limits else math.inf for n in names])
+    velocity = dynamics.joint_limits.velocity
     velocity = np.where(np.isfinite(velocity), velocity, 2.0) * (1.0 - options.margin)
-    acceleration = np.full(len(names), options.max_acceleration * (1.0 - options.margin))
+    acceleration = np.full(dynamics.dof, options.max_acceleration * (1.0 - options.margin))
     return middle - half, middle + half, velocity, acceleration
 
 

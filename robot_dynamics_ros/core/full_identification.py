@@ -61,7 +61,6 @@ from dataclasses import dataclass, field
 import math
 
 import numpy as np
-import pinocchio as pin
 
 from robot_dynamics_ros.core.base_parameters import (
     ArmRegressor,
@@ -71,12 +70,15 @@ from robot_dynamics_ros.core.base_parameters import (
 from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics
 from robot_dynamics_ros.core.identification import estimate_accelerations
 from robot_dynamics_ros.core.physical_parameters import (
+    inertia_about_com,
     log_cholesky_from_parameters,
     log_cholesky_jacobian,
+    parameters_from_inertia_about_com,
     parameters_from_log_cholesky,
     parameters_from_pseudo_inertia,
     physical_violations,
     pseudo_inertia,
+    transformed_parameters,
 )
 from robot_dynamics_ros.core.recording import JointRecording
 from robot_dynamics_ros.core.urdf_writer import calibrated_urdf, link_inertial
@@ -209,20 +211,19 @@ class _BodyModel:
     """Each Pinocchio body = main link (fitted) + welded links (nominal), about the joint frame."""
 
     def __init__(self, dynamics: RobotDynamics, links: tuple[str, ...]):
-        model = dynamics.model
         self.links = links
-        self.placements = []  # joint frame -> link frame
+        self.placements = []  # joint frame <- link frame, 4×4
         self.main_nominal = []
         self.welded = []
+        totals = dynamics.body_inertial_parameters()
         for body, link in enumerate(links):
-            frame = model.frames[model.getFrameId(link, pin.FrameType.BODY)]
-            mass, com, inertia = link_inertial(dynamics.loaded.urdf_xml, link)
-            local = pin.Inertia(mass, com, inertia)
-            main = np.array(frame.placement.act(local).toDynamicParameters())
-            total = np.array(model.inertias[body + 1].toDynamicParameters())
-            self.placements.append(frame.placement)
+            placement = dynamics.link_placement(link)
+            in_link = parameters_from_inertia_about_com(
+                *link_inertial(dynamics.loaded.urdf_xml, link))
+            main = transformed_parameters(in_link, placement)
+            self.placements.append(placement)
             self.main_nominal.append(main)
-            self.welded.append(total - main)
+            self.welded.append(totals[body] - main)
 
     def start(self, body: int) -> np.ndarray:
         """θ of the nominal main link, or of a small physical body when that is not physical."""
@@ -232,14 +233,17 @@ class _BodyModel:
         except ValueError:
             mass = max(float(nominal[0]), 1e-2)
             com = nominal[1:4] / nominal[0] if nominal[0] > 0.0 else np.zeros(3)
-            small = pin.Inertia(mass, com, mass * 1e-4 * np.eye(3))
-            return log_cholesky_from_parameters(small.toDynamicParameters())
+            return log_cholesky_from_parameters(
+                parameters_from_inertia_about_com(mass, com, mass * 1e-4 * np.eye(3)))
 
     def link_frame_inertial(self, body: int, parameters: np.ndarray):
         """(mass, com, inertia about com) of the main link in its own frame."""
-        in_joint = pin.Inertia.FromDynamicParameters(np.asarray(parameters, dtype=float))
-        local = self.placements[body].actInv(in_joint)
-        return float(local.mass), np.array(local.lever), np.array(local.inertia)
+        in_link = transformed_parameters(parameters, np.linalg.inv(self.placements[body]))
+        if in_link[0] == 0.0:  # a massless link: no centre of mass, inertia about the origin
+            ixx, ixy, iyy, ixz, iyz, izz = in_link[4:]
+            return 0.0, np.zeros(3), np.array([[ixx, ixy, ixz], [ixy, iyy, iyz],
+                                               [ixz, iyz, izz]])
+        return inertia_about_com(in_link)
 
 
 # ---------------------------------------------------------------------- fitting

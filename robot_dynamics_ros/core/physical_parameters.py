@@ -23,12 +23,39 @@ physically consistent body, so a least-squares fit over θ is consistent by cons
 meaning of θ: ``m = e^{2α}``, ``t = c`` (the centre of mass, m) and ``S·Sᵀ = Σ_c/m`` (S the upper
 3×3 block, in m): α and d are logarithms, s and t lengths.
 
-Example (a 2 kg point mass at (0.1, 0, 0): Σ = m c cᵀ is singular, so it has no θ; a small
-sphere of radius 1 cm around it does)::
+Example (2 kg at (0.1, 0, 0) m: as a small sphere of radius 1 cm, ``I_c = ⅖·m·r² = 8e-5`` kg·m²
+about each axis, it is a real body; as a point mass, ``Σ = m·c·cᵀ`` is singular and there is no θ;
+a body whose principal moments are (1, 1, 3) kg·m² breaks the triangle inequality)::
 
-    >>> theta = log_cholesky_from_parameters(parameters)
-    >>> np.allclose(parameters_from_log_cholesky(theta), parameters)
+    >>> sphere = parameters_from_inertia_about_com(2.0, [0.1, 0.0, 0.0], 8e-5 * np.eye(3))
+    >>> sphere.round(6).tolist()  # (m, m·c, I about the origin: Iyy = Izz = 8e-5 + 2·0.1²)
+    [2.0, 0.2, 0.0, 0.0, 8e-05, 0.0, 0.02008, 0.0, 0.0, 0.02008]
+    >>> theta = log_cholesky_from_parameters(sphere)
+    >>> theta[:4].round(4).tolist()  # α = ln √2, d = ln(r/√5) = ln 0.004472
+    [0.3466, -5.4099, -5.4099, -5.4099]
+    >>> theta[7:].round(6).tolist()  # t = the centre of mass
+    [0.1, 0.0, 0.0]
+    >>> np.allclose(parameters_from_log_cholesky(theta), sphere)
     True
+    >>> point = parameters_from_inertia_about_com(2.0, [0.1, 0.0, 0.0], np.zeros((3, 3)))
+    >>> try:
+    ...     log_cholesky_from_parameters(point)
+    ... except ValueError as error:
+    ...     print(error)
+    pseudo-inertia is not positive definite: parameters not physical
+    >>> physical_violations(sphere)
+    []
+    >>> physical_violations(parameters_from_inertia_about_com(1.0, [0, 0, 0], np.diag([1, 1, 3])))
+    ['principal moments violate the triangle inequality (1 + 1 < 3 kg m^2)']
+
+Moving the sphere's frame (a frame B whose origin is 0.5 m along z of frame A) moves its centre
+of mass and nothing else::
+
+    >>> a_from_b = np.eye(4)
+    >>> a_from_b[:3, 3] = (0.0, 0.0, 0.5)
+    >>> mass, com, inertia = inertia_about_com(transformed_parameters(sphere, a_from_b))
+    >>> mass, com.round(6).tolist(), np.allclose(inertia, 8e-5 * np.eye(3))
+    (2.0, [0.1, 0.0, 0.5], True)
 """
 
 from __future__ import annotations
@@ -124,6 +151,31 @@ def inertia_about_com(parameters) -> tuple[float, np.ndarray, np.ndarray]:
     ixx, ixy, iyy, ixz, iyz, izz = values[4:10]
     about_origin = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     return mass, com, about_origin - mass * (com @ com * np.eye(3) - np.outer(com, com))
+
+
+def parameters_from_inertia_about_com(mass: float, com, inertia) -> np.ndarray:
+    """π about the frame origin of a body: mass (kg), centre of mass ``c`` (m), inertia about it.
+
+    All in one frame; ``inertia`` is 3×3 (kg·m²) about the centre of mass. The inverse of
+    :func:`inertia_about_com`, by the parallel-axis theorem ``I = I_c + m(|c|²·1 − c·cᵀ)``.
+    See the module docstring for an example.
+    """
+    com = np.asarray(com, dtype=float)
+    about_origin = (np.asarray(inertia, dtype=float)
+                    + mass * (com @ com * np.eye(3) - np.outer(com, com)))
+    return np.array([mass, *(mass * com), about_origin[0, 0], about_origin[0, 1],
+                     about_origin[1, 1], about_origin[0, 2], about_origin[1, 2],
+                     about_origin[2, 2]])
+
+
+def transformed_parameters(parameters, placement) -> np.ndarray:
+    """π of a body in frame A, given its π in frame B and ``placement = ᴬT_B`` (4×4, m).
+
+    The pseudo-inertia ``J = ∫ [r; 1][r; 1]ᵀ dm`` transforms as ``J_A = T·J_B·Tᵀ``; the inverse
+    transform is ``np.linalg.inv(placement)``.
+    """
+    transform = np.asarray(placement, dtype=float)
+    return parameters_from_pseudo_inertia(transform @ pseudo_inertia(parameters) @ transform.T)
 
 
 def physical_violations(parameters, tolerance: float = 0.0) -> list[str]:
