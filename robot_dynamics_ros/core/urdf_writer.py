@@ -13,10 +13,21 @@ Numbers are written with 12 significant digits (repr-exact enough for double rou
 ~1e-12 relative). The result loads with :func:`robot_dynamics_ros.core.model_loading.load_model`
 and with Pinocchio's own parser.
 
-Example::
+Example (the planar 2R of :func:`~robot_dynamics_ros.core.example_models.planar_2r_urdf` with
+link 2 recalibrated to 1.5 kg at 0.9 m and friction on joint 2; horizontal, its gravity torques
+become ``g = [9.81·(1·1 + 1.5·1.9), 9.81·1.5·0.9]`` N·m)::
 
-    >>> text = calibrated_urdf(xml, {"forearm_link": (2.4, (0, 0, 0.2), inertia)},
-    ...                        {"elbow_joint": (0.8, 1.5)})
+    >>> from robot_dynamics_ros.core.dynamics import RobotDynamics
+    >>> link2 = (1.5, (0.9, 0.0, 0.0), np.zeros((3, 3)))  # kg, m, kg·m² (a point mass)
+    >>> text = calibrated_urdf(planar_2r_urdf(), {"link2": link2}, {"joint2": (0.1, 0.2)})
+    >>> mass, com, inertia = link_inertial(text, "link2")
+    >>> mass, com.tolist()
+    (1.5, [0.9, 0.0, 0.0])
+    >>> loaded = load_model(urdf_xml=text)
+    >>> loaded.urdf_damping["joint2"], loaded.urdf_friction["joint2"]
+    (0.1, 0.2)
+    >>> RobotDynamics(loaded).gravity_torques([0.0, 0.0]).round(6).tolist()
+    [37.7685, 13.2435]
 """
 
 from __future__ import annotations
