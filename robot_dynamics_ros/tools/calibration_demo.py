@@ -247,8 +247,8 @@ def node_residual_rms(robot: str, locks: dict, extra_params: dict, bag: str,
     """
     from robot_dynamics_ros.core.identification import AccelerationFilter
     from robot_dynamics_ros.core.recording import read_recording
-    from robot_dynamics_ros.server.settings import settings_from_values
     from robot_dynamics_ros.server.serving import build_serving_model, load_from_settings
+    from robot_dynamics_ros.server.settings import settings_from_values
 
     values = {"robot": robot, "locked_joints": list(locks),
               "locked_positions": [float(x) for x in locks.values()]}
