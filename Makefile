@@ -8,6 +8,7 @@
 #   make sample-recording   out/sample_calib: a sample rosbag2 for `robot-dynamics identify`
 #   make ros2-cli  the real ros2 / ros2 launch into $(VENV) from ../shared/tools (once)
 #   make soak    scripts/soak.py --duration $(DURATION)
+#   make calibrate-demo  true robot in sim_node -> excitation -> rosbag2 -> identify --model full
 #   make lint    ruff only
 #   make mutate  scripts/mutate.py: each listed mutant must make its tests fail
 #   make clean   build/test leftovers (keeps .venv);  make distclean also removes .venv
@@ -122,6 +123,10 @@ sample-recording: venv
 
 soak: venv
 	$(BIN)/python scripts/soak.py --duration $(DURATION)
+
+# ROBOT=ur5 (default), panda (fingers locked), kinova, xarm7; outputs in calibration_demo/.
+calibrate-demo: venv
+	$(BIN)/python -m robot_dynamics_ros.tools.calibration_demo $(or $(ROBOT),ur5) -o calibration_demo
 
 clean:
 	rm -rf build install log out .pytest_cache .ruff_cache .hypothesis *.egg-info

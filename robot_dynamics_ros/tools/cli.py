@@ -7,6 +7,8 @@ Subcommands::
     robot-dynamics inverse ur5 -q ... -v ... -a ... [--tip-frame tool0 --tip-wrench 0 0 10 0 0 0]
     robot-dynamics forward ur5 -q ... -v ... -t ...
     robot-dynamics identify recording.mcap --frame panda_link8 -o payload.yaml
+    robot-dynamics excite ur5 -o excitation            # trajectory for --model full
+    robot-dynamics identify ur5 bag --model full -o calibration/
 
 The robot is an example-robot-data name or a URDF path (anything containing ``/`` or ending in
 ``.urdf``). Positions default to zero, velocities, accelerations and efforts too. ``--json``
@@ -32,6 +34,7 @@ from robot_dynamics_ros.tools.cli_common import (
     load_robot,
     print_table,
 )
+from robot_dynamics_ros.tools.excitation_cli import add_excite_parser, run_excite
 from robot_dynamics_ros.tools.identification_cli import add_identify_parser, run_identify
 
 #: Exit status when stdout is closed early (``robot-dynamics ... | head``): 128 + SIGPIPE, what
@@ -96,6 +99,8 @@ def _info(loaded: LoadedModel) -> dict:
 def _run(args) -> int:
     if args.command == "identify":
         return run_identify(args)
+    if args.command == "excite":
+        return run_excite(args)
     loaded = load_robot(args)
     if args.command == "info":
         info = _info(loaded)
@@ -187,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
                                   help="forward dynamics qdd = M^-1 (tau - h)")
     forward.add_argument("-t", "--efforts", type=float, nargs="+", help="N m / N")
     add_identify_parser(commands)
+    add_excite_parser(commands)
     return parser
 
 
