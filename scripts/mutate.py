@@ -49,79 +49,154 @@ class Mutant:
 
 
 TIMEOUTS = "test/test_timeouts_and_clamp.py"
+SERVER = "test/test_dynamics_server.py"  # plain pytest, ~1 s a test: listed first (-x stops there)
+MERGER = "test/test_joint_mapping.py"
+DYNAMICS_SERVER = "robot_dynamics_ros/server/dynamics_server.py"
+MESSAGES = "robot_dynamics_ros/ros/messages.py"
+MERGER_CODE = "robot_dynamics_ros/core/joint_state_merger.py"
 
 # ---------------------------------------------------------------------------------------------
-# Anchors in robot_dynamics_ros/ros/ and server/: that code is being reorganised; after a
-# rewrite re-anchor these (the file and the exact snippet) and keep the tests.
+# Anchors in robot_dynamics_ros/server/ and ros/ (the serving core and the message conversions).
+# The ROS node tests stay on the lists after the server tests: they check the same behaviour
+# through rclpy, and run only when the fast tests let a mutant through.
 # ---------------------------------------------------------------------------------------------
 NODE_AND_SERVER_MUTANTS = (
     Mutant(
-        "mimic_follower_fd_zero", "robot_dynamics_ros/ros/dynamics_node.py",
-        "full[:, names.index(mimic.name)] = mimic.multiplier * accelerations[:, leader]",
-        "full[:, names.index(mimic.name)] = 0.0 * accelerations[:, leader]",
-        (f"{TIMEOUTS}::test_forward_dynamics_answers_the_panda_finger_follower_as_multiplier_"
-         "times_leader",),
+        "mimic_follower_fd_zero", MESSAGES,
+        "full[:, names.index(mimic.name)] = mimic.multiplier * values[:, leader]",
+        "full[:, names.index(mimic.name)] = 0.0 * values[:, leader]",
+        (f"{SERVER}::test_forward_dynamics_answer_gives_a_mimic_follower_multiplier_times_"
+         "leader",
+         f"{TIMEOUTS}::test_forward_dynamics_answers_the_panda_finger_follower_as_multiplier_"
+         "times_leader"),
         "issue 16 #1: FD answers 0 for a mimic follower instead of multiplier × leader"),
     Mutant(
-        "tip_wrench_timeout_removed", "robot_dynamics_ros/ros/dynamics_node.py",
-        "if timeout and now - received > timeout:",
-        "if False:",
-        (f"{TIMEOUTS}::test_tip_wrench_timeout",),
+        "tip_wrench_timeout_removed", DYNAMICS_SERVER,
+        "if stored is None or (timeout and now - stored[0] > timeout):",
+        "if stored is None:",
+        (f"{SERVER}::test_tip_wrench_refused_in_unknown_frame_or_non_finite_previous_stays_"
+         "until_timeout",
+         f"{TIMEOUTS}::test_tip_wrench_timeout"),
         "issue 16 #2: a tip wrench is applied for ever"),
     Mutant(
-        "reference_timeout_removed", "robot_dynamics_ros/ros/dynamics_node.py",
-        "if timeout and now - self._reference[0] > timeout:",
-        "if False:",
-        (f"{TIMEOUTS}::test_reference_timeout",),
+        "reference_timeout_removed", DYNAMICS_SERVER,
+        "if reference is None or (timeout and now - reference[0] > timeout):",
+        "if reference is None:",
+        (f"{SERVER}::test_reference_expires_after_reference_timeout",
+         f"{TIMEOUTS}::test_reference_timeout"),
         "issue 16 #3: a reference drives τ_ff for ever"),
     Mutant(
-        "clamp_shortcut_largest_limit", "robot_dynamics_ros/ros/dynamics_node.py",
+        "clamp_shortcut_largest_limit", DYNAMICS_SERVER,
         "peak > serving.smallest_effort_limit",
         "peak > float(serving.effort_limits.max())",
-        (f"{TIMEOUTS}::test_twenty_newton_metres_on_a_twelve_newton_metre_wrist_joint_are_"
-         "clamped",),
+        (f"{SERVER}::test_torques_clamped_to_each_joints_limit_and_saturations_counted",
+         f"{TIMEOUTS}::test_twenty_newton_metres_on_a_twelve_newton_metre_wrist_joint_are_"
+         "clamped"),
         "issue 16 #4: 20 N·m on a 12 N·m joint escapes the clamp when all are below 87 N·m"),
     Mutant(
-        "stale_comparison_flipped", "robot_dynamics_ros/ros/dynamics_node.py",
-        "        if age <= timeout:\n            return\n        self._stale = True",
-        "        if age > timeout:\n            return\n        self._stale = True",
-        ("test/test_stale_and_limits.py::test_stale_stops_outputs_reports_error_and_resumes",),
+        "stale_comparison_flipped", DYNAMICS_SERVER,
+        "        if age <= timeout:\n            return None\n        self._stale = True",
+        "        if age > timeout:\n            return None\n        self._stale = True",
+        (f"{SERVER}::test_stale_stops_or_zeros_once_reports_error_and_resumes",
+         "test/test_stale_and_limits.py::test_stale_stops_outputs_reports_error_and_resumes"),
         "fresh joint_states are declared stale and stale ones never are"),
     Mutant(
-        "unknown_request_names_accepted", "robot_dynamics_ros/ros/dynamics_node.py",
+        "unknown_request_names_accepted", MESSAGES,
         "unknown = [name for name in names if name not in index_of and name not in ignored]",
         "unknown = []",
-        ("test/test_node_inprocess.py::test_forward_dynamics_errors_and_blocking_call",),
+        (f"{SERVER}::test_bad_reference_or_trajectory_refused_with_the_reason",
+         "test/test_node_inprocess.py::test_forward_dynamics_errors_and_blocking_call"),
         "a request naming a joint the model lacks is not refused for that reason"),
     Mutant(
         "command_joints_sorted", "robot_dynamics_ros/server/serving.py",
         "[index_of[name] for name in settings.command_joints]",
         "[index_of[name] for name in sorted(settings.command_joints)]",
-        ("test/test_node_inprocess.py::test_gravity_command_in_command_joints_order",),
+        (f"{SERVER}::test_command_outputs_follow_the_command_joints_order",
+         "test/test_node_inprocess.py::test_gravity_command_in_command_joints_order"),
         "~/gravity/command in alphabetical instead of command_joints order"),
     Mutant(
         "payload_ramp_ends_halfway", "robot_dynamics_ros/server/serving.py",
         "        if alpha >= 1.0:\n            return target, True",
         "        if alpha >= 0.5:\n            return target, True",
-        ("test/test_payload_ramp.py",),
+        (f"{SERVER}::test_payload_change_ramps_linearly_between_the_two_models",
+         "test/test_payload_ramp.py"),
         "the payload jumps to its target half-way through the transition time"),
     Mutant(
         "payload_ramp_twice_as_fast", "robot_dynamics_ros/server/serving.py",
         "min(1.0, (now - self.start_time) / self.duration)",
         "min(1.0, 2.0 * (now - self.start_time) / self.duration)",
-        ("test/test_payload_ramp.py",),
+        (f"{SERVER}::test_payload_change_ramps_linearly_between_the_two_models",
+         "test/test_payload_ramp.py"),
         "the blend does not follow payload.transition_time"),
+    # --- serving rules that came with the ROS-free server (wave 2)
+    Mutant(
+        "stale_at_exactly_the_timeout", DYNAMICS_SERVER,
+        "        if age <= timeout:\n            return None",
+        "        if age < timeout:\n            return None",
+        (f"{SERVER}::test_stale_stops_or_zeros_once_reports_error_and_resumes",),
+        "joint_states exactly stale_timeout old are declared stale (the limit is inclusive)"),
+    Mutant(
+        "other_robots_message_counts_as_fresh", DYNAMICS_SERVER,
+        "        if not update.matched:\n            return None",
+        "        if False:\n            return None",
+        (f"{SERVER}::test_message_with_only_other_robots_joints_is_not_fresh_data",),
+        "a message naming none of this robot's joints postpones staleness and republishes"),
+    Mutant(
+        "activation_ramp_ignored", DYNAMICS_SERVER,
+        "if self._activated_at is None or self._ramp <= 0.0:",
+        "if True:",
+        (f"{SERVER}::test_activation_ramps_every_torque_output_linearly",),
+        "full torque the instant a lifecycle node is activated (no activation ramp)"),
+    Mutant(
+        "activation_ramp_twice_as_long", DYNAMICS_SERVER,
+        "min(1.0, max(0.0, (now - self._activated_at) / self._ramp))",
+        "min(1.0, max(0.0, (now - self._activated_at) / (2.0 * self._ramp)))",
+        (f"{SERVER}::test_activation_ramps_every_torque_output_linearly",),
+        "the output gain does not follow the activation ramp duration"),
+    Mutant(
+        "inactive_outputs_published", DYNAMICS_SERVER,
+        "        if not self._active:\n            return None  # inactive (lifecycle)",
+        "        if False:\n            return None  # inactive (lifecycle)",
+        (f"{SERVER}::test_inactive_server_merges_but_outputs_nothing_and_refuses_requests",),
+        "an inactive (lifecycle) node publishes torques from joint_states"),
+    Mutant(
+        "non_finite_torques_published", DYNAMICS_SERVER,
+        "        if not math.isfinite(peak):",
+        "        if False:",
+        (f"{SERVER}::test_non_finite_computed_torque_not_published",),
+        "a torque output with inf / NaN is published instead of refused"),
+    Mutant(
+        "stamp_ordering_reset_without_stale", DYNAMICS_SERVER,
+        'update.reason == "stamp_backwards" and self._stale',
+        'update.reason == "stamp_backwards"',
+        (f"{SERVER}::test_stamp_backwards_refused_until_a_stale_period_resets_the_ordering",),
+        "an older stamp resets the ordering at once instead of only after a stale period"),
+    Mutant(
+        "lifecycle_transition_from_any_state", "robot_dynamics_ros/server/lifecycle.py",
+        "matches = [t for t in available if t.id == transition_id]",
+        "matches = [t for t in TRANSITIONS if t.id == transition_id]",
+        ("test/test_lifecycle_machine.py::test_invalid_requests_are_refused_without_running_a_"
+         "callback",),
+        "ChangeState by id runs a transition that is not valid in the current state"),
+    Mutant(
+        "lifecycle_label_from_any_state", "robot_dynamics_ros/server/lifecycle.py",
+        "matches = [t for t in available if t.label == label]",
+        "matches = [t for t in TRANSITIONS if t.label == label]",
+        ("test/test_lifecycle_machine.py::test_invalid_requests_are_refused_without_running_a_"
+         "callback",),
+        "ChangeState by label runs a transition that is not valid in the current state"),
 )
 
 # ---------------------------------------------------------------------------------------------
-# Anchors in robot_dynamics_ros/core/ (ROS-free dynamics).
+# Anchors in robot_dynamics_ros/core/ (ROS-free dynamics and joint-state merging).
 # ---------------------------------------------------------------------------------------------
 CORE_MUTANTS = (
     Mutant(
         "gravity_sign", "robot_dynamics_ros/core/dynamics.py",
         "self.model.gravity = pin.Motion(vector, np.zeros(3))",
         "self.model.gravity = pin.Motion(-vector, np.zeros(3))",
-        ("test/test_reference_rnea.py::test_panda_mimic_finger",),
+        (f"{SERVER}::test_good_joint_states_give_the_closed_form_gravity",
+         "test/test_reference_rnea.py::test_panda_mimic_finger"),
         "gravity pulls up"),
     Mutant(
         "coriolis_half_velocity", "robot_dynamics_ros/core/dynamics.py",
@@ -139,23 +214,46 @@ CORE_MUTANTS = (
          f"{TIMEOUTS}::test_forward_dynamics_follower_with_a_multiplier_other_than_one"),
         "every mimic follower copies its leader (multiplier ignored)"),
     Mutant(
-        "non_finite_positions_accepted", "robot_dynamics_ros/core/joint_mapping.py",
+        "non_finite_positions_accepted", MERGER_CODE,
         "if not math.isfinite(total):",
         "if False:",
-        ("test/test_bad_input.py::test_bad_joint_states_rejected_with_reason_good_ones_still_"
-         "served[nan_position]",),
+        (f"{SERVER}::test_bad_joint_states_refused_whole_state_untouched[nan_position]",
+         "test/test_bad_input.py::test_bad_joint_states_rejected_with_reason_good_ones_still_"
+         "served[nan_position]"),
         "NaN joint positions are merged instead of refused"),
     Mutant(
-        "pure_reordering_taken_as_model_order", "robot_dynamics_ros/core/joint_mapping.py",
+        "pure_reordering_taken_as_model_order", MERGER_CODE,
         "message_positions == list(range(dof)) == state_positions and len(names) == dof",
         "len(names) == dof",
-        ("test/test_joint_order.py",),
+        ("test/test_joint_order.py::test_merger_permutes_a_message_of_exactly_the_models_"
+         "joints", "test/test_joint_order.py"),
         "a message with exactly the model's joints in another order is copied unpermuted"),
+    Mutant(
+        "stamp_backwards_accepted", MERGER_CODE,
+        "            if stamp_ns < newest:",
+        "            if False:",
+        (f"{MERGER}::test_stamp_must_not_go_backwards_per_joint",
+         f"{SERVER}::test_stamp_backwards_refused_until_a_stale_period_resets_the_ordering"),
+        "a joint_states message older than the last accepted one is merged"),
+    Mutant(
+        "partial_message_ordered_against_every_joint", MERGER_CODE,
+        "else int(self.last_stamp_ns[state_index].max(initial=0)))",
+        "else self._newest_stamp_ns)",
+        (f"{MERGER}::test_stamp_must_not_go_backwards_per_joint",),
+        "a second driver's partial message (own clock phase) is refused against another's "
+        "joints"),
+    Mutant(
+        "ignored_names_reported_unknown", MERGER_CODE,
+        "            elif name not in self.ignored_names:\n                unknown.append(name)",
+        "            else:\n                unknown.append(name)",
+        (f"{MERGER}::test_unknown_names_are_reported_and_ignored_names_accepted_silently",),
+        "mimic followers and locked joints in joint_states are warned about as unknown"),
     Mutant(
         "clamp_sign", "robot_dynamics_ros/core/dynamics.py",
         "return np.clip(torques, -limits, limits), saturated",
         "return np.clip(torques, limits - limits, limits), saturated",
-        (f"{TIMEOUTS}::test_twenty_newton_metres_on_a_twelve_newton_metre_wrist_joint_are_"
+        (f"{SERVER}::test_negative_torque_beyond_the_limit_is_clamped_to_minus_the_limit",
+         f"{TIMEOUTS}::test_twenty_newton_metres_on_a_twelve_newton_metre_wrist_joint_are_"
          "clamped",),
         "negative torques are clamped to 0 instead of −limit"),
     Mutant(
@@ -166,8 +264,9 @@ CORE_MUTANTS = (
         "batched dynamics keep using the model pool built before the payload changed"),
     Mutant(
         "coupled_batch_fd_without_friction", "robot_dynamics_ros/core/dynamics.py",
-        "rhs = efforts - (bias + self.friction.torques(velocities_full)) @ coupling",
-        "rhs = efforts - bias @ coupling",
+        "        if extra is not None:\n            bias += extra\n        coupling = "
+        "layout.coupling",
+        "        coupling = layout.coupling",
         ("test/test_soak.py",),
         "batched FD of a mimic model (the soak's Panda) forgets the finger damping"),
 )

@@ -38,7 +38,7 @@ from urdf_factory import (
 from robot_dynamics_ros.core.dynamics import RobotDynamics, TipWrench
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.ros.messages import RequestError, trajectory_arrays
+from robot_dynamics_ros.ros.messages import RequestError, set_joint_columns, trajectory_arrays
 from robot_dynamics_ros.server.dynamics_server import (
     ERROR,
     OK,
@@ -588,3 +588,62 @@ def test_settings_have_one_field_per_parameter_with_its_default():
         expected = tuple(spec.default) if isinstance(spec.default, list) else spec.default
         assert value == expected and type(value) is type(expected), spec.name
     assert settings.locked == {} and settings.payload is None and not settings.has_model_source
+
+
+# ---- mutation-check additions ----------------------------------------------------------------
+# Rules scripts/mutate.py mutates that no fast test above pinned down on its own.
+FOLLOWER_MULTIPLIER = -1.5  # written into the URDF below: the expected ratio q̈_f / q̈_leader
+
+
+def mimic_arm() -> str:
+    """Chain lead (revolute) → follow (mimics lead × −1.5 + 0.25) → slide (prismatic)."""
+    inertial = inertial_xml(1.0, (0.1, 0.0, 0.0), inertia=(0.01, 0.0, 0.0, 0.01, 0.0, 0.01))
+    return robot_xml("mimic_arm", [
+        link_xml("base_link"),
+        joint_xml("lead", "revolute", "base_link", "l1", axis=(0.0, 1.0, 0.0)),
+        link_xml("l1", inertial),
+        joint_xml("follow", "continuous", "l1", "l2", xyz=(0.3, 0.0, 0.0),
+                  axis=(0.0, 1.0, 0.0), mimic=("lead", FOLLOWER_MULTIPLIER, 0.25)),
+        link_xml("l2", inertial),
+        joint_xml("slide", "prismatic", "l2", "l3", xyz=(0.3, 0.0, 0.0)),
+        link_xml("l3", inertial),
+    ])
+
+
+def test_forward_dynamics_answer_gives_a_mimic_follower_multiplier_times_leader():
+    # What the node does with a ~/forward_dynamics request that names the follower too: the
+    # follower's column is q̈_f = k·q̈_leader (k from the URDF), the others the server's answer.
+    server, _ = make_server(urdf=mimic_arm())
+    assert server.serving.joint_names == ("lead", "slide")
+    names = ["follow", "slide", "lead"]  # the follower first, the model joints reordered
+    points = [Point([0.0, 0.1, 0.3], [0.0, 0.2, -0.4], [], [0.0, 1.0, 2.0]),
+              Point([0.0, -0.1, -0.6], [0.0, 0.0, 0.5], [], [0.0, -3.0, 0.5])]
+    message = Trajectory(names, points)
+    fields = ("positions", "velocities", "effort")
+    serving = server.admit("forward_dynamics", len(points), 1.0)
+    request = trajectory_arrays(message, serving, True, effort_required=True, fields=fields)
+    accelerations = server.forward_dynamics(serving, *(request.arrays[f] for f in fields), 1.0)
+    set_joint_columns(message, "accelerations", accelerations, request, serving)
+    answer = np.array([list(point.accelerations) for point in message.points])
+    np.testing.assert_array_equal(answer[:, [2, 1]], accelerations)  # lead, slide
+    assert np.abs(answer[:, 2]).min() > 0.1  # the leader accelerates: a 0 would show
+    # k·q̈ is one float multiplication in the code and here: equal to rounding (1 ulp).
+    np.testing.assert_allclose(answer[:, 0], FOLLOWER_MULTIPLIER * answer[:, 2], rtol=1e-15,
+                               atol=0)
+
+
+def test_command_outputs_follow_the_command_joints_order():
+    server, _ = make_server(command_joints=["joint2", "joint1"])
+    outputs = feed(server, Q, now=1.0)
+    np.testing.assert_allclose(outputs.gravity, gravity_of(Q), rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.gravity_command, gravity_of(Q)[::-1], rtol=0,
+                               atol=CLOSED_FORM)
+
+
+def test_negative_torque_beyond_the_limit_is_clamped_to_minus_the_limit():
+    server, _ = make_server(urdf=limited_arm(1000.0, 2.0))
+    q = np.array([2.0, 1.0])  # q1 + q2 = 3 rad: link 2 hangs the other way
+    g = gravity_of(q)
+    assert g[1] < -2.0 and abs(g[0]) < 1000.0
+    np.testing.assert_allclose(feed(server, q, now=1.0).gravity, [g[0], -2.0], rtol=0,
+                               atol=CLOSED_FORM)
