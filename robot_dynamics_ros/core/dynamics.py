@@ -125,6 +125,10 @@ class RobotDynamics:
         #: Attached payloads with their weights, see :meth:`set_payloads`.
         self.payloads: tuple[tuple[Payload, float], ...] = ()
         self._pool: pin.ModelPool | None = None
+        #: Bumped by every change of the model's gravity, inertias (payloads) or armature, so a
+        #: copy of the model (:class:`~robot_dynamics_ros.core.base_motion.MovingBaseDynamics`)
+        #: knows when to take them over again. Friction is read at each call, not counted.
+        self.revision = 0
         self.set_gravity(gravity)
 
     # ------------------------------------------------------------------ model facts
@@ -164,6 +168,7 @@ class RobotDynamics:
             raise DynamicsError(f"gravity must be 3 finite values in m/s², got {gravity!r}")
         self.model.gravity = pin.Motion(vector, np.zeros(3))
         self._pool = None
+        self.revision += 1
 
     def velocity_index(self, joint_name: str) -> int:
         """Pinocchio velocity index of a joint of the model (mimic followers included)."""
@@ -184,6 +189,7 @@ class RobotDynamics:
             raise DynamicsError(f"armature of {joint_name!r} must be finite and >= 0")
         self.model.armature[self.velocity_index(joint_name)] = armature
         self._pool = None
+        self.revision += 1
 
     def set_payload(self, payload: Payload | None, scale: float = 1.0) -> None:
         """Attach ``payload`` (``scale`` ∈ [0, 1] of its mass and inertia) or remove it (None).
@@ -223,6 +229,7 @@ class RobotDynamics:
             )
         self.payloads = weighted_payloads
         self._pool = None
+        self.revision += 1
 
     # ------------------------------------------------------------------ conversions
     def check_joint_vector(self, values, label: str = "values") -> np.ndarray:
@@ -274,7 +281,11 @@ class RobotDynamics:
             extra = tip if extra is None else extra + tip
         return extra
 
-    def _tip_forces(self, q_full: np.ndarray, tip_wrench: TipWrench) -> np.ndarray:
+    def checked_tip_wrench(self, tip_wrench: TipWrench) -> np.ndarray:
+        """The wrench of ``tip_wrench`` as a (6,) array, or :class:`DynamicsError` saying why.
+
+        :raises DynamicsError: the frame is not a model frame, or not 6 finite values.
+        """
         if not self.has_frame(tip_wrench.frame):
             raise DynamicsError(
                 f"tip wrench frame {tip_wrench.frame!r} is not a frame of the model"
@@ -282,6 +293,10 @@ class RobotDynamics:
         wrench = np.asarray(tip_wrench.wrench, dtype=float)
         if wrench.shape != (6,) or not np.isfinite(wrench).all():
             raise DynamicsError("tip wrench must be 6 finite values [fx fy fz tx ty tz]")
+        return wrench
+
+    def _tip_forces(self, q_full: np.ndarray, tip_wrench: TipWrench) -> np.ndarray:
+        wrench = self.checked_tip_wrench(tip_wrench)
         jacobian = pin.computeFrameJacobian(
             self.model, self.data, q_full, self.model.getFrameId(tip_wrench.frame), pin.LOCAL
         )
