@@ -95,8 +95,8 @@ NODE_AND_SERVER_MUTANTS = (
         "issue 16 #4: 20 N·m on a 12 N·m joint escapes the clamp when all are below 87 N·m"),
     Mutant(
         "stale_comparison_flipped", DYNAMICS_SERVER,
-        "        if age <= timeout:\n            return None\n        self._stale = True",
-        "        if age > timeout:\n            return None\n        self._stale = True",
+        "        if age <= timeout:\n            return None\n        zero = self._go_stale(",
+        "        if age > timeout:\n            return None\n        zero = self._go_stale(",
         (f"{SERVER}::test_stale_stops_or_zeros_once_reports_error_and_resumes",
          "test/test_stale_and_limits.py::test_stale_stops_outputs_reports_error_and_resumes"),
         "fresh joint_states are declared stale and stale ones never are"),
@@ -167,10 +167,10 @@ NODE_AND_SERVER_MUTANTS = (
         "a torque output with inf / NaN is published instead of refused"),
     Mutant(
         "stamp_ordering_reset_without_stale", DYNAMICS_SERVER,
-        'update.reason == "stamp_backwards" and self._stale',
-        'update.reason == "stamp_backwards"',
+        "if count + 1 < ORDERING_RESET_AFTER_MESSAGES or now - first < ORDERING_RESET_AFTER_S:",
+        "if False:",
         (f"{SERVER}::test_stamp_backwards_refused_until_a_stale_period_resets_the_ordering",),
-        "an older stamp resets the ordering at once instead of only after a stale period"),
+        "an older stamp resets the ordering at once (not after a stale period or a long run)"),
     Mutant(
         "lifecycle_transition_from_any_state", "robot_dynamics_ros/server/lifecycle.py",
         "matches = [t for t in available if t.id == transition_id]",
