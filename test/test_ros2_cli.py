@@ -274,10 +274,14 @@ def test_documented_lifecycle_commands(cli):
     cli.start(RUN_LIFECYCLE)
 
     def until_found(command: str) -> str:
-        """Run ``command`` until the CLI finds the node.
+        """Run ``command`` until the CLI finds the node and gets its answer.
 
         ("Node not found" while the discovery of the just-started node, or the ros2
-        daemon's view of it, is incomplete.)
+        daemon's view of it, is incomplete. And ``ros2 lifecycle get`` waits for its
+        GetState answer without a timeout: a request sent the moment the service looked
+        ready, before the server's response path had matched the client, is never answered
+        (a DDS service-discovery race, measured once in CI as a 30 s hang), so a command that
+        hangs is run again, as a user would.)
         """
         deadline = time.monotonic() + CLI_TIMEOUT
         while True:
@@ -286,6 +290,9 @@ def test_documented_lifecycle_commands(cli):
             except AssertionError as error:
                 if "Node not found" not in str(error) and "not available" not in str(error):
                     raise
+                if time.monotonic() > deadline:
+                    raise
+            except subprocess.TimeoutExpired:
                 if time.monotonic() > deadline:
                     raise
 
