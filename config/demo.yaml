@@ -14,6 +14,8 @@ robot_sim:
     command_timeout: 2.0        # s
     wait_for_command: true
     lockstep: true              # one command per state: no loop delay
+    publish_clock: true         # simulated time on /clock: a busy machine slows the loop,
+                                # and the dynamics node judges stamps on that clock
 robot_dynamics:
   ros__parameters:
     robot: "panda"
@@ -21,4 +23,5 @@ robot_dynamics:
     locked_positions: [0.02]
     command_joints: ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4",
                      "panda_joint5", "panda_joint6", "panda_joint7"]
-    stale_timeout: 0.5          # s
+    stale_timeout: 0.5          # s (its watchdog runs on the steady clock)
+    use_sim_time: true          # stamps are simulated time, from robot_sim's /clock

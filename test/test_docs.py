@@ -40,7 +40,8 @@ def test_dynamics_node_config_files_use_only_declared_parameters():
         if "robot_dynamics" not in document:
             continue  # e.g. the ros2_control controllers file
         parameters = dict(_flatten(document["robot_dynamics"]["ros__parameters"]))
-        unknown = sorted(set(parameters) - set(SPEC_BY_NAME) - {"activation_ramp"}
+        # use_sim_time: every rclpy node declares it itself.
+        unknown = sorted(set(parameters) - set(SPEC_BY_NAME) - {"activation_ramp", "use_sim_time"}
                          - {name for name in parameters if is_user_named(name)})
         assert not unknown, f"{path.name}: undeclared parameters {unknown}"
         checked += 1

@@ -22,6 +22,7 @@ EXPECTED_EXEC_DEPENDS = {
     'geometry_msgs',
     'diagnostic_msgs',
     'lifecycle_msgs',
+    'rosgraph_msgs',
     'python3-numpy',
     'python3-yaml',
     'pinocchio',

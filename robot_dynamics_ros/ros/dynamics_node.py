@@ -35,6 +35,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu, JointState
@@ -160,8 +161,11 @@ class DynamicsTransport:
         # Like robot_state_publisher: parameter callbacks only after the initial setup.
         node.add_on_set_parameters_callback(self.validate_parameters_callback)
         node.add_post_set_parameters_callback(self.apply_parameters_callback)
-        node.create_timer(0.02, self.stale_check_callback)
-        node.create_timer(settings.diagnostics_period, self.diagnostics_callback)
+        # Watchdogs on the steady clock: with use_sim_time a paused or dead simulator stops
+        # the ROS clock, and staleness must still be detected.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        node.create_timer(0.02, self.stale_check_callback, clock=steady)
+        node.create_timer(settings.diagnostics_period, self.diagnostics_callback, clock=steady)
 
     def _create_entities(self, depth: int) -> None:
         node, keep_all = self.node, request_qos()

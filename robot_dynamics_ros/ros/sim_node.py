@@ -18,7 +18,10 @@ Publications
     ``velocity`` (rad/s / m/s), ``effort`` = the torque applied over the last step (N·m / N;
     the extra ``damping`` is a property of the simulated joint and not part of it); header
     stamp = the simulated time of the state (node clock at the start + simulated seconds; the
-    node clock while frozen). ``/diagnostics`` at 1 Hz.
+    node clock while frozen). ``/clock`` (rosgraph_msgs/Clock) with the same time before each
+    joint_states when ``publish_clock`` is set: run the consumers with ``use_sim_time:=true``
+    and they judge the stamps' age by simulated time, which a lockstep or lagging simulation
+    lets fall behind the wall clock. ``/diagnostics`` at 1 Hz.
 
 Timing: each ``publish_rate`` tick advances the simulation by as many fixed steps as wall time
 has elapsed since the start (at most 50 ms worth; if the machine falls further behind, the
@@ -45,6 +48,7 @@ from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
@@ -114,7 +118,11 @@ SIM_PARAMETERS: tuple[ParamSpec, ...] = tuple(
     ParamSpec("lockstep", False, T.BOOL,
               "Advance one publish period only after a command newer than the last "
               "joint_states arrived (or command_timeout passed): no loop delay, at most real "
-              "time; stamps are simulated time.", read_only=True),
+              "time; stamps are simulated time (see publish_clock).", read_only=True),
+    ParamSpec("publish_clock", False, T.BOOL,
+              "Publish the simulated time on /clock (before each joint_states), so that nodes "
+              "run with use_sim_time:=true share it; then this node itself must not use "
+              "sim time.", read_only=True),
     ParamSpec("position_limits", True, T.BOOL,
               "Inelastic end stops at the URDF position limits.", read_only=True),
 )
@@ -163,6 +171,12 @@ class SimNode(Node):
 
         self._joint_state = JointState(name=list(names))
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self._clock_pub = None
+        if values["publish_clock"]:
+            if self.get_parameter("use_sim_time").value:
+                raise SimSetupError("publish_clock: this node is the clock source, it cannot "
+                                    "also run with use_sim_time:=true")
+            self._clock_pub = self.create_publisher(Clock, "/clock", reliable)
         self._joint_state_pub = self.create_publisher(JointState, "joint_states", reliable)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(Float64MultiArray, "~/effort_command",
@@ -296,6 +310,8 @@ class SimNode(Node):
             stamp = Time(nanoseconds=self._epoch_ns + round(self._state.t * 1e9)).to_msg()
         else:
             stamp = self.get_clock().now().to_msg()
+        if self._clock_pub is not None:
+            self._clock_pub.publish(Clock(clock=stamp))
         message = self._joint_state
         message.header.stamp = stamp
         message.position = to_float_array(self._state.q)

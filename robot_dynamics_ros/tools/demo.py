@@ -100,9 +100,9 @@ def robot_setup(robot: str) -> RobotSetup:
         "subtract_gravity": False,          # the simulated drives do not compensate gravity
         "feedforward.state": "measured",
         "stale_timeout": 0.5,
-        # The lockstep simulator stamps simulated time (it slows down on a busy machine and
-        # publishes no /clock), so its stamps fall behind this node's ROS clock: no age check.
-        "stamp_check": False,
+        # The lockstep simulator stamps simulated time (it slows down on a busy machine) and
+        # publishes it on /clock: the stamps' age is judged on that clock.
+        "use_sim_time": True,
         "reference_timeout": 5.0,           # s: survives a lockstep stall on a busy machine
         "clamp_to_effort_limits": True,
         "friction.viscous": [dynamics.loaded.urdf_damping.get(n, 0.0) + SIM_DAMPING
@@ -125,6 +125,7 @@ def params_file(setup: RobotSetup, directory: Path, integrator: str) -> Path:
         "command_timeout": 2.0,             # s: lockstep waits this long for a busy machine
         "wait_for_command": True,
         "lockstep": True,                   # one command per state: no loop delay
+        "publish_clock": True,              # simulated time on /clock (use_sim_time above)
     }
     if setup.locked_joints:
         sim["locked_joints"] = setup.locked_joints
