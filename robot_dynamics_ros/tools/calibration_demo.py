@@ -37,9 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import time
@@ -51,6 +49,7 @@ from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.excitation import ExcitationOptions, design_excitation
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.tools.full_identification_cli import flat_parameters
+from robot_dynamics_ros.tools.node_processes import local_ros_environment, start_node, stop_node
 from robot_dynamics_ros.tools.true_robot import perturbed_urdf
 
 REPO = Path(__file__).resolve().parents[2]
@@ -141,31 +140,6 @@ def write_bag(path: Path, joint_names, samples) -> Path:
     return path
 
 
-def _environment() -> dict:
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("ROS_DOMAIN_ID", "77")
-    env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
-    return env
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """SIGINT to the process group, SIGKILL if it has not exited within 5 s."""
-    if process.poll() is None:
-        try:
-            os.killpg(process.pid, signal.SIGINT)
-            process.wait(timeout=5.0)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            try:
-                os.killpg(process.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            process.wait(timeout=5.0)
-
-
 def record(robot: str, directory: Path, noise: float, period: float, seed: int,
            env: dict, publish_rate: float = PUBLISH_RATE) -> dict:
     """Steps 1–4: true URDF, excitation, simulation through the topics, bag. Returns info."""
@@ -193,11 +167,7 @@ def record(robot: str, directory: Path, noise: float, period: float, seed: int,
     params = directory / "sim_params.yaml"
     params.write_text(yaml.safe_dump({"robot_sim": {"ros__parameters": sim}},
                                      default_flow_style=None))
-    log = open(directory / "sim.log", "wb")  # noqa: SIM115 - closed below
-    process = subprocess.Popen(
-        [sys.executable, "-m", "robot_dynamics_ros.ros.sim_node", "--ros-args",
-         "--params-file", str(params)], env=env, stdout=log, stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL, start_new_session=True, cwd=str(REPO))
+    process = start_node("robot_dynamics_ros.ros.sim_node", params, directory / "sim.log", env)
     context = rclpy.Context()
     started = time.monotonic()
     try:
@@ -220,8 +190,7 @@ def record(robot: str, directory: Path, noise: float, period: float, seed: int,
         executor.shutdown()
         player.node.destroy_node()
     finally:
-        _stop(process)
-        log.close()
+        stop_node(process)
         rclpy.try_shutdown(context=context)
     bag = write_bag(directory / "bag", nominal.joint_names, player.samples)
     positions = np.array([s[1] for s in player.samples])
@@ -273,7 +242,7 @@ def node_residual_rms(robot: str, locks: dict, extra_params: dict, bag: str,
 def run(robot: str, directory: Path, noise: float, period: float, seed: int,
         publish_rate: float = PUBLISH_RATE) -> dict:
     """All steps; returns the summary (also written to ``summary.json``)."""
-    env = _environment()
+    env = local_ros_environment()
     directory.mkdir(parents=True, exist_ok=True)
     info = record(robot, directory, noise, period, seed, env, publish_rate)
     output = directory / "calibration"

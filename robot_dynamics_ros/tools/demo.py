@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import tempfile
@@ -47,6 +45,7 @@ from robot_dynamics_ros.ros.demo_controller import (  # noqa: F401 - quintic, pd
     pd_gains,
     quintic,
 )
+from robot_dynamics_ros.tools.node_processes import local_ros_environment, start_node, stop_node
 
 #: Max |q - q_start| over the hold phase, rad. The simulator integrates the very model the
 #: dynamics node compensates, and the arm starts at rest, so τ = g(q) gives q̈ = 0 up to
@@ -157,30 +156,6 @@ class PhaseResult:
     line: str = ""
 
 
-def _start(module: str, params: Path, log_path: Path, env: dict) -> subprocess.Popen:
-    log = open(log_path, "wb")  # noqa: SIM115 - closed by the caller through the process
-    return subprocess.Popen(
-        [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
-        env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-        start_new_session=True, cwd=str(REPO))
-
-
-def _stop(process: subprocess.Popen) -> None:
-    """SIGINT to the process group, then SIGKILL if it has not exited within 5 s."""
-    if process.poll() is None:
-        try:
-            os.killpg(process.pid, signal.SIGINT)
-            process.wait(timeout=5.0)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            try:
-                os.killpg(process.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            process.wait(timeout=5.0)
-    if process.stdout is not None:
-        process.stdout.close()
-
-
 def evaluate(controller: DemoController) -> list[PhaseResult]:
     """Per-phase numbers from the recorded samples (demo clock, rad)."""
     times = np.array([sample[0] for sample in controller.samples])
@@ -284,13 +259,7 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
         integrator: str = "semi_implicit") -> tuple[list[PhaseResult], np.ndarray]:
     """Run the demo once: (phase results, loop latencies in s) for the caller to print."""
     setup = robot_setup(robot)
-    env = dict(os.environ)
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.setdefault("ROS_DOMAIN_ID", "77")
-    env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    env = local_ros_environment()
     processes: list[subprocess.Popen] = []
     context = rclpy.Context()
     with tempfile.TemporaryDirectory(prefix="robot_dynamics_demo_") as scratch:
@@ -303,7 +272,7 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
             executor.add_node(controller.node)
             for module, log in (("robot_dynamics_ros.ros.sim_node", "sim.log"),
                                 ("robot_dynamics_ros.ros.dynamics_node", "dynamics.log")):
-                processes.append(_start(module, params, directory / log, env))
+                processes.append(start_node(module, params, directory / log, env))
             deadline = time.monotonic() + STARTUP_TIMEOUT
             while controller.phase == "startup":
                 executor.spin_once(timeout_sec=0.05)
@@ -321,7 +290,7 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
             executor.spin_once(timeout_sec=0.05)
         finally:
             for process in processes:
-                _stop(process)
+                stop_node(process)
             rclpy.try_shutdown(context=context)
     results = evaluate(controller)
     if plot_path is not None:
