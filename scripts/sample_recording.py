@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from robot_dynamics_ros.core.dynamics import RobotDynamics  # noqa: E402
 from robot_dynamics_ros.core.model_loading import load_model  # noqa: E402
 from robot_dynamics_ros.core.payload import Payload  # noqa: E402
+from robot_dynamics_ros.core.recording import write_rosbag  # noqa: E402
 
 FRAME = "panda_hand"
 #: The payload the recording contains (what identify should find), kg, m, kg m^2.
@@ -76,32 +77,19 @@ def samples(seed: int = 2) -> tuple[tuple[str, ...], np.ndarray, np.ndarray, np.
 
 def write(path: Path) -> Path:
     """Write the MCAP rosbag2 directory ``path`` (replaced if it exists); return it."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    joint_state = store.types["sensor_msgs/msg/JointState"]
-    header = store.types["std_msgs/msg/Header"]
-    stamp_type = store.types["builtin_interfaces/msg/Time"]
     names, times, q, v, effort = samples()
     if path.exists():
         shutil.rmtree(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        connection = writer.add_connection("/joint_states", joint_state.__msgtype__,
-                                           typestore=store)
-        for t, row_q, row_v, row_e in zip(times, q, v, effort, strict=True):
-            ns = int(round((100.0 + t) * 1e9))
-            message = joint_state(
-                header=header(stamp=stamp_type(sec=ns // 10**9, nanosec=ns % 10**9),
-                              frame_id=""),
-                name=[*names, *FINGERS],
-                position=np.concatenate([row_q, [0.02, 0.02]]),
-                velocity=np.concatenate([row_v, [0.0, 0.0]]),
-                effort=np.concatenate([row_e, [0.0, 0.0]]),
-            )
-            writer.write(connection, ns, store.serialize_cdr(message, joint_state.__msgtype__))
-    return path
+    return write_rosbag(path, [*names, *FINGERS], np.round((100.0 + times) * 1e9),
+                        *with_fingers(q, v, effort))
+
+
+def with_fingers(q, v, effort):
+    """The arrays with the two finger joints appended (at 0.02 m, at rest, no effort)."""
+    rows = len(q)
+    return (np.hstack([q, np.full((rows, 2), 0.02)]), np.hstack([v, np.zeros((rows, 2))]),
+            np.hstack([effort, np.zeros((rows, 2))]))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,7 @@ from robot_dynamics_ros.core.identification import (
 )
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.core.recording import JointRecording, read_recording
+from robot_dynamics_ros.core.recording import JointRecording, read_recording, write_rosbag
 from robot_dynamics_ros.server.settings import settings_from_values
 from robot_dynamics_ros.tools import cli
 
@@ -90,30 +90,12 @@ def random_poses(loaded, count, seed=2):
 
 def write_bag(path, names, samples, storage):
     """A real rosbag2 of sensor_msgs/JointState on /joint_states (fingers in every message)."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    joint_state = store.types["sensor_msgs/msg/JointState"]
-    header = store.types["std_msgs/msg/Header"]
-    stamp_type = store.types["builtin_interfaces/msg/Time"]
-    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     times, q, v, effort = samples
-    with Writer(path, version=9, storage_plugin=plugin) as writer:
-        connection = writer.add_connection("/joint_states", joint_state.__msgtype__,
-                                           typestore=store)
-        for t, row_q, row_v, row_e in zip(times, q, v, effort, strict=True):
-            ns = int(round((100.0 + t) * 1e9))
-            message = joint_state(
-                header=header(stamp=stamp_type(sec=ns // 10**9, nanosec=ns % 10**9),
-                              frame_id=""),
-                name=[*names, *FINGERS],
-                position=np.concatenate([row_q, [0.02, 0.02]]),
-                velocity=np.concatenate([row_v, [0.0, 0.0]]),
-                effort=np.concatenate([row_e, [0.0, 0.0]]),
-            )
-            writer.write(connection, ns, store.serialize_cdr(message, joint_state.__msgtype__))
-    return path
+    rows = len(q)
+    return write_rosbag(path, [*names, *FINGERS], np.round((100.0 + times) * 1e9),
+                        np.hstack([q, np.full((rows, 2), 0.02)]),
+                        np.hstack([v, np.zeros((rows, 2))]),
+                        np.hstack([effort, np.zeros((rows, 2))]), storage=storage)
 
 
 @pytest.fixture(scope="module")

@@ -156,6 +156,43 @@ def read_rosbag(path, joint_names, topic: str = "/joint_states") -> JointRecordi
                    f"{path} [{topic}]", all_velocities)
 
 
+def write_rosbag(path, joint_names, stamps_ns, positions, velocities, efforts,
+                 topic: str = "/joint_states", storage: str = "mcap"):
+    """Write ``sensor_msgs/msg/JointState`` messages on ``topic`` to a new rosbag2 directory.
+
+    The inverse of :func:`read_rosbag` (which reads them back); ``rosbags`` writes it, no ROS
+    installation is needed. Row ``k`` of the arrays is one message stamped (header and bag
+    time) ``stamps_ns[k]`` ns.
+
+    :param path: bag directory to create (must not exist).
+    :param joint_names: names of the columns, in order.
+    :param positions: rad / m; ``velocities`` rad/s / m/s; ``efforts`` N·m / N; each
+        (messages × joints).
+    :param storage: ``"mcap"`` or ``"sqlite3"``.
+    :return: ``path``.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    joint_state = store.types["sensor_msgs/msg/JointState"]
+    header = store.types["std_msgs/msg/Header"]
+    stamp_type = store.types["builtin_interfaces/msg/Time"]
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    names = list(joint_names)
+    with Writer(path, version=9, storage_plugin=plugin) as writer:
+        connection = writer.add_connection(topic, joint_state.__msgtype__, typestore=store)
+        for stamp, q, v, effort in zip(stamps_ns, positions, velocities, efforts, strict=True):
+            stamp = int(stamp)
+            message = joint_state(
+                header=header(stamp=stamp_type(sec=stamp // 10**9, nanosec=stamp % 10**9),
+                              frame_id=""),
+                name=names, position=np.asarray(q, dtype=float),
+                velocity=np.asarray(v, dtype=float), effort=np.asarray(effort, dtype=float))
+            writer.write(connection, stamp, store.serialize_cdr(message, joint_state.__msgtype__))
+    return path
+
+
 def _select(joint_names, names, position, velocity, effort):
     """(positions, velocities or None, efforts) of one message in model order, or None."""
     count = len(names)

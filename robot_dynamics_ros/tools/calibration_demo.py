@@ -48,6 +48,7 @@ import yaml
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.excitation import ExcitationOptions, design_excitation
 from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.recording import write_rosbag
 from robot_dynamics_ros.tools.full_identification_cli import flat_parameters
 from robot_dynamics_ros.tools.node_processes import local_ros_environment, start_node, stop_node
 from robot_dynamics_ros.tools.true_robot import perturbed_urdf
@@ -119,27 +120,6 @@ class ExcitationPlayer:
         self.started = True
 
 
-def write_bag(path: Path, joint_names, samples) -> Path:
-    """``samples`` as sensor_msgs/JointState on /joint_states in an MCAP rosbag2."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    joint_state = store.types["sensor_msgs/msg/JointState"]
-    header = store.types["std_msgs/msg/Header"]
-    stamp_type = store.types["builtin_interfaces/msg/Time"]
-    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        connection = writer.add_connection("/joint_states", joint_state.__msgtype__,
-                                           typestore=store)
-        for stamp, q, v, effort in samples:
-            message = joint_state(
-                header=header(stamp=stamp_type(sec=stamp // 10**9, nanosec=stamp % 10**9),
-                              frame_id=""),
-                name=list(joint_names), position=q, velocity=v, effort=effort)
-            writer.write(connection, stamp, store.serialize_cdr(message, joint_state.__msgtype__))
-    return path
-
-
 def record(robot: str, directory: Path, noise: float, period: float, seed: int,
            env: dict, publish_rate: float = PUBLISH_RATE) -> dict:
     """Steps 1–4: true URDF, excitation, simulation through the topics, bag. Returns info."""
@@ -192,7 +172,8 @@ def record(robot: str, directory: Path, noise: float, period: float, seed: int,
     finally:
         stop_node(process)
         rclpy.try_shutdown(context=context)
-    bag = write_bag(directory / "bag", nominal.joint_names, player.samples)
+    stamps, q, v, effort = zip(*player.samples, strict=True)
+    bag = write_rosbag(directory / "bag", nominal.joint_names, stamps, q, v, effort)
     positions = np.array([s[1] for s in player.samples])
     desired = trajectory.evaluate((np.array([s[0] for s in player.samples]) - player.start_ns)
                                   * 1e-9)[0]
