@@ -1,7 +1,7 @@
 # robot_dynamics_ros developer entry points (pip/venv path). See README for colcon.
 #
 #   make venv    create .venv and install the pinned deps + this package (editable)
-#   make test    ruff + pytest (PYTEST_ARGS='-m "not colcon"' to skip the colcon build test)
+#   make test    ruff + pytest on TEST_JOBS=2 workers (PYTEST_ARGS='-m "not colcon"' skips colcon)
 #   make demo    scripts/demo.sh $(ROBOT)  (closed-loop demo, default robot panda; out/demo.png)
 #   make bench   bench/run_bench.py $(BENCH_ARGS)  (results in out/bench)
 #   make demo-docs / bench-record   the same, writing the tracked docs/demo.png / bench/results
@@ -38,6 +38,9 @@ export AMENT_PREFIX_PATH := $(abspath $(VENV))$(if $(AMENT_PREFIX_PATH),:$(AMENT
 EXECUTABLES := robot-dynamics dynamics_node sim_node lifecycle_dynamics_node
 
 PYTEST_ARGS ?=
+# pytest-xdist workers for make test (each locks a ROS domain id of its own; test files are
+# kept whole on one worker). TEST_JOBS=1 runs serially, in one process.
+TEST_JOBS ?= 2
 MUTATE_ARGS ?=
 BENCH_ARGS ?=
 DURATION ?= 30
@@ -84,7 +87,8 @@ $(AMENT_MARKER): $(STAMP) setup.py $(wildcard launch/*.launch.py config/*.yaml)
 test: venv
 	@status=0; \
 	$(BIN)/ruff check . || status=1; \
-	$(BIN)/python -m pytest $(PYTEST_ARGS) || status=$$?; \
+	$(BIN)/python -m pytest $(if $(filter-out 0 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile) \
+	  $(PYTEST_ARGS) || status=$$?; \
 	exit $$status
 
 lint: venv
