@@ -34,7 +34,7 @@ Implementation: :class:`MovingBaseDynamics` appends the fixed-base Pinocchio mod
 joint and calls ``pin.rnea`` with the free-flyer's local velocity ``(v, ω)`` and acceleration
 ``(a − ω × v, ω̇)`` (Pinocchio puts the linear part first); the arm's joint torques are
 ``τ[6:]``, folded onto the independent joints like :class:`RobotDynamics` does (mimic coupling),
-plus the same friction and tip-wrench terms.
+plus the same friction, torque-offset and tip-wrench terms.
 """
 
 from __future__ import annotations
@@ -501,9 +501,10 @@ class MovingBaseDynamics:
                          tip_wrench: TipWrench | None = None) -> np.ndarray:
         """Joint torques (N·m / N) that move the arm with ``(q, q̇, q̈)`` while the base moves.
 
-        ``τ = RNEA(q, q̇, q̈; base) + τ_f(q̇) + Jᵀ F_tip``, with ``τ_f`` and ``F_tip`` exactly as in
-        :meth:`RobotDynamics.inverse_dynamics` (friction acts on the joints' velocities relative
-        to their parent links; the tip wrench is applied by the robot to the environment).
+        ``τ = RNEA(q, q̇, q̈; base) + τ_f(q̇) + o + Jᵀ F_tip``, with ``τ_f``, the torque offsets
+        ``o`` and ``F_tip`` exactly as in :meth:`RobotDynamics.inverse_dynamics` (friction acts
+        on the joints' velocities relative to their parent links; the tip wrench is applied by
+        the robot to the environment).
 
         :param q: positions (rad / m); :param v: velocities; :param a: accelerations, all
             relative to the base, in ``joint_names`` order.
@@ -511,6 +512,14 @@ class MovingBaseDynamics:
         :param tip_wrench: optional wrench ``[fx fy fz τx τy τz]`` in a model frame.
         :raises DynamicsError: wrong shapes, unknown tip frame or bad wrench.
         """
+        torques = self._rigid_body_and_friction(q, v, a, base, tip_wrench)
+        if self.dynamics.torque_offsets.any():
+            torques += self.dynamics.torque_offsets
+        return torques
+
+    def _rigid_body_and_friction(self, q, v, a, base: BaseMotion,
+                                 tip_wrench: TipWrench | None = None) -> np.ndarray:
+        """``RNEA(q, q̇, q̈; base) + τ_f(q̇) + Jᵀ F_tip`` on the independent joints (no offsets)."""
         self._synchronise(base)
         v_joints = self._fill(q, v, a, base)
         tau = np.array(pin.rnea(self.model, self.data, self._q, self._v, self._a)[self.ROOT_DOF:])
@@ -522,11 +531,22 @@ class MovingBaseDynamics:
         return np.array(self.dynamics.layout.project_forces(tau))
 
     def gravity_torques(self, q, base: BaseMotion) -> np.ndarray:
-        """Torques (N·m / N) that hold the arm still at ``q`` on the moving base.
+        """Gravity torques (N·m / N) of the arm still at ``q`` on the moving base.
 
         Gravity compensation generalised: gravity plus the inertial (d'Alembert) forces of the
         base's acceleration and rotation. Equals ``RobotDynamics.gravity_torques`` with gravity
-        ``Rᵀ_WB g_W`` on a still base.
+        ``Rᵀ_WB g_W`` on a still base. The torque offsets are not in it (see
+        :meth:`holding_torques`).
+        """
+        zeros = np.zeros(self.dof)
+        return self._rigid_body_and_friction(q, zeros, zeros, base)
+
+    def holding_torques(self, q, base: BaseMotion) -> np.ndarray:
+        """Torques (N·m / N) the model predicts to hold the arm still at ``q`` on the base.
+
+        ``gravity_torques(q, base) + o`` (the torque offsets of the ``RobotDynamics``), that is
+        :meth:`inverse_dynamics` at ``q̇ = q̈ = 0``: the moving-base counterpart of
+        :meth:`RobotDynamics.holding_torques`, published on ``~/gravity``.
         """
         zeros = np.zeros(self.dof)
         return self.inverse_dynamics(q, zeros, zeros, base)

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of a fixed-base robot: ``τ = M(q) q̈ + c(q, q̇) + g(q) + τ_f(q̇) + Jᵀ F_tip``.
+"""Rigid-body dynamics of a fixed-base robot: ``τ = M(q) q̈ + c(q, q̇) + g(q) + τ_f(q̇) + o + Jᵀ F``.
 
 Pure Python + Pinocchio (no rclpy). Every method takes and returns joint-space vectors with one
 entry per independent joint, in :attr:`RobotDynamics.joint_names` order:
@@ -13,12 +13,16 @@ Frames follow REP-103; the world frame is the URDF root link and gravity is a ve
 * ``M(q)`` mass matrix (CRBA, rotor inertia/armature on the diagonal),
 * ``c(q, q̇)`` Coriolis and centrifugal torques, ``g(q)`` gravity torques, ``h = c + g`` (bias),
 * ``τ_f`` viscous and Coulomb joint friction (:mod:`robot_dynamics_ros.core.friction`),
+* ``o`` constant torque offsets per joint (N·m / N, :meth:`RobotDynamics.set_torque_offsets`):
+  the offset column of the identification model ``τ = Y·π + τ_f + o``
+  (:mod:`robot_dynamics_ros.core.base_parameters`); zero unless set,
 * ``F_tip`` the wrench the end-effector applies to the environment, expressed in a named frame at
   its origin, ``[fx, fy, fz, τx, τy, τz]`` (N, N·m): the robot must supply ``J(q)ᵀ F_tip`` more.
 
-``τ_f`` and ``Jᵀ F_tip`` (every torque beyond the rigid-body ``M q̈ + h``) are summed in ONE place,
-:meth:`RobotDynamics._extra_torques`; inverse and forward dynamics, single and batched, with and
-without mimic joints all take them from there, so a new joint-torque term is one edit.
+``τ_f``, ``o`` and ``Jᵀ F_tip`` (every torque beyond the rigid-body ``M q̈ + h``) are summed in
+ONE place, :meth:`RobotDynamics._extra_torques`; inverse and forward dynamics, single and
+batched, with and without mimic joints all take them from there, so a new joint-torque term is
+one edit.
 
 Inverse dynamics is the recursive Newton–Euler algorithm; forward dynamics is the
 articulated-body algorithm (never an explicit ``inv(M)``); models with mimic joints solve the
@@ -118,6 +122,11 @@ class RobotDynamics:
             [loaded.urdf_damping.get(name, 0.0) for name in velocity_names],
             [loaded.urdf_friction.get(name, 0.0) for name in velocity_names],
         )
+        #: Torque offsets ``o`` in Pinocchio velocity coordinates (nv,), non-zero only at the
+        #: independent joints' indices, or None when every offset is 0 (see set_torque_offsets).
+        self._offset_torques_full: np.ndarray | None = None
+        self._torque_offsets = np.zeros(self.dof)
+        self._torque_offsets.setflags(write=False)
         #: URDF joint limits in :attr:`joint_names` order.
         self.joint_limits: JointLimitArrays = _joint_limit_arrays(loaded, self.joint_names)
         #: Effort limits (N·m / N, inf = none), the same array as ``joint_limits.effort``.
@@ -293,6 +302,57 @@ class RobotDynamics:
         self._pool = None
         self.revision += 1
 
+    @property
+    def torque_offsets(self) -> np.ndarray:
+        """Constant torque offsets ``o`` (N·m / N), (dof,) :attr:`joint_names` order; read-only."""
+        return self._torque_offsets
+
+    def set_torque_offsets(self, offsets) -> None:
+        """Set the constant torque offset ``o_j`` of every independent joint (N·m / N).
+
+        ``o`` is the offset column of the identification model (``τ = Y·π + τ_f + o``,
+        :mod:`robot_dynamics_ros.core.base_parameters`): a torque that does not depend on the
+        state, which the joint needs (or its effort reading shows) on top of the rigid body and
+        friction. It is a joint torque like friction, so it goes through
+        :meth:`_extra_torques`: inverse dynamics adds it, forward dynamics subtracts it
+        (``q̈ = M⁻¹(τ − h − τ_f − o)``), single and batched, with or without mimic joints.
+        Being state-independent it is also part of the torque that holds the robot still,
+        :meth:`holding_torques` ``= g(q) + o``; :meth:`gravity_torques` stays ``g(q)``.
+        Mimic followers have no offset of their own: ``o_j`` acts on the independent joint
+        ``j`` (after the ``Gᵀ`` folding, exactly ``o_j``).
+
+        :param offsets: ``dof`` finite values in :attr:`joint_names` order; empty = all 0.
+        :raises DynamicsError: another length, or a value that is not finite.
+
+        Example (planar 2R: an offset of 0.5 N·m on joint 1 is added to every torque and
+        taken off the effort before the accelerations are solved for)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.set_torque_offsets([0.5, 0.0])
+            >>> dyn.inverse_dynamics([0.0, 0.0], [0.0, 0.0], [1.0, 0.0]).round(6).tolist()
+            [34.93, 11.81]
+            >>> dyn.holding_torques([0.0, 0.0]).round(6).tolist()
+            [29.93, 9.81]
+            >>> dyn.forward_dynamics([0.0, 0.0], [0.0, 0.0], [34.93, 11.81]).round(6).tolist()
+            [1.0, 0.0]
+        """
+        values = np.array(offsets, dtype=float).reshape(-1)
+        if values.size == 0:
+            values = np.zeros(self.dof)
+        if values.shape != (self.dof,):
+            raise DynamicsError(f"torque offsets must have {self.dof} values (one per joint: "
+                                f"{', '.join(self.joint_names)}), got {values.size}")
+        if not np.isfinite(values).all():
+            raise DynamicsError(f"torque offsets must be finite, got {values.tolist()}")
+        values.setflags(write=False)
+        self._torque_offsets = values
+        if not values.any():
+            self._offset_torques_full = None
+            return
+        full = np.zeros(self.model.nv)
+        full[self.layout.independent_v_index] = values
+        self._offset_torques_full = full
+
     def set_payload(self, payload: Payload | None, scale: float = 1.0) -> None:
         """Attach ``payload`` (``scale`` ∈ [0, 1] of its mass and inertia) or remove it (None).
 
@@ -365,11 +425,13 @@ class RobotDynamics:
                        tip_wrench: TipWrench | None = None) -> np.ndarray | None:
         """Every joint torque beyond the rigid-body terms, in Pinocchio velocity coordinates.
 
-        ``τ_extra = τ_f(q̇) + J(q)ᵀ F_tip`` (N·m / N): the torque the motors supply on top of
-        ``M q̈ + h``. THE one place for such terms: inverse dynamics adds it, forward dynamics
-        subtracts it, single and batched, with or without mimic joints (the callers fold it onto
-        the independent joints with the rest of the generalised forces). Armature is not here:
-        it is inertia, so it lives in ``model.armature`` where RNEA, CRBA and ABA all see it.
+        ``τ_extra = τ_f(q̇) + o + J(q)ᵀ F_tip`` (N·m / N): the torque the motors supply on top
+        of ``M q̈ + h`` (``o``: :meth:`set_torque_offsets`, at the independent joints' velocity
+        indices, so the ``Gᵀ`` folding gives exactly ``o``). THE one place for such terms:
+        inverse dynamics adds it, forward dynamics subtracts it, single and batched, with or
+        without mimic joints (the callers fold it onto the independent joints with the rest of
+        the generalised forces). Armature is not here: it is inertia, so it lives in
+        ``model.armature`` where RNEA, CRBA and ABA all see it.
 
         :param q_full: Pinocchio configuration (nq,), only needed with a tip wrench.
         :param v_full: Pinocchio velocities, (nv,) for one state or (N, nv) for a batch.
@@ -378,6 +440,9 @@ class RobotDynamics:
             then skip the addition).
         """
         extra = None if self.friction.is_zero else self.friction.torques(v_full)
+        offsets = self._offset_torques_full
+        if offsets is not None:  # (nv,): broadcasts over a batch's (N, nv)
+            extra = offsets if extra is None else extra + offsets
         if tip_wrench is not None:
             tip = self._tip_forces(q_full, tip_wrench)
             extra = tip if extra is None else extra + tip
@@ -428,6 +493,27 @@ class RobotDynamics:
         q_full, _ = self._state(q)
         gravity_full = pin.computeGeneralizedGravity(self.model, self.data, q_full)
         return np.array(self.layout.project_forces(gravity_full))
+
+    def holding_torques(self, q) -> np.ndarray:
+        """Torques (N·m / N) the model predicts to hold the robot still at ``q``: ``g(q) + o``.
+
+        That is :meth:`inverse_dynamics` at ``q̇ = q̈ = 0`` without a tip wrench (friction is 0
+        at rest, ``sign(0) = 0``), and what the node publishes on ``~/gravity``. The torque
+        offsets ``o`` (:meth:`set_torque_offsets`) are in it because they are constant: the
+        identification model ``τ = Y·π + τ_f + o`` predicts ``g(q) + o`` for a robot at rest.
+        Without offsets it is :meth:`gravity_torques` itself (the same array values).
+
+        Example (planar 2R straight, 0.5 N·m offset on joint 2)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.set_torque_offsets([0.0, 0.5])
+            >>> dyn.holding_torques([0.0, 0.0]).round(6).tolist()
+            [29.43, 10.31]
+        """
+        gravity = self.gravity_torques(q)
+        if self._offset_torques_full is not None:
+            gravity += self._torque_offsets
+        return gravity
 
     def coriolis_torques(self, q, v) -> np.ndarray:
         """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N).
@@ -523,7 +609,7 @@ class RobotDynamics:
         return float(pin.computePotentialEnergy(self.model, self.data, q_full))
 
     def inverse_dynamics(self, q, v, a, tip_wrench: TipWrench | None = None) -> np.ndarray:
-        """Joint torques ``τ = M q̈ + c + g + τ_f + Jᵀ F_tip`` (N·m / N) by recursive Newton–Euler.
+        """Joint torques ``τ = M q̈ + c + g + τ_f + o + Jᵀ F_tip`` (N·m / N) by Newton–Euler (RNEA).
 
         :param q: positions (rad / m); :param v: velocities; :param a: accelerations.
         :param tip_wrench: optional wrench the robot applies to the environment.
@@ -548,7 +634,7 @@ class RobotDynamics:
         return np.array(self.layout.project_forces(tau_full))
 
     def forward_dynamics(self, q, v, tau, tip_wrench: TipWrench | None = None) -> np.ndarray:
-        """Joint accelerations ``q̈ = M⁻¹(τ − h − τ_f − Jᵀ F_tip)`` (rad/s² / m/s²).
+        """Joint accelerations ``q̈ = M⁻¹(τ − h − τ_f − o − Jᵀ F_tip)`` (rad/s² / m/s²).
 
         Articulated-body algorithm (ABA) for models without mimic joints.
 
@@ -645,7 +731,7 @@ class RobotDynamics:
 
         Uses Pinocchio's compiled ``abaInParallel`` (no Python loop) when the model has no mimic
         joints; with mimic joints, CRBA and the bias per point, then the reduced systems
-        ``GᵀMG q̈ = τ − Gᵀ(h + τ_f)`` solved all at once by batched Cholesky.
+        ``GᵀMG q̈ = τ − Gᵀ(h + τ_f + o)`` solved all at once by batched Cholesky.
 
         :raises DynamicsError: wrong shapes, or a singular mass matrix at any point.
 
@@ -706,7 +792,8 @@ class RobotDynamics:
     def inverse_dynamics_batch(self, positions, velocities, accelerations, threads: int = 1):
         """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out.
 
-        Friction included, no tip wrench; each row is :meth:`inverse_dynamics` of that row.
+        Friction and torque offsets included, no tip wrench; each row is
+        :meth:`inverse_dynamics` of that row.
 
         Example (planar 2R straight: holding still, then accelerating joint 1 at 1 rad/s²)::
 
