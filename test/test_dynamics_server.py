@@ -385,8 +385,11 @@ def test_activation_ramps_every_torque_output_linearly():
     ({"locked_positions": [0.1]}, "locked_positions has 1 values for 0 locked_joints"),
     ({"command_joints": ["joint1", "joint1"]}, "command_joints has duplicates"),
     ({"friction.viscous": [0.1, -0.1]}, "friction.viscous values must be >= 0"),
+    ({"torque_offsets": [0.1, float("nan")]}, "torque_offsets must be finite"),
+    ({"torque_offsets": [float("inf"), 0.0]}, "torque_offsets must be finite"),
 ], ids=["negative_mass", "inertia_not_psd", "triangle", "gravity_nan", "gravity_length",
-        "inertia_nine", "locked_lengths", "duplicate_commands", "negative_friction"])
+        "inertia_nine", "locked_lengths", "duplicate_commands", "negative_friction",
+        "offset_nan", "offset_inf"])
 def test_bad_parameter_values_refused_by_the_settings(values, text):
     with pytest.raises(SettingsError, match=text):
         settings_from_values({"robot_description": URDF, **values})
@@ -396,7 +399,9 @@ def test_bad_parameter_values_refused_by_the_settings(values, text):
     ({"command_joints": ["joint1", "elbow"]}, "command_joints not in the model: elbow"),
     ({"friction.coulomb": [0.1, 0.2, 0.3]}, "friction.coulomb needs 2 values"),
     ({"payload.mass": 1.0, "payload.frame": "nowhere"}, "payload.frame 'nowhere'"),
-], ids=["command_joint_unknown", "friction_length", "payload_frame"])
+    ({"torque_offsets": [0.5]}, "torque_offsets needs 2 values (one per joint: joint1, "
+                                "joint2) or none, got 1"),
+], ids=["command_joint_unknown", "friction_length", "payload_frame", "offsets_length"])
 def test_parameter_change_that_does_not_fit_the_model_refused_old_state_stays(values, text):
     server, _ = make_server()
     before = server.settings
@@ -415,6 +420,60 @@ def test_good_parameter_change_applies_gravity_is_linear_in_g():
     assert server.apply(settings, {"gravity"}, 1.0) is None
     np.testing.assert_allclose(feed(server, Q, now=1.1).gravity, gravity_of(Q) * 1.62 / 9.81,
                                rtol=0, atol=CLOSED_FORM)
+
+
+OFFSETS = np.array([0.75, -0.25])  # N m
+
+
+def test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd():
+    """``torque_offsets`` (issue 14): the identification model τ = Y·π + τ_f + o, served.
+
+    ``~/gravity`` = g(q) + o (the model's torque at rest), ``~/inverse_dynamics`` and the
+    trajectory efforts + o (also with ``subtract_gravity``, which removes g(q) only: a drive's
+    own gravity compensation does not supply o), ``~/residual`` = measured − (model + o),
+    forward dynamics q̈ = M⁻¹(τ − h − o); set at runtime and back to empty (= 0).
+    """
+    server, _ = make_server(publish__residual=True, torque_offsets=list(OFFSETS),
+                            reference_timeout=0.0)
+    v, a = np.array([0.4, -0.3]), np.array([1.0, -2.0])
+    terms = planar_2r_closed_form(M1, M2, L1, L2, Q, v, a)
+    measured = np.array([3.0, -1.0])
+    reference(server, NAMES, Q, v, a, now=1.0)
+    outputs = feed(server, Q, now=1.0, velocities=v, efforts=measured)
+    np.testing.assert_allclose(outputs.gravity, terms.g + OFFSETS, rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, terms.tau + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+    at_zero_acceleration = planar_2r_closed_form(M1, M2, L1, L2, Q, v, (0.0, 0.0)).tau
+    np.testing.assert_allclose(outputs.residual, measured - at_zero_acceleration - OFFSETS,
+                               rtol=0, atol=CLOSED_FORM)
+    serving = server.admit("forward_dynamics", 1, 1.0)
+    accelerations = server.forward_dynamics(serving, Q[None], v[None],
+                                            (terms.tau + OFFSETS)[None], 1.0)
+    np.testing.assert_allclose(accelerations[0], a, rtol=0, atol=1e-8)  # as in the FD test
+    trajectory = server.trajectory_efforts(serving, Q[None], v[None], a[None], 1.0)
+    np.testing.assert_allclose(trajectory[0], terms.tau + OFFSETS, rtol=0, atol=CLOSED_FORM)
+
+    subtracting = settings_from_values({"robot_description": URDF, "publish.residual": True,
+                                        "torque_offsets": list(OFFSETS),
+                                        "reference_timeout": 0.0, "subtract_gravity": True})
+    assert server.apply(subtracting, {"subtract_gravity"}, 2.0) is None
+    outputs = feed(server, Q, now=2.0, velocities=v)
+    np.testing.assert_allclose(outputs.gravity, terms.g + OFFSETS, rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, terms.tau - terms.g + OFFSETS,
+                               rtol=0, atol=CLOSED_FORM)
+    trajectory = server.trajectory_efforts(server.admit("trajectory", 1, 2.0), Q[None],
+                                           v[None], a[None], 2.0)
+    np.testing.assert_allclose(trajectory[0], terms.tau - terms.g + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+
+    cleared = settings_from_values({"robot_description": URDF, "publish.residual": True,
+                                    "torque_offsets": [], "reference_timeout": 0.0})
+    assert server.apply(cleared, {"torque_offsets", "subtract_gravity"}, 3.0) is None
+    outputs = feed(server, Q, now=3.0, velocities=v, efforts=measured)
+    np.testing.assert_allclose(outputs.gravity, terms.g, rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, terms.tau, rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.residual, measured - at_zero_acceleration, rtol=0,
+                               atol=CLOSED_FORM)
 
 
 def test_malformed_description_refused_old_model_keeps_serving():

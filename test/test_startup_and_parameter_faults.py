@@ -46,6 +46,26 @@ def test_invalid_start_up_configuration_exits_1_with_one_fatal_line(ros_env, ros
     assert 'cannot load the robot model' not in out or parameter in ('robot', 'urdf_path'), out
 
 
+@pytest.mark.parametrize('value, reason', [
+    ('[0.1, 0.2]', 'torque_offsets needs 6 values (one per joint: shoulder_pan_joint, '
+                   'shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, '
+                   'wrist_3_joint) or none, got 2'),
+    ('[0.1, .nan, 0.0, 0.0, 0.0, 0.0]', 'torque_offsets must be finite, got '
+                                        '[0.1, nan, 0.0, 0.0, 0.0, 0.0]'),
+], ids=['length', 'nan'])
+def test_bad_torque_offsets_at_start_up_exit_1_with_the_reason(ros_env, value, reason):
+    """The calibration's ``torque_offsets`` (issue 14): wrong length or NaN is no start."""
+    process, out, _ = ros_test_utils.communicate_in_session(
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args',
+         '-p', 'robot:=ur5', '-p', f'torque_offsets:={value}'],
+        dict(ros_env, PYTHONPATH=str(ROOT)), timeout=60,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert process.returncode == 1, out
+    assert 'Traceback' not in out, out
+    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and fatal[0].endswith(f'cannot start: {reason}'), out
+
+
 def test_a_parameter_set_that_raises_inside_is_refused_and_the_node_serves_on(
         tmp_path, ros_env, ros_context):
     """``~user/...`` makes ``Path.expanduser`` raise RuntimeError: refused, node alive."""

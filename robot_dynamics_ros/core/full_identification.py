@@ -585,8 +585,8 @@ def calibrated_model_urdf(dynamics: RobotDynamics, result: ArmIdentification) ->
 def node_parameters(result: ArmIdentification) -> dict[str, list[float]]:
     """Node parameters of the calibration, one value per joint in model order (SI units).
 
-    Keys: ``friction.viscous``, ``friction.coulomb``, ``armature`` (existing node parameters)
-    and ``torque_offsets`` (not a node parameter yet; zeros when offsets were not fitted).
+    Keys: ``friction.viscous``, ``friction.coulomb``, ``armature`` and ``torque_offsets``
+    (zeros when offsets were not fitted), each a node parameter of the same name.
     """
     values = {
         "friction.viscous": [result.joint_parameter(j, "viscous") for j in result.joint_names],

@@ -159,6 +159,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("armature", [], T.DOUBLE_ARRAY,
               "Rotor inertia reflected to each joint, kg m^2 or kg; empty = 0.",
               nonnegative=True),
+    ParamSpec("torque_offsets", [], T.DOUBLE_ARRAY,
+              "Constant torque offset per joint (output joint order), N m or N, as identified "
+              "with the inertial parameters (calibration.yaml): added to every model torque "
+              "(~/gravity, ~/inverse_dynamics, trajectory efforts, the residual's model "
+              "torque) and taken off the effort in forward dynamics; empty = 0."),
     ParamSpec("command_joints", [], T.STRING_ARRAY,
               "If set: publish ~/gravity/command and ~/inverse_dynamics/command as "
               "Float64MultiArray in exactly this joint order (for a JointGroupEffortController).",
@@ -367,7 +372,8 @@ def check_against_model(settings: Settings, joint_names: tuple[str, ...],
     dof = len(joint_names)
     for name, array in (("friction.viscous", settings.friction_viscous),
                         ("friction.coulomb", settings.friction_coulomb),
-                        ("armature", settings.armature)):
+                        ("armature", settings.armature),
+                        ("torque_offsets", settings.torque_offsets)):
         if array and len(array) != dof:
             raise SettingsError(f"{name} needs {dof} values (one per joint: "
                                 f"{', '.join(joint_names)}) or none, got {len(array)}")

@@ -240,8 +240,8 @@ def node_residual_rms(robot: str, locks: dict, extra_params: dict, bag: str,
 
     The model is built the way the dynamics node builds it from its parameters (``robot``,
     ``locked_joints``/``locked_positions`` and ``extra_params``, e.g. the calibration params
-    file: ``urdf_path``, ``friction.*``, ``armature``), and the residual is the node's:
-    measured effort − inverse dynamics at ``q̈`` from the node's causal filter
+    file: ``urdf_path``, ``friction.*``, ``armature``, ``torque_offsets``), and the residual
+    is the node's: measured effort − inverse dynamics at ``q̈`` from the node's causal filter
     (``residual.acceleration_filter: true``, ``residual.filter_time_constant``), fed from the
     start of the recording; the RMS is taken over the last ``validation_fraction``.
     """
@@ -252,8 +252,7 @@ def node_residual_rms(robot: str, locks: dict, extra_params: dict, bag: str,
 
     values = {"robot": robot, "locked_joints": list(locks),
               "locked_positions": [float(x) for x in locks.values()]}
-    values.update({key: value for key, value in extra_params.items()
-                   if key != "torque_offsets"})  # not a node parameter (yet)
+    values.update(extra_params)
     settings = settings_from_values(values)
     dynamics = build_serving_model(load_from_settings(settings), settings).dynamics
     recording = read_recording(bag, dynamics.joint_names)

@@ -15,7 +15,7 @@ With ``-o DIR`` it writes:
   link and ``<dynamics damping friction>`` of every joint (loads in the node, the CLI and
   Pinocchio);
 * ``DIR/calibration.yaml``: node params (``urdf_path`` of that URDF, ``friction.viscous``,
-  ``friction.coulomb``, ``armature``, and ``torque_offsets``, which the node does not take yet)::
+  ``friction.coulomb``, ``armature`` and ``torque_offsets``; zeros without ``--offsets``)::
 
       dynamics_node --ros-args --params-file config/ur5.yaml --params-file DIR/calibration.yaml
 
@@ -86,7 +86,6 @@ def calibration_yaml(result: ArmIdentification, urdf_path: Path, source: str) ->
         f"# Calibrated by robot-dynamics identify --model full from {source}",
         f"# {result.samples_fit} fit samples, {result.basis.rank} base parameters, condition "
         f"number {result.condition_number:.4g}; joint order: {', '.join(result.joint_names)}",
-        "# torque_offsets (N m) is not a node parameter yet: the node ignores it.",
         "robot_dynamics:",
         "  ros__parameters:",
         f"    urdf_path: \"{urdf_path.resolve()}\"",
