@@ -19,12 +19,15 @@ robot_dynamics:
       inertia: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # kg m^2 about the com: ixx ixy ixz iyy iyz izz
       frame: "panda_hand"
       transition_time: 0.5                # s, linear ramp of payload changes
-    # Friction and armature per joint (output joint order). Omitted = URDF <dynamics damping
-    # friction> and no armature. (An empty list [] cannot be written in a ROS params file.)
+    # Friction, armature and torque offsets per joint (output joint order). Omitted = URDF
+    # <dynamics damping friction>, no armature, no offsets. (An empty list [] cannot be written
+    # in a ROS params file.) robot-dynamics identify --model full writes all four into its
+    # calibration.yaml (docs/calibration.md).
     # friction:
     #   viscous: [...]                   # N m s/rad
     #   coulomb: [...]                   # N m
     # armature: [...]                    # kg m^2
+    # torque_offsets: [...]              # N m, on every model torque (~/gravity too)
     # Float64MultiArray outputs in this order, for effort_controllers/JointGroupEffortController.
     command_joints: ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4",
                      "panda_joint5", "panda_joint6", "panda_joint7"]

@@ -14,12 +14,15 @@ robot_dynamics:
       inertia: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
       frame: "tool0"
       transition_time: 0.5
-    # Friction and armature per joint (output joint order). Omitted = URDF <dynamics damping
-    # friction> and no armature. (An empty list [] cannot be written in a ROS params file.)
+    # Friction, armature and torque offsets per joint (output joint order). Omitted = URDF
+    # <dynamics damping friction>, no armature, no offsets. (An empty list [] cannot be written
+    # in a ROS params file.) robot-dynamics identify --model full writes all four into its
+    # calibration.yaml (docs/calibration.md).
     # friction:
     #   viscous: [...]                   # N m s/rad
     #   coulomb: [...]                   # N m
     # armature: [...]                    # kg m^2
+    # torque_offsets: [...]              # N m, on every model torque (~/gravity too)
     command_joints: ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                      "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
     subtract_gravity: false
