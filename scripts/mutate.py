@@ -269,6 +269,25 @@ CORE_MUTANTS = (
         "        coupling = layout.coupling",
         ("test/test_soak.py",),
         "batched FD of a mimic model (the soak's Panda) forgets the finger damping"),
+    Mutant(
+        "torque_offsets_left_out_of_the_seam", "robot_dynamics_ros/core/dynamics.py",
+        "        if offsets is not None:  # (nv,): broadcasts",
+        "        if False:  # (nv,): broadcasts",
+        ("test/test_torque_offsets.py",
+         f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd"),
+        "issue 14: torque_offsets accepted but no torque or acceleration sees them"),
+    Mutant(
+        "gravity_output_without_torque_offsets", DYNAMICS_SERVER,
+        "gravity = (dynamics.holding_torques(q) if base is None",
+        "gravity = (dynamics.gravity_torques(q) if base is None",
+        (f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd",),
+        "issue 14: ~/gravity disagrees with the inverse dynamics at rest by the offsets"),
+    Mutant(
+        "trajectory_subtract_gravity_removes_the_offsets", DYNAMICS_SERVER,
+        "torques = torques - (gravity - serving.dynamics.torque_offsets)",
+        "torques = torques - gravity",
+        (f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd",),
+        "issue 14: subtract_gravity takes the offsets out of the trajectory efforts only"),
 )
 
 MUTANTS = NODE_AND_SERVER_MUTANTS + CORE_MUTANTS
