@@ -96,3 +96,28 @@ def test_events_executor_serves_and_stops_on_sigint_and_sigterm(ros_env, venv_bi
             log.close()
         executor.shutdown()
         node.destroy_node()
+
+
+def test_run_node_freezes_the_start_up_heap(ros_env, venv_bin):
+    """run_node moves the start-up heap out of the collector's reach before it spins.
+
+    A full collection traverses every tracked object; with the heap of a node's process
+    (rclpy, numpy, Pinocchio: tens of thousands of objects) that is a stall of tens of ms
+    on the message path (bench/gc_pause.py measures it). Frozen, nothing of it is traversed.
+    """
+    code = (
+        "import gc\n"
+        "from rclpy.node import Node\n"
+        "from robot_dynamics_ros.ros.spinning import run_node\n"
+        "seen = []\n"
+        "status = run_node(lambda: Node('gc_probe'), 'events', ['gc_probe'],\n"
+        "                  done=lambda node: seen.append(gc.get_freeze_count()) or True)\n"
+        "print('RESULT', status, seen[0])\n")
+    result = subprocess.run([os.fspath(venv_bin / "python"), "-c", code], env=ros_env,
+                            capture_output=True, text=True, timeout=60)
+    line = [each for each in result.stdout.splitlines() if each.startswith("RESULT")]
+    assert line, result.stdout + result.stderr
+    status, frozen = map(int, line[0].split()[1:])
+    assert status == 0
+    # rclpy + numpy alone are > 10 000 tracked objects; none may be left to the collector.
+    assert frozen > 10_000, frozen

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+import gc
 import signal
 import sys
 import threading
@@ -88,6 +89,7 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         node = make_node()
         spinner = spinner_type()
         spinner.add_node(node)
+        freeze_startup_heap()
         while not stop.is_set() and rclpy.ok() and not (done is not None and done(node)):
             spinner.spin_once(timeout_sec=SPIN_SLICE)
         deadline = time.monotonic() + linger
@@ -110,6 +112,21 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
+
+
+def freeze_startup_heap() -> int:
+    """Move every object alive now out of the garbage collector's reach; return their number.
+
+    The start-up heap (rclpy, Pinocchio, numpy, the model: ~45 000 tracked objects for the
+    Panda node) never becomes garbage, but a full (generation 2) collection traverses all of
+    it, and it runs at an unpredictable moment on the message path: ~70 ms per collection on
+    the 2-core benchmark machine (``bench/gc_pause.py``), against ~0.01 ms after the freeze
+    (only objects made later are traversed). Called once the node is built. Objects made by
+    a later model swap stay collectable: the only cost is that their collection is not free.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 def main_with_executor(make_node: Callable[[], Node], prog: str, args: list[str] | None = None,
