@@ -54,6 +54,11 @@ CHECK_PERIOD = 0.02
 #: interpreter finalizes (see :meth:`ForwardDynamicsClient._stop_at_exit`).
 EXIT_SETTLE = 3 * CHECK_PERIOD
 
+#: At interpreter exit with the node's context still up, the client shuts it down (so that an
+#: executor spinning it in a daemon thread leaves ``spin()``) and waits at most this long (s)
+#: for the daemon threads to end before the interpreter finalizes.
+EXIT_JOIN_TIMEOUT = 2.0
+
 #: Extra time (s) :meth:`ForwardDynamicsClient.call` waits beyond ``timeout_sec`` for the timer
 #: to resolve the future before it concludes that the node is not being spun.
 CALL_MARGIN = 1.0
@@ -159,8 +164,14 @@ class ForwardDynamicsClient:
             if client is not None:
                 client._stop_pending(settle)
 
-        self._stop_at_exit = stop
-        atexit.register(stop, EXIT_SETTLE)
+        def at_exit() -> None:
+            client = reference()
+            if client is not None:
+                client._stop_pending(EXIT_SETTLE)
+                client._end_spinning_threads(EXIT_JOIN_TIMEOUT)
+
+        self._stop_at_exit = at_exit
+        atexit.register(at_exit)
         node.context.on_shutdown(lambda: stop(EXIT_SETTLE))
 
     @property
@@ -375,6 +386,26 @@ class ForwardDynamicsClient:
             request.future.cancel()
         if running and settle > 0:
             time.sleep(settle)
+
+    def _end_spinning_threads(self, timeout: float) -> None:
+        """At interpreter exit: stop whatever still spins the node, so nothing wakes later.
+
+        A daemon thread left in ``executor.spin()`` is woken by any late message (e.g. the
+        answer to a request this exit cancelled) or DDS event while the interpreter finalizes,
+        and a thread that re-enters Python then aborts the process ("terminate called without
+        an active exception", exit 134). Shutting the context down makes ``spin()`` return;
+        joining the daemon threads (the non-daemon ones were joined before ``atexit``) lets
+        them end first. Bounded by ``timeout`` s in all.
+        """
+        import rclpy
+
+        context = self._node.context
+        if context.ok():
+            rclpy.try_shutdown(context=context)
+        deadline = time.monotonic() + timeout
+        for thread in threading.enumerate():
+            if thread is not threading.current_thread() and thread.daemon:
+                thread.join(max(0.0, deadline - time.monotonic()))
 
     def destroy(self) -> None:
         """Cancel pending futures; remove the client's publisher, subscriptions and timer.
