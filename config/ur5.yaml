@@ -39,5 +39,6 @@ robot_dynamics:
       threads: 2
     qos:
       depth: 10
+    raw_transport: true                   # CDR bytes in and out; false: typed
     max_joint_names: 4096
     diagnostics_period: 1.0

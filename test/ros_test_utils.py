@@ -181,6 +181,12 @@ class RosRig:
         self._nodes.append(extra)
         return extra
 
+    def adopt(self, node):
+        """Spin ``node`` (built by the test) with the rig's executor; destroyed with the rig."""
+        self.executor.add_node(node)
+        self._nodes.insert(0, node)
+        return node
+
     def collect(self, message_type, topic: str, qos=None) -> list:
         """Subscribe the probe to ``topic`` (default QoS: reliable, keep last 1000)."""
         if qos is None:

@@ -78,7 +78,7 @@ def sample_states():
 def test_joint_state_input_delivers_what_a_typed_publisher_sent(rig, raw):
     received, errors = [], []
     JointStateInput(rig.node, "joint_states", received.append, RELIABLE, raw=raw,
-                    on_error=errors.append)
+                    on_error=lambda error: errors.append(str(error)))
     publisher = rig.peer.create_publisher(JointState, "joint_states", RELIABLE)
     assert rig.spin_until(lambda: publisher.get_subscription_count() > 0)
     sent = sample_states()
@@ -99,7 +99,8 @@ def test_joint_state_input_delivers_what_a_typed_publisher_sent(rig, raw):
 def test_raw_input_reports_malformed_bytes_and_keeps_receiving(rig):
     received, errors = [], []
     subscription = JointStateInput(rig.node, "joint_states", received.append, RELIABLE,
-                                   raw=True, on_error=errors.append, max_names=2)
+                                   raw=True, on_error=lambda error: errors.append(str(error)),
+                                   max_names=2)
     publisher = rig.peer.create_publisher(JointState, "joint_states", RELIABLE)
     assert rig.spin_until(lambda: publisher.get_subscription_count() > 0)
     publisher.publish(b"\x00\x01\x00\x00\x01")  # bytes straight onto the wire, not a JointState

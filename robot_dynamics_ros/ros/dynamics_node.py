@@ -8,7 +8,8 @@ lives there) and publishes what it returns from the table :data:`OUTPUTS`. Inter
 
 Subscriptions
     ``joint_states`` (sensor_msgs/JointState, sensor-data QoS: best effort, so reliable and
-    best-effort publishers both reach it), ``~/reference`` and ``~/trajectory``
+    best-effort publishers both reach it; taken as serialized CDR unless ``raw_transport`` is
+    false, see :mod:`~robot_dynamics_ros.ros.raw_transport`), ``~/reference`` and ``~/trajectory``
     (trajectory_msgs/JointTrajectory), ``~/tip_wrench`` (geometry_msgs/WrenchStamped),
     ``~/forward_dynamics/request`` (JointTrajectory, reliable keep-all),
     ``~/base_imu`` (sensor_msgs/Imu of the IMU on ``base_motion.imu_frame``) and
@@ -19,7 +20,8 @@ Publications
     JointState ``effort`` in N·m / N; ``~/gravity/command``, ``~/inverse_dynamics/command``:
     Float64MultiArray in ``command_joints`` order; ``~/gravity/command/<group>``,
     ``~/inverse_dynamics/command/<group>``: one per ``command_groups.<group>``, in its order;
-    ``~/mass_matrix``: 2-D Float64MultiArray),
+    ``~/mass_matrix``: 2-D Float64MultiArray; published as CDR bytes unless ``raw_transport``
+    is false),
     ``~/trajectory_with_effort`` and ``~/forward_dynamics/response`` (JointTrajectory),
     ``~/forward_dynamics/error`` (DiagnosticStatus), ``/diagnostics`` (DiagnosticArray).
 """
@@ -38,7 +40,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.ros import messages
@@ -56,6 +58,15 @@ from robot_dynamics_ros.ros.qos import (
     robot_description_qos,
     stream_qos,
 )
+from robot_dynamics_ros.ros.raw_transport import (
+    ArrayOutput,
+    JointStateInput,
+    MatrixOutput,
+    OutputTable,
+    TorqueOutput,
+    joint_state_refusal,
+    typed_to_decoded,
+)
 from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
 from robot_dynamics_ros.server.settings import (
@@ -70,35 +81,35 @@ NODE_NAME = "robot_dynamics"
 
 @dataclass(frozen=True)
 class Output:
-    """One published output: the :class:`Outputs` field, topic, message type and its filler.
+    """One published output: the :class:`Outputs` field, topic and publisher kind.
 
-    All are reliable keep-last ``qos.depth``. Whether one is computed is the server's rule
-    (``publish.*`` or a subscriber: it asks ``listening(field)``). ``names``: the Outputs field
-    with per-message joint names (else the model's joint names, set once per model).
+    All are reliable keep-last ``qos.depth``, published as CDR bytes or typed messages
+    (``raw_transport``). Whether one is computed is the server's rule (``publish.*`` or a
+    subscriber: it asks ``listening(field)``). ``kind``: :class:`TorqueOutput`
+    (sensor_msgs/JointState, ``effort``), :class:`ArrayOutput` or :class:`MatrixOutput`
+    (std_msgs/Float64MultiArray). ``names``: the Outputs field with per-message joint names
+    (else the model's joint names, set once per model).
     """
 
     field: str
     topic: str
-    message_type: type
-    fill: Callable
+    kind: type
     names: str | None = None
     #: True: the field is a dict group → values, one topic per group (``{group}`` in topic).
     per_group: bool = False
 
 
 OUTPUTS = (
-    Output("gravity", "~/gravity", JointState, messages.fill_effort),
-    Output("gravity_command", "~/gravity/command", Float64MultiArray, messages.fill_data),
-    Output("inverse_dynamics", "~/inverse_dynamics", JointState, messages.fill_effort),
-    Output("inverse_dynamics_command", "~/inverse_dynamics/command", Float64MultiArray,
-           messages.fill_data),
-    Output("gravity_groups", "~/gravity/command/{group}", Float64MultiArray, messages.fill_data,
+    Output("gravity", "~/gravity", TorqueOutput),
+    Output("gravity_command", "~/gravity/command", ArrayOutput),
+    Output("inverse_dynamics", "~/inverse_dynamics", TorqueOutput),
+    Output("inverse_dynamics_command", "~/inverse_dynamics/command", ArrayOutput),
+    Output("gravity_groups", "~/gravity/command/{group}", ArrayOutput, per_group=True),
+    Output("inverse_dynamics_groups", "~/inverse_dynamics/command/{group}", ArrayOutput,
            per_group=True),
-    Output("inverse_dynamics_groups", "~/inverse_dynamics/command/{group}", Float64MultiArray,
-           messages.fill_data, per_group=True),
-    Output("coriolis", "~/coriolis", JointState, messages.fill_effort),
-    Output("residual", "~/residual", JointState, messages.fill_effort, "residual_names"),
-    Output("mass_matrix", "~/mass_matrix", Float64MultiArray, messages.fill_matrix),
+    Output("coriolis", "~/coriolis", TorqueOutput),
+    Output("residual", "~/residual", TorqueOutput, "residual_names"),
+    Output("mass_matrix", "~/mass_matrix", MatrixOutput),
 )
 
 
@@ -153,7 +164,7 @@ class DynamicsTransport:
         #: Hooks of the lifecycle node: after a parameter change, before a status goes out.
         self.on_parameters_applied: Callable[[list], None] = lambda parameters: None
         self.decorate_status: Callable[[DiagnosticStatus], None] = lambda status: None
-        self._create_entities(settings.qos_depth)
+        self._create_entities(settings.qos_depth, settings.raw_transport)
         if configured and not self.server.load_initial(time.monotonic()) \
                 and settings.has_model_source:
             raise StartupError(self.server.model_error)
@@ -163,31 +174,20 @@ class DynamicsTransport:
         node.create_timer(0.02, self.stale_check_callback)
         node.create_timer(settings.diagnostics_period, self.diagnostics_callback)
 
-    def _create_entities(self, depth: int) -> None:
+    def _create_entities(self, depth: int, raw: bool) -> None:
         node, keep_all = self.node, request_qos()
         groups = tuple(self.server.settings.command_groups)  # fixed: read-only parameters
-        self._publishers = {}
-        for row in OUTPUTS:
-            if row.per_group:  # group → (publisher, message)
-                self._publishers[row.field] = {group: (node.create_publisher(
-                    row.message_type, row.topic.format(group=group), stream_qos(depth)),
-                    row.message_type()) for group in groups}
-            else:
-                self._publishers[row.field] = node.create_publisher(row.message_type, row.topic,
-                                                                    stream_qos(depth))
-        self._rows = [(row.field, self._publishers[row.field], row.message_type(), row.fill,
-                       row.names) for row in OUTPUTS if not row.per_group]
-        self._group_rows = [(row.field, self._publishers[row.field], row.fill)
-                            for row in OUTPUTS if row.per_group and groups]
-        self._named_for: tuple[str, ...] | None = None
+        self._outputs = OutputTable(node, OUTPUTS, stream_qos(depth), groups, raw)
+        self._listening = self._outputs.listening
         self._trajectory_pub, self._fd_response_pub = (
             node.create_publisher(JointTrajectory, topic, keep_all)
             for topic in ("~/trajectory_with_effort", "~/forward_dynamics/response"))
         self._fd_error_pub = node.create_publisher(DiagnosticStatus, "~/forward_dynamics/error",
                                                    keep_all)
         self._diagnostics_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        node.create_subscription(
-            JointState, "joint_states", self.joint_states_callback, joint_states_qos(depth),
+        self._joint_states = JointStateInput(
+            node, "joint_states", self.joint_state_message_callback, joint_states_qos(depth),
+            raw, self._joint_states_refused, self.server.settings.max_joint_names,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         for message_type, topic, callback, qos in (
                 (JointTrajectory, "~/reference", self.reference_callback, stream_qos(depth)),
@@ -211,28 +211,14 @@ class DynamicsTransport:
         else:
             self._logger.info(text)
 
-    def _listening(self, output: str) -> bool:
-        # Asked of rcl per message (~1.5 us each) so that a new subscriber gets the very next
-        # output; a cached answer would miss the messages right after it subscribes.
-        return self._publishers[output].get_subscription_count() > 0
-
     def publish(self, outputs: Outputs, stamp) -> None:
-        """Publish every output that is not None, stamped ``stamp``, in table order."""
-        if outputs.joint_names is not self._named_for:  # a new model: new output names
-            self._named_for = outputs.joint_names
-            for _, _, message, fill, _ in self._rows:
-                if fill is messages.fill_effort:
-                    message.name = list(outputs.joint_names)
-        for field, publisher, message, fill, names in self._rows:
-            values = getattr(outputs, field)
-            if values is not None:
-                publisher.publish(fill(message, values, stamp,
-                                       getattr(outputs, names) if names else None))
-        for field, by_group, fill in self._group_rows:
-            values = getattr(outputs, field)
-            if values is not None:
-                for group, (publisher, message) in by_group.items():
-                    publisher.publish(fill(message, values[group]))
+        """Publish every output that is not None, stamped ``stamp``, in table order.
+
+        ``stamp``: anything with ``sec`` and ``nanosec`` (a ``builtin_interfaces/Time``, a
+        decoded JointState). ``listening(field)`` (the server asks it per message) is rcl's
+        subscriber count, so that a new subscriber gets the very next output.
+        """
+        self._outputs.publish(outputs, stamp.sec, stamp.nanosec)
 
     def _parameter_values(self) -> dict:
         """Every parameter of the table and the user-named ones: name → Python value."""
@@ -262,6 +248,7 @@ class DynamicsTransport:
         names = ", ".join(p.name for p in parameters)
         try:
             self.server.commit()
+            self._joint_states.decoder.max_names = self.server.settings.max_joint_names
             self.on_parameters_applied(parameters)
         except Exception as error:  # noqa: BLE001 - logged; the node keeps serving
             self._logger.error(f"applying parameters {names} failed: "
@@ -276,18 +263,30 @@ class DynamicsTransport:
 
     # ------------------------------------------------------------------ inputs
     @guarded
-    def joint_states_callback(self, message: JointState) -> None:
-        """Merge a joint_states message; publish g(q) (and τ_ff in measured mode)."""
+    def joint_state_message_callback(self, message) -> None:
+        """Merge a decoded joint_states message; publish g(q) (and τ_ff in measured mode).
+
+        ``message``: a :class:`~robot_dynamics_ros.ros.cdr.JointStateMessage` (raw or typed).
+        """
         started = time.perf_counter()
-        stamp = message.header.stamp
+        # Lists of floats: the merger's finiteness check sums them with the builtin sum, which
+        # is ~10 us slower over numpy views (one numpy scalar per value).
         # The ROS clock (sim time with use_sim_time) judges the header stamp's age.
-        outputs = self.server.on_joint_state(message.name, message.position, message.velocity,
-                                             message.effort, stamp_ns(stamp), time.monotonic(),
-                                             self._listening,
-                                             self._clock.now().nanoseconds)
+        outputs = self.server.on_joint_state(
+            message.names, message.position.tolist(), message.velocity.tolist(),
+            message.effort.tolist(), message.stamp_ns, time.monotonic(), self._listening,
+            self._clock.now().nanoseconds if self.server.settings.stamp_check else 0)
         if type(outputs) is Outputs:
-            self.publish(outputs, stamp)
+            self._outputs.publish(outputs, message.sec, message.nanosec)
             self.server.record_compute_latency(time.perf_counter() - started)
+
+    def joint_states_callback(self, message: JointState) -> None:
+        """Handle a typed sensor_msgs/JointState (what the typed subscription receives)."""
+        self.joint_state_message_callback(typed_to_decoded(message))
+
+    def _joint_states_refused(self, error: Exception) -> None:
+        """Count and log (throttled) joint_states bytes that could not be decoded."""
+        self.server.reject(*joint_state_refusal(error), time.monotonic())
 
     @guarded
     def reference_callback(self, message: JointTrajectory) -> None:

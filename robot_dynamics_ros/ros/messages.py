@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 if TYPE_CHECKING:
     from robot_dynamics_ros.server.dynamics_server import Diagnostics
@@ -91,19 +90,6 @@ def set_point_field(points, field: str, values: np.ndarray) -> None:
     else:
         for point, row in zip(points, slices, strict=True):
             setattr(point, field, row)
-
-
-def matrix_message(matrix: np.ndarray, row_label: str = "rows",
-                   column_label: str = "cols") -> Float64MultiArray:
-    """A ``Float64MultiArray`` with a row-major 2-D layout (dims labelled, strides set)."""
-    rows, columns = matrix.shape
-    message = Float64MultiArray()
-    message.layout.dim = [
-        MultiArrayDimension(label=row_label, size=rows, stride=rows * columns),
-        MultiArrayDimension(label=column_label, size=columns, stride=columns),
-    ]
-    message.data = to_float_array(matrix.ravel())
-    return message
 
 
 class RequestError(ValueError):
@@ -215,15 +201,6 @@ def set_joint_columns(message, field: str, values: np.ndarray, request: Trajecto
     set_point_field(message.points, field, full)
 
 
-def fill_effort(message, values: np.ndarray, stamp, names=None):
-    """A JointState with ``effort`` = ``values`` (N·m / N), ``stamp`` and (if given) names."""
-    if names is not None:
-        message.name = names
-    message.header.stamp = stamp
-    message.effort = to_float_array(values)
-    return message
-
-
 def imu_values(message) -> tuple[tuple[float, ...] | None, tuple[float, ...], tuple[float, ...]]:
     """``(orientation x y z w or None, angular velocity rad/s, specific force m/s²)`` of an Imu.
 
@@ -240,17 +217,6 @@ def imu_values(message) -> tuple[tuple[float, ...] | None, tuple[float, ...], tu
 def vector3_values(vector) -> tuple[float, float, float]:
     """``(x, y, z)`` of a ``geometry_msgs/Vector3``."""
     return vector.x, vector.y, vector.z
-
-
-def fill_data(message, values: np.ndarray, stamp=None, names=None):
-    """A Float64MultiArray with ``data`` = ``values`` (no header, no names)."""
-    message.data = to_float_array(values)
-    return message
-
-
-def fill_matrix(message, values: np.ndarray, stamp=None, names=None):
-    """A new 2-D Float64MultiArray of the matrix ``values`` (see :func:`matrix_message`)."""
-    return matrix_message(values)
 
 
 def request_error_status(request_id: str, reason: str, hardware_id: str) -> DiagnosticStatus:

@@ -229,6 +229,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("qos.depth", 10, T.INTEGER,
               "Queue depth of subscriptions and publishers.", read_only=True,
               int_range=(1, 10000)),
+    ParamSpec("raw_transport", True, T.BOOL,
+              "Take joint_states as serialized CDR and publish the torque outputs as CDR "
+              "bytes, without Python message objects (the same validation; a message with "
+              "more than max_joint_names names is refused by its count before any name is "
+              "read); false: typed rclpy messages, for a middleware whose wire format is not "
+              "little-endian plain CDR.", read_only=True),
     ParamSpec("max_joint_names", 4096, T.INTEGER,
               "joint_states messages with more names are refused unread.",
               int_range=(1, 1_000_000)),
