@@ -5,6 +5,10 @@ Panda (example-robot-data ``panda``, ``panda_finger_joint1`` locked at 0.02 m as
 config/panda.yaml), 1 kHz joint_states, rounds alternating between the servers so the machine's
 noise hits all of them alike:
 
+N. **Target 2 on the real node** (issue 12): ``dynamics_node`` with ``raw_transport`` on and
+   off against ``bench/echo_node.py`` (typed, computing nothing): CPU per answered message, RTT
+   p50/p99 and loss in alternating rounds, with PASS/FAIL against the limits (CPU ≤ 1.0×,
+   p50 ≤ 1.0×, p99 ≤ 1.3× the echo, no more loss than the echo).
 A. **Cost per message** of ``joint_states → g(q) → ~/gravity``:
    ``typed``  (JointState callback → Pinocchio gravity → typed publish),
    ``raw``    (``raw=True`` bytes → :mod:`robot_dynamics_ros.ros.cdr` decode → gravity → CDR
@@ -21,7 +25,8 @@ B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a c
    the gravity server then doing gravity only (raw),
    ``worker-nice``  the same with the worker at ``nice 10`` (the control path wins the CPU).
 
-Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]``; results go to
+Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]`` (``--skip cost isolation micro``:
+part N alone); results go to
 ``bench/results/local/`` (git-ignored): ``raw_path.json`` and ``raw_path.md``. Every process
 runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the environment's ``ROS_DOMAIN_ID``.
 The server side of this file is started by the bench itself with ``--serve``.
@@ -205,6 +210,16 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
     def one(label, namespace, command, name=""):
         return Server(label, namespace + name, command)
 
+    if kind == "node":
+        return {
+            "node-raw": Group("node, raw_transport on", "/n_raw", [bench.node_server(
+                "/n_raw", "panda", "events", ["-p", "raw_transport:=true"])]),
+            "node-typed": Group("node, raw_transport off", "/n_typed", [bench.node_server(
+                "/n_typed", "panda", "events", ["-p", "raw_transport:=false"])]),
+            "echo": Group("echo", "/n_echo", [one("echo", "/n_echo", [
+                sys.executable, str(BENCH_DIR / "echo_node.py"), "--executor", "events",
+                "--outputs", "1", "--ros-args"])]),
+        }
     if kind == "cost":
         return {
             "typed": Group("typed", "/a_typed", [one("typed", "/a_typed",
@@ -398,11 +413,12 @@ def wait_answering(bench, driver, group: Group, message, timeout: float = 90.0) 
         raise RuntimeError(f"{group.label} never answered; see {group.servers[0].log}")
 
 
-def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path) -> dict:
-    """Part A: typed vs raw vs echo, alternating rounds."""
+def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path,
+              kind: str = "cost") -> dict:
+    """Part A (or N with ``kind="node"``): the servers of ``kind`` in alternating rounds."""
     from sensor_msgs.msg import JointState
 
-    groups = build_groups(bench, "cost")
+    groups = build_groups(bench, kind)
     try:
         for group in groups.values():
             group.start(log_dir)
@@ -559,6 +575,54 @@ def part_micro(message, repeats: int = 7, number: int = 2000) -> dict:
             for name, stage in stages.items()}
 
 
+def node_micro(message, repeats: int = 7, number: int = 2000) -> dict:
+    """C-node: in-process µs per joint_states message through the real node, raw vs typed.
+
+    ``raw``: the bytes handed to the node's raw subscription callback (decode, serve, encode,
+    ``publish(bytes)``); ``typed``: rclpy's deserialization, then the typed callback (serve,
+    typed publish, whose serialization rclpy does in C). Nobody subscribes: the publishes go
+    nowhere, as on an idle graph. Each message has a new stamp. Minimum over repeats.
+    """
+    import struct
+    import timeit
+
+    import rclpy
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    nodes = {raw: DynamicsNode(context=context, namespace=f"/micro_{raw}", parameter_overrides=[
+        Parameter("robot", value="panda"), Parameter("stamp_check", value=False),
+        Parameter("locked_joints", value=list(LOCKED)),
+        Parameter("locked_positions", value=list(LOCKED.values())),
+        Parameter("raw_transport", value=raw)]) for raw in (True, False)}
+    data = serialize_message(message)
+    head, tail, stamp, count = data[:4], data[12:], struct.Struct("<iI"), [0]
+
+    def raw():
+        count[0] += 1
+        nodes[True].transport._joint_states._raw_callback(head + stamp.pack(1, count[0]) + tail)
+
+    def typed():
+        count[0] += 1
+        nodes[False].transport._joint_states._typed_callback(
+            deserialize_message(head + stamp.pack(1, count[0]) + tail, JointState))
+
+    try:
+        result = {name: min(timeit.repeat(stage, number=number, repeat=repeats)) / number * 1e6
+                  for name, stage in (("node_raw", raw), ("node_typed", typed))}
+        assert not any(node.rejection_counts for node in nodes.values())
+    finally:
+        for node in nodes.values():
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return result
+
+
 def fd_micro(points: int = FD_POINTS, repeats: int = 5) -> dict:
     """C2: in-process ms per FD request of ``points`` points: typed vs raw, without DDS."""
     import timeit
@@ -630,6 +694,34 @@ def gil_probe(points: int = 20_000) -> dict:
             "ticks_if_released": duration / 0.00055}
 
 
+def target2(node: dict) -> list[tuple[str, str, bool]]:
+    """(target, measured, passed) of issue 12 target 2: the raw node against the echo."""
+    raw, echo = node["node-raw"]["pooled"], node["echo"]["pooled"]
+    rows = []
+    for label, key, limit in (("CPU/answered msg", "cpu_us_per_output", 1.0),
+                              ("RTT p50", "rtt_p50_us", 1.0), ("RTT p99", "rtt_p99_us", 1.3)):
+        ratio = raw[key] / echo[key] if raw[key] and echo[key] else float("nan")
+        rows.append((f"raw node {label} ≤ {limit:.1f}× echo",
+                     f"{raw[key]:.0f} vs {echo[key]:.0f} µs ({ratio:.2f}×)", ratio <= limit))
+    rows.append(("raw node loses no more than the echo", f"{raw['lost']} vs {echo['lost']} of "
+                 f"{raw['sent']}", raw["lost"] <= echo["lost"]))
+    return rows
+
+
+def _cost_table(cost: dict) -> list[str]:
+    lines = ["| server | CPU µs per answered msg (rounds) | CPU µs per sent msg | p50 µs |"
+             " p99 µs | max µs | lost |",
+             "|---|---|---|---|---|---|---|"]
+    for key, value in cost.items():
+        pooled = value["pooled"]
+        per = ", ".join(f"{r['cpu_us_per_output']:.0f}" for r in value["rounds"])
+        lines.append(f"| {key} | **{pooled['cpu_us_per_output']:.0f}** ({per}) | "
+                     f"{pooled['cpu_us_per_msg']:.0f} | "
+                     f"{pooled['rtt_p50_us']:.0f} | {pooled['rtt_p99_us']:.0f} | "
+                     f"{pooled['rtt_max_us']:.0f} | {pooled['lost']}/{pooled['sent']} |")
+    return lines
+
+
 # ---------------------------------------------------------------------------------- report
 def markdown(report: dict) -> str:
     """The report as markdown tables."""
@@ -640,19 +732,18 @@ def markdown(report: dict) -> str:
              f"{meta['sleep']['p50_us']:.0f}/{meta['sleep']['p99_us']:.0f}/"
              f"{meta['sleep']['max_us']:.0f} µs; {meta['rounds']} alternating rounds of "
              f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz.", ""]
+    node = report.get("node")
+    if node:
+        lines += ["## N. Target 2: dynamics_node (raw_transport on / off) vs the typed echo, "
+                  "Panda ~/gravity", ""] + _cost_table(node)
+        lines += ["", "| target 2 | measured | result |", "|---|---|---|"]
+        lines += [f"| {target} | {measured} | {'PASS' if passed else 'FAIL'} |"
+                  for target, measured, passed in target2(node)]
+        lines.append("")
     cost = report.get("cost")
     if cost:
-        lines += ["## A. joint_states → ~/gravity, Panda, cost per message", "",
-                  "| server | CPU µs per answered msg (rounds) | CPU µs per sent msg | p50 µs |"
-                  " p99 µs | max µs | lost |",
-                  "|---|---|---|---|---|---|---|"]
-        for key, value in cost.items():
-            pooled = value["pooled"]
-            per = ", ".join(f"{r['cpu_us_per_output']:.0f}" for r in value["rounds"])
-            lines.append(f"| {key} | **{pooled['cpu_us_per_output']:.0f}** ({per}) | "
-                         f"{pooled['cpu_us_per_msg']:.0f} | "
-                         f"{pooled['rtt_p50_us']:.0f} | {pooled['rtt_p99_us']:.0f} | "
-                         f"{pooled['rtt_max_us']:.0f} | {pooled['lost']}/{pooled['sent']} |")
+        lines += ["## A. joint_states → ~/gravity, Panda, cost per message", ""]
+        lines += _cost_table(cost)
     micro = report.get("micro")
     if micro:
         lines += ["", "## C. In process, no DDS: µs per joint_states message (min of 7×2000)",
@@ -711,7 +802,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int)
     parser.add_argument("--per-round", type=int)
     parser.add_argument("--skip", nargs="*", default=[],
-                        choices=("cost", "isolation", "big", "micro"))
+                        choices=("node", "cost", "isolation", "big", "micro"))
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
     import run_bench as bench
@@ -734,10 +825,15 @@ def main(argv: list[str] | None = None) -> int:
     if "micro" not in options.skip:
         print("[raw-path] C: in-process stages ...", flush=True)
         report["micro"] = part_micro(message)
+        report["micro"].update(node_micro(message))
         report["fd_micro"] = fd_micro()
         report["gil_probe"] = gil_probe()
     driver = raw_driver(bench)
     try:
+        if "node" not in options.skip:
+            print("[raw-path] N: node raw / node typed / echo ...", flush=True)
+            report["node"] = part_cost(bench, driver, message, rounds, per_round, log_dir,
+                                       "node")
         if "cost" not in options.skip:
             print("[raw-path] A: typed / raw / echo ...", flush=True)
             report["cost"] = part_cost(bench, driver, message, rounds, per_round, log_dir)

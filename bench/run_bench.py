@@ -118,9 +118,11 @@ class Server:
 
 def node_server(namespace: str, robot: str, executor: str, extra=()) -> Server:
     """The dynamics node with default outputs (gravity; inverse dynamics once referenced)."""
+    # The driver's stamps are sequence numbers (sec = segment), not times: no stamp age check.
     return Server(f"node {robot}", namespace,
                   [str(BIN / "dynamics_node"), "--executor", executor, "--ros-args",
-                   *ROBOT_PARAMETERS[robot], "-p", "reference_timeout:=0.0", *extra])
+                   *ROBOT_PARAMETERS[robot], "-p", "reference_timeout:=0.0",
+                   "-p", "stamp_check:=false", *extra])
 
 
 def echo_server(namespace: str, executor: str, outputs: int) -> Server:
