@@ -320,6 +320,27 @@ def test_bytes_that_are_not_a_joint_state_are_refused_counted_and_logged_once(
     assert values["rejected.malformed_joint_state"] == str(count)
 
 
+def test_max_joint_names_changed_at_run_time_is_applied_to_the_count_in_the_bytes(
+        ros_rig, ros_context, ros_namespace):
+    """Seven names and truncated values: malformed under 4096, too_many_names under 3.
+
+    Under the start-up limit the names are decoded and the truncation is found after them;
+    once ``max_joint_names`` is 3 the count alone refuses the same bytes, before any name is
+    read, so the limit in force is the one the decoder applies.
+    """
+    harness = RawHarness(ros_rig, ros_context, ros_namespace)
+    truncated = garbage_messages()["truncated in the positions"]
+    harness.publisher.publish(truncated)
+    harness.rig.spin_until_or_fail(lambda: harness.node.rejection_counts, 10.0, "a refusal")
+    assert harness.node.rejection_counts == {"malformed_joint_state": 1}
+    result, = harness.node.set_parameters([Parameter("max_joint_names", value=3)])
+    assert result.successful, result.reason
+    harness.publisher.publish(truncated)
+    harness.rig.spin_until_or_fail(lambda: len(harness.node.rejection_counts) == 2, 10.0,
+                                   lambda: f"no second refusal: {harness.node.rejection_counts}")
+    assert harness.node.rejection_counts == {"malformed_joint_state": 1, "too_many_names": 1}
+
+
 def huge_joint_state(count: int) -> bytes:
     """A serialized JointState with ``count`` names ``n0000000`` ... and no values.
 

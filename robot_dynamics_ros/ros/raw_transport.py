@@ -91,7 +91,7 @@ class JointStateInput:
                  max_bytes: int | None = None, **options):
         self.raw = raw
         self._callback = callback
-        self._on_error = on_error or (lambda reason: None)
+        self._on_error = on_error or (lambda error: None)
         self._decoder = cdr.JointStateDecoder(max_names=max_names, max_bytes=max_bytes)
         handler = self._raw_callback if raw else self._typed_callback
         self.subscription = node.create_subscription(JointState, topic, handler, qos, raw=raw,
