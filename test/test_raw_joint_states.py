@@ -403,3 +403,38 @@ def test_a_million_names_under_reliable_qos_are_refused_by_count_while_100_hz_is
     assert ratio >= 0.95, f"{ratio:.1%} of the good messages after the huge one answered"
     lines = [line for line in harness.log if "too_many_names" in line]
     assert lines and "1000000 names (more than 4096)" in lines[0], harness.log
+
+
+# ------------------------------------------------------------------ the stamp age check's clock
+def test_stamp_age_is_judged_by_sim_time_when_it_drives_the_node_clock(
+        ros_rig, ros_context, ros_namespace):
+    """With ``use_sim_time`` the stamp check compares with /clock, not the system time.
+
+    /clock says 1000 s: a message stamped 1000.2 s is 0.2 s ahead (within ``stale_timeout``
+    0.5 s) and answered; one stamped with the system time (decades ahead) is ``future_stamp``.
+    Without sim time the node reads the system time directly (``test_hostile_peer`` stamps
+    with it and is answered).
+    """
+    from rosgraph_msgs.msg import Clock
+
+    harness = RawHarness(ros_rig, ros_context, ros_namespace, use_sim_time=True,
+                         stamp_check=True, stale_timeout=0.5)
+    clock = harness.rig.probe.create_publisher(Clock, "/clock", 10)
+    sim_ns = 1000 * 10**9
+
+    def sim_time_reached():
+        clock.publish(Clock(clock=Time(sec=1000)))
+        return harness.node.get_clock().now().nanoseconds == sim_ns
+
+    harness.rig.spin_until_or_fail(sim_time_reached, 10.0, "the node on sim time", step=0.1)
+    ahead = joint_state(1000, ARM, np.zeros(7), np.zeros(7))
+    ahead.header.stamp.nanosec = 200_000_000
+    harness.publisher.publish(ahead)
+    harness.rig.spin_until_or_fail(lambda: harness.gravity, 10.0,
+                                   lambda: f"no answer: {harness.node.rejection_counts}")
+    now = joint_state(0, ARM, np.zeros(7), np.zeros(7))
+    now.header.stamp.sec, now.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+    harness.publisher.publish(now)
+    harness.rig.spin_until_or_fail(lambda: harness.node.rejection_counts, 10.0, "a refusal")
+    assert harness.node.rejection_counts == {"future_stamp": 1}
+    assert len(harness.gravity) == 1

@@ -275,10 +275,19 @@ class DynamicsTransport:
         outputs = self.server.on_joint_state(
             message.names, message.position.tolist(), message.velocity.tolist(),
             message.effort.tolist(), message.stamp_ns, time.monotonic(), self._listening,
-            self._clock.now().nanoseconds if self.server.settings.stamp_check else 0)
+            self._clock_ns() if self.server.settings.stamp_check else 0)
         if type(outputs) is Outputs:
             self._outputs.publish(outputs, message.sec, message.nanosec)
             self.server.record_compute_latency(time.perf_counter() - started)
+
+    def _clock_ns(self) -> int:
+        """The node's ROS clock, ns: the system time unless sim time drives it.
+
+        Without sim time, ROS time is the system time (``CLOCK_REALTIME``), which
+        ``time.time_ns()`` reads in 0.2 us; ``Clock.now()`` builds a Time object (~10 us).
+        """
+        clock = self._clock
+        return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
 
     def joint_states_callback(self, message: JointState) -> None:
         """Handle a typed sensor_msgs/JointState (what the typed subscription receives)."""
