@@ -466,7 +466,8 @@ class ResidualRms:
         """Add ``residuals`` (dof,) for the joints where ``mask`` is True."""
         columns = self._columns[mask]
         size = self._squares.shape[0]
-        self._squares[self._next[columns], columns] = residuals[mask] ** 2
+        with np.errstate(over="ignore"):  # |r| > 1.3e154 N m: its square, and the RMS, are inf
+            self._squares[self._next[columns], columns] = residuals[mask] ** 2
         self._next[columns] = (self._next[columns] + 1) % size
         self._count[columns] = np.minimum(self._count[columns] + 1, size)
 
