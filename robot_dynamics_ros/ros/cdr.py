@@ -27,9 +27,11 @@ Message types covered (field order of the ROS 2 Jazzy ``.msg`` definitions):
 ``std_msgs/Float64MultiArray`` out
     :class:`Float64MultiArrayEncoder` (fixed layout, data per message).
 ``trajectory_msgs/JointTrajectory`` in and out
+    :func:`read_trajectory_head` (header, names and the points count, no point read),
     :func:`decode_joint_trajectory` (points with equal field lengths are read as strided numpy
     views, no Python loop over points), :func:`encode_joint_trajectory`,
-    :func:`encode_trajectory_response` (the request with its ``accelerations`` replaced).
+    :func:`encode_trajectory_response` (the request with its ``accelerations`` or ``effort``
+    replaced).
 
 Units are those of the messages: positions rad / m, velocities rad/s / m/s, accelerations
 rad/s² / m/s², efforts N·m / N, stamps and durations in (s, ns) pairs.
@@ -508,10 +510,51 @@ def _walk_point(data, start: int, index: int) -> tuple[tuple[int, ...], int]:
     return tuple(lengths), offset
 
 
+@dataclass(frozen=True)
+class TrajectoryHead:
+    """What precedes the points of a serialized JointTrajectory, and the points count.
+
+    Read without touching a point (so a request with 10⁶ points costs no more than one with
+    one). ``point_count`` is the claimed count, not yet checked against the buffer;
+    ``data[:points_offset]`` is the serialized header and joint names.
+    """
+
+    data: bytes
+    sec: int
+    nanosec: int
+    frame_id: str
+    joint_names: tuple[str, ...]
+    point_count: int
+    points_offset: int
+
+    def empty_copy(self) -> bytes:
+        """The serialized JointTrajectory with this header and joint names and no points."""
+        return bytes(self.data[:self.points_offset]) + _U32.pack(0)
+
+
+def read_trajectory_head(data: bytes, max_names: int | None = None,
+                         max_bytes: int | None = None) -> TrajectoryHead:
+    """The header, joint names and claimed points count of a serialized JointTrajectory.
+
+    :raises CdrError: malformed or truncated before the points.
+    :raises CdrLimitError: more than ``max_names`` joint names or ``max_bytes`` bytes.
+    """
+    data = _check_buffer(data, max_bytes)
+    sec, nanosec, offset = _read_stamp(data, _HEADER_SIZE, "header.stamp")
+    frame_id, offset = _read_string(data, offset, "header.frame_id")
+    joint_names, offset = _read_strings(data, offset, "joint_names", max_names)
+    count, offset = _read_u32(data, offset, "the count of points")
+    return TrajectoryHead(data, sec, nanosec, frame_id, joint_names, count, offset - 4)
+
+
 def decode_joint_trajectory(data: bytes, max_points: int | None = None,
                             max_names: int | None = None,
-                            max_bytes: int | None = None) -> JointTrajectoryMessage:
+                            max_bytes: int | None = None,
+                            head: TrajectoryHead | None = None) -> JointTrajectoryMessage:
     """The JointTrajectory in ``data``, its points as (N, k) arrays.
+
+    ``head``: :func:`read_trajectory_head` of ``data`` when the caller has already read it
+    (then ``max_names`` and ``max_bytes`` were checked there).
 
     The point count is checked against ``max_points`` and against the bytes that remain
     (every point needs :data:`MIN_POINT_SIZE` bytes) before any point is read. When all points
@@ -523,12 +566,11 @@ def decode_joint_trajectory(data: bytes, max_points: int | None = None,
     :raises CdrLimitError: more than ``max_points`` points, ``max_names`` joint names or
         ``max_bytes`` bytes.
     """
-    data = _check_buffer(data, max_bytes)
-    sec, nanosec, offset = _read_stamp(data, _HEADER_SIZE, "header.stamp")
-    frame_id, offset = _read_string(data, offset, "header.frame_id")
-    joint_names, offset = _read_strings(data, offset, "joint_names", max_names)
-    count, offset = _read_u32(data, offset, "the count of points")
-    points_offset = offset - 4
+    if head is None:
+        head = read_trajectory_head(data, max_names, max_bytes)
+    data, count, points_offset = head.data, head.point_count, head.points_offset
+    sec, nanosec, frame_id, joint_names = head.sec, head.nanosec, head.frame_id, head.joint_names
+    offset = points_offset + 4
     if max_points is not None and count > max_points:
         raise CdrLimitError("points", count, max_points)
     if count > (len(data) - offset) // MIN_POINT_SIZE:
@@ -717,18 +759,21 @@ def _finish_points(prefix: bytearray | bytes, fields, times) -> bytes:
 
 
 def encode_trajectory_response(request_data: bytes, request: JointTrajectoryMessage,
-                               accelerations: np.ndarray) -> bytes:
-    """The request with every point's ``accelerations`` (N, k) replaced, serialized.
+                               accelerations: np.ndarray, field: str = "accelerations") -> bytes:
+    """The request with every point's ``field`` (N, k) replaced, serialized.
 
-    Header and joint names are the request's bytes; positions, velocities, effort and
-    time_from_start are the request's values.
+    ``field`` is ``"accelerations"`` (a forward-dynamics response) or ``"effort"`` (a
+    trajectory with efforts); ``accelerations`` holds its new values. Header and joint names
+    are the request's bytes; the other fields and time_from_start are the request's values.
 
-    :raises ValueError: the request's points disagree on a field's length, or
-        ``accelerations`` does not have one row per point.
+    :raises ValueError: the request's points disagree on another field's length, or the new
+        values do not have one row per point.
     """
-    fields = []
+    if field not in POINT_FIELDS:
+        raise ValueError(f"{field!r} is not a point field")
+    replaced, fields = field, []
     for field in POINT_FIELDS:
-        values = accelerations if field == "accelerations" else request.fields[field]
+        values = accelerations if field == replaced else request.fields[field]
         if values is None:
             raise ValueError(f"the request's points have different {field} lengths")
         fields.append(values)

@@ -56,6 +56,7 @@ from robot_dynamics_ros.ros.qos import (
     robot_description_qos,
     stream_qos,
 )
+from robot_dynamics_ros.ros.raw_requests import BatchRequestBytes
 from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
 from robot_dynamics_ros.server.settings import (
@@ -189,18 +190,25 @@ class DynamicsTransport:
         node.create_subscription(
             JointState, "joint_states", self.joint_states_callback, joint_states_qos(depth),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        raw_requests = self.server.settings.forward_dynamics_raw_requests
+        batch = () if raw_requests else (  # typed: the reference path
+            (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
+            (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
+             keep_all))
         for message_type, topic, callback, qos in (
                 (JointTrajectory, "~/reference", self.reference_callback, stream_qos(depth)),
-                (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
+                *batch,
                 (WrenchStamped, "~/tip_wrench", self.tip_wrench_callback, stream_qos(depth)),
-                (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
-                 keep_all),
                 (Imu, "~/base_imu", self.base_imu_callback, joint_states_qos(depth)),
                 (Vector3Stamped, "~/gravity_vector", self.gravity_vector_callback,
                  joint_states_qos(depth)),
                 (String, "robot_description", self.robot_description_callback,
                  robot_description_qos())):
             node.create_subscription(message_type, topic, callback, qos)
+        if raw_requests:  # bytes in, bytes out: see raw_requests
+            self._batch_requests = BatchRequestBytes(
+                node, self.server, node.get_fully_qualified_name(),
+                (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub))
 
     def _log(self, level: str, text: str) -> None:
         # One call site per severity: rclpy's logger refuses two severities from one site.

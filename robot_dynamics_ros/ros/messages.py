@@ -146,8 +146,47 @@ def trajectory_arrays(message, serving: ServingModel, require_all: bool,
         ``require_all``), a point field of the wrong length, a non-finite value.
     """
     points = message.points
-    names = list(message.joint_names)
-    if not points:
+    return model_order_arrays(
+        message.joint_names, len(points),
+        lambda field, width, required: stack_point_field(points, field, width, required),
+        serving, require_all, effort_required, fields)
+
+
+def decoded_point_field(fields: dict, lengths: dict, field: str, width: int,
+                        required: bool) -> np.ndarray | None:
+    """:func:`stack_point_field` for a decoded trajectory (:mod:`cdr`'s ``fields``, ``lengths``).
+
+    Same rules and the same reasons, read from the per-point ``lengths`` instead of the points.
+
+    :raises PointFieldError: a point whose field length is neither ``width`` nor (when not
+        required, for every point) 0.
+    """
+    counts = lengths[field]
+    if not required and not counts.any():
+        return None
+    wrong = np.flatnonzero(counts != width)
+    if wrong.size:
+        index = int(wrong[0])
+        raise PointFieldError(f"point {index}: {int(counts[index])} {field} values for {width} "
+                              "joint names")
+    return fields[field]
+
+
+def model_order_arrays(joint_names, count: int, point_field, serving: ServingModel,
+                       require_all: bool, effort_required: bool = False,
+                       fields=STATE_FIELDS) -> TrajectoryArrays:
+    """The checks and reordering of :func:`trajectory_arrays`, whatever holds the points.
+
+    ``point_field(field, width, required)`` returns that field of all ``count`` points as an
+    (N, width) array, or None when it is not ``required`` and empty in every point, or raises
+    :class:`PointFieldError` (:func:`stack_point_field` for messages,
+    :func:`decoded_point_field` for decoded bytes). Both paths therefore give the same answers
+    and the same reasons.
+
+    :raises RequestError: see :func:`trajectory_arrays`.
+    """
+    names = list(joint_names)
+    if not count:
         raise RequestError("no points")
     if not names:
         raise RequestError("no joint_names")
@@ -165,15 +204,15 @@ def trajectory_arrays(message, serving: ServingModel, require_all: bool,
     if require_all and not mask.all():
         missing = [n for n, known in zip(serving.joint_names, mask, strict=True) if not known]
         raise RequestError("missing joints: " + ", ".join(missing))
-    width, count = len(names), len(points)
+    width = len(names)
     # The common case: exactly the model's joints in the model's order. The stacked arrays
     # are then used as they are, without a reordering copy.
     model_order = width == dof and np.array_equal(targets, np.arange(dof))
     arrays = {}
     for field in fields:
         try:
-            values = stack_point_field(points, field, width, field == "positions" or
-                                       (field == "effort" and effort_required))
+            values = point_field(field, width, field == "positions" or
+                                 (field == "effort" and effort_required))
         except PointFieldError as error:
             raise RequestError(str(error)) from error
         if values is None:
@@ -195,16 +234,26 @@ def set_joint_columns(message, field: str, values: np.ndarray, request: Trajecto
                       serving: ServingModel | None = None) -> None:
     """Write model-order ``values`` (N, dof) into every point's ``field``, message joint order.
 
+    Columns as :func:`joint_columns` makes them.
+    """
+    set_point_field(message.points, field,
+                    joint_columns(message.joint_names, values, request, serving))
+
+
+def joint_columns(joint_names, values: np.ndarray, request: TrajectoryArrays,
+                  serving: ServingModel | None = None) -> np.ndarray:
+    """Model-order ``values`` (N, dof) as (N, len(joint_names)) in the message's joint order.
+
     Columns of joints that are not model joints are 0, unless ``serving`` is given: then a
     mimic follower gets ``multiplier ·`` its leader's value (right for velocities and
     accelerations: ``q̈_f = k q̈_leader``).
     """
-    names = list(message.joint_names)
+    names = list(joint_names)
     if len(request.columns) == len(names) and np.array_equal(
             request.targets, np.arange(len(request.targets))):
         full = values  # the message is in model order: no reordering copy
     else:
-        full = np.zeros((len(message.points), len(names)))
+        full = np.zeros((len(values), len(names)))
         full[:, request.columns] = values[:, request.targets]
     if serving is not None and serving.dynamics.layout.has_mimic:
         layout = serving.dynamics.layout
@@ -212,7 +261,7 @@ def set_joint_columns(message, field: str, values: np.ndarray, request: Trajecto
             if mimic.name in names:
                 leader = layout.index_of[mimic.leader]
                 full[:, names.index(mimic.name)] = mimic.multiplier * values[:, leader]
-    set_point_field(message.points, field, full)
+    return full
 
 
 def fill_effort(message, values: np.ndarray, stamp, names=None):

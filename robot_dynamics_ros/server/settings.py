@@ -222,6 +222,11 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               choices=("stop", "zero")),
     ParamSpec("forward_dynamics.max_points", 100000, T.INTEGER,
               "Largest accepted forward-dynamics request, points.", int_range=(1, 10_000_000)),
+    ParamSpec("forward_dynamics.raw_requests", True, T.BOOL,
+              "Take ~/forward_dynamics/request and ~/trajectory as serialized CDR: the points "
+              "count is checked against forward_dynamics.max_points before any point is read, "
+              "and the answers are written as CDR (false: typed messages, the reference path).",
+              read_only=True),
     ParamSpec("forward_dynamics.threads", 2, T.INTEGER,
               "Threads of the batch forward/inverse dynamics (Pinocchio abaInParallel over a "
               "ModelPool); a 10 000-point batch takes ~25 ms on 1 thread, ~13 ms on 2.",
