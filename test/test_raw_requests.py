@@ -39,8 +39,9 @@ pytestmark = pytest.mark.ros
 LOCKED = {"panda_finger_joint1": 0.02}
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 BIG_REQUEST = Path(__file__).with_name("_big_request_process.py")
-#: Longest pause of the 200 Hz torque stream allowed while a 200 MB request is refused, s.
-MAX_GAP_IN_PROCESS = 3.0
+#: Longest pause of the 200 Hz torque stream allowed while a 200 MB request is refused, s:
+#: in process (rclpy's take of the bytes holds the GIL) and with the worker taking them.
+MAX_GAP_IN_PROCESS, MAX_GAP_WORKER = 3.0, 0.5
 
 
 def node_named(context, name: str, namespace: str, raw: bool, **parameters) -> DynamicsNode:
@@ -51,15 +52,32 @@ def node_named(context, name: str, namespace: str, raw: bool, **parameters) -> D
                         parameter_overrides=overrides)
 
 
+#: The two nodes of a :class:`Pair`: (name, parameters of its own).
+RAW_AND_TYPED = (("fd_raw", {"forward_dynamics.raw_requests": True}),
+                 ("fd_typed", {"forward_dynamics.raw_requests": False}))
+#: The same, the first node's requests served by its worker process (fd_worker).
+WORKER_AND_TYPED = (("fd_raw", {"forward_dynamics.raw_requests": True,
+                                "forward_dynamics.worker": True}),
+                    ("fd_typed", {"forward_dynamics.raw_requests": False}))
+
+
 class Pair(ros_test_utils.RosRig):
-    """A raw and a typed node side by side; the probe sends bytes to both and collects."""
+    """Two nodes side by side (raw and typed); the probe sends bytes to both and collects.
 
-    NODES = ("fd_raw", "fd_typed")
+    ``NODES`` are their names; ``node`` is the first, ``typed`` the second.
+    """
 
-    def __init__(self, context, namespace: str, **parameters):
-        raw = node_named(context, "fd_raw", namespace, True, **parameters)
-        super().__init__(context, raw, "raw_request_probe")
-        self.typed = node_named(context, "fd_typed", namespace, False, **parameters)
+    def __init__(self, context, namespace: str, variants=RAW_AND_TYPED, **parameters):
+        self.NODES = tuple(name for name, _ in variants)
+        self.worker = bool(variants[0][1].get("forward_dynamics.worker"))
+        first, second = (
+            node_named(context, name, namespace, own["forward_dynamics.raw_requests"],
+                       **parameters, **{key.replace(".", "__"): value
+                                        for key, value in own.items()
+                                        if key != "forward_dynamics.raw_requests"})
+            for name, own in variants)
+        super().__init__(context, first, "raw_request_probe")
+        self.typed = second
         self.executor.add_node(self.typed)
         self._nodes.append(self.typed)
         self.base = {name: f"{namespace}/{name}" for name in self.NODES}
@@ -84,11 +102,14 @@ class Pair(ros_test_utils.RosRig):
                 self.trajectories[name].append, KEEP_ALL)
         publishers = [*self._requests.values(), *self._trajectory_inputs.values()]
         assert self.spin_until(lambda: all(p.get_subscription_count() >= 1
-                                           for p in publishers))
+                                           for p in publishers), timeout=30.0)
+        # A worker's publishers come on top of its node's own (which stay for direct calls).
+        wanted = {name: 1 + bool(own.get("forward_dynamics.worker")) for name, own in variants}
         assert self.spin_until(lambda: all(
-            self.probe.count_publishers(f"{base}/{topic}") >= 1 for base in self.base.values()
+            self.probe.count_publishers(f"{base}/{topic}") >= wanted[name]
+            for name, base in self.base.items()
             for topic in ("forward_dynamics/response", "forward_dynamics/error",
-                          "trajectory_with_effort")))
+                          "trajectory_with_effort")), timeout=30.0)
 
     def send(self, request_id: str, data: bytes, topic: str = "request") -> None:
         """Publish the same bytes to both nodes (``topic``: ``request`` or ``trajectory``)."""
@@ -98,6 +119,22 @@ class Pair(ros_test_utils.RosRig):
 
     def answered(self, request_ids) -> bool:
         return all(set(request_ids) <= set(self.responses[name]) for name in self.NODES)
+
+
+def first_rejections(pair: Pair) -> dict[str, int]:
+    """Rejections counted for the first node's requests (by its worker, if it has one)."""
+    if not pair.worker:
+        return pair.node.rejection_counts
+    prefix = "forward_dynamics_worker.rejected."
+    return {kv.key[len(prefix):]: int(kv.value) for kv in pair.node.diagnostics_status().values
+            if kv.key.startswith(prefix)}
+
+
+def assert_rejections(pair: Pair, expected: dict[str, int]) -> None:
+    """Both nodes counted ``expected`` (a worker's counts come over its pipe: waited for)."""
+    assert pair.typed.rejection_counts == expected
+    assert pair.spin_until(lambda: first_rejections(pair) == expected, timeout=5.0), \
+        first_rejections(pair)
 
 
 def content(message: JointTrajectory) -> tuple:
@@ -120,9 +157,15 @@ def panda_core() -> RobotDynamics:
     return RobotDynamics(load_model(robot="panda", locked_joints=LOCKED), (0.0, 0.0, -9.81))
 
 
+@pytest.fixture(params=["in_process", "worker"])
+def variants(request):
+    """The first node of a pair serves in its own process, or from its worker process."""
+    return RAW_AND_TYPED if request.param == "in_process" else WORKER_AND_TYPED
+
+
 @pytest.fixture
-def pair(ros_context, ros_rig, ros_namespace):
-    return ros_rig(ros_namespace, robot="panda", locked_joints=list(LOCKED),
+def pair(ros_context, ros_rig, ros_namespace, variants):
+    return ros_rig(ros_namespace, variants, robot="panda", locked_joints=list(LOCKED),
                    locked_positions=list(LOCKED.values()),
                    forward_dynamics__max_points=MAX_POINTS, rig_type=Pair)
 
@@ -163,10 +206,10 @@ def test_raw_and_typed_answers_are_bitwise_equal(pair, panda_core):
         pair.send(request_id, serialized(request, request_id))
     assert pair.spin_until(lambda: pair.answered(requests), timeout=20.0)
     for request_id, request in requests.items():
-        raw, typed = (pair.responses[name][request_id] for name in Pair.NODES)
+        raw, typed = (pair.responses[name][request_id] for name in pair.NODES)
         assert content(raw) == content(typed), request_id
         assert len(raw.points) == len(request.points), request_id
-        assert not any(request_id in pair.errors[name] for name in Pair.NODES)
+        assert not any(request_id in pair.errors[name] for name in pair.NODES)
     # And the answer is the dynamics (the typed oracle could share a bug with the raw path).
     one = pair.responses["fd_raw"]["one_point"].points[0]
     np.testing.assert_allclose(
@@ -181,9 +224,9 @@ def test_bad_requests_get_the_same_error_responses(pair, panda_core):
     for case, (request, _) in cases.items():
         pair.send(case, serialized(request, case))
     assert pair.spin_until(lambda: pair.answered(cases) and all(
-        set(cases) <= set(pair.errors[name]) for name in Pair.NODES), timeout=20.0)
+        set(cases) <= set(pair.errors[name]) for name in pair.NODES), timeout=20.0)
     for case, (_, reason) in cases.items():
-        raw, typed = (pair.errors[name][case] for name in Pair.NODES)
+        raw, typed = (pair.errors[name][case] for name in pair.NODES)
         assert raw.message == typed.message, case
         assert reason in raw.message, (case, raw.message)
         assert (raw.level, raw.name) == (typed.level, typed.name) == (DiagnosticStatus.ERROR,
@@ -191,8 +234,7 @@ def test_bad_requests_get_the_same_error_responses(pair, panda_core):
         assert content(pair.responses["fd_raw"][case]) == \
             content(pair.responses["fd_typed"][case])
         assert list(pair.responses["fd_raw"][case].points) == []
-    raw_counts, typed_counts = (node.rejection_counts for node in (pair.node, pair.typed))
-    assert raw_counts == typed_counts == {"bad_forward_dynamics_request": len(cases)}
+    assert_rejections(pair, {"bad_forward_dynamics_request": len(cases)})
 
 
 def test_malformed_bytes_are_answered_with_the_reason(pair, panda_core):
@@ -237,21 +279,22 @@ def test_trajectory_efforts_raw_and_typed_are_bitwise_equal(pair, panda_core):
     for index, message in enumerate((plain, shuffled, bad)):
         message.header.frame_id = f"trajectory-{index}"
         pair.send("", serialize_message(message), "trajectory")
-    assert pair.spin_until(lambda: all(len(pair.trajectories[n]) >= 2 for n in Pair.NODES)
-                           and all(node.rejection_counts.get("bad_trajectory")
-                                   for node in (pair.node, pair.typed)))
+    assert pair.spin_until(lambda: all(len(pair.trajectories[n]) >= 2 for n in pair.NODES)
+                           and first_rejections(pair).get("bad_trajectory")
+                           and pair.typed.rejection_counts.get("bad_trajectory"))
     pair.spin_for(0.3)  # nothing more may come (the bad one has no answer)
-    raw, typed = (pair.trajectories[name] for name in Pair.NODES)
+    raw, typed = (pair.trajectories[name] for name in pair.NODES)
     assert [content(m) for m in raw] == [content(m) for m in typed]
     assert [m.header.frame_id for m in raw] == ["trajectory-0", "trajectory-1"]
     expected = panda_core.inverse_dynamics(q[0], v[0], a[0])
     np.testing.assert_allclose(raw[0].points[0].effort, expected, rtol=1e-9, atol=1e-9)
-    assert pair.node.rejection_counts == pair.typed.rejection_counts == {"bad_trajectory": 1}
+    assert_rejections(pair, {"bad_trajectory": 1})
 
 
-def test_mimic_followers_get_their_leaders_accelerations(ros_context, ros_rig, ros_namespace):
+def test_mimic_followers_get_their_leaders_accelerations(ros_context, ros_rig, ros_namespace,
+                                                        variants):
     urdf = serial_chain(np.random.default_rng(3), mimic=True)
-    pair = ros_rig(ros_namespace, robot_description=urdf, rig_type=Pair)
+    pair = ros_rig(ros_namespace, variants, robot_description=urdf, rig_type=Pair)
     serving = pair.node.serving_model
     assert serving.dynamics.layout.has_mimic
     names = [*serving.joint_names, *(m.name for m in serving.loaded.mimic_joints)]
@@ -262,7 +305,7 @@ def test_mimic_followers_get_their_leaders_accelerations(ros_context, ros_rig, r
                            np.c_[tau, np.zeros((4, width))])
     pair.send("mimic", serialized(request, "mimic"))
     assert pair.spin_until(lambda: pair.answered(["mimic"]))
-    raw, typed = (pair.responses[name]["mimic"] for name in Pair.NODES)
+    raw, typed = (pair.responses[name]["mimic"] for name in pair.NODES)
     assert content(raw) == content(typed)
     mimic = serving.loaded.mimic_joints[0]
     leader = names.index(mimic.leader)
@@ -288,8 +331,9 @@ def _bytes_of_a_million_points(names) -> tuple[int, int]:
     return size(2) + (10**6 - 2) * per_point, per_point
 
 
+@pytest.mark.parametrize("worker", [False, True], ids=["in_process", "worker"])
 def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
-        ros_context, ros_rig, ros_namespace, ros_env, panda_core):
+        ros_context, ros_rig, ros_namespace, ros_env, panda_core, worker):
     """The request (200 MB for the Panda) is refused by its count; joint_states keep flowing.
 
     The node and a 200 Hz joint_states stream share this process's executor; the request
@@ -301,8 +345,10 @@ def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
     # 3 × 7 doubles (168 B), 4 counts (16 B), time_from_start (8 B), 8 B of alignment padding
     assert per_point == 200  # 10⁶ points: 200 MB
     node = node_named(ros_context, "robot_dynamics", ros_namespace, True, robot="panda",
-                      locked_joints=list(LOCKED), locked_positions=list(LOCKED.values()))
+                      locked_joints=list(LOCKED), locked_positions=list(LOCKED.values()),
+                      forward_dynamics__worker=worker)
     rig = ros_rig(node, "big_request_probe")
+    rig.worker = worker
     gravity_times: list[float] = []
     rig.probe.create_subscription(JointState, f"{ros_namespace}/robot_dynamics/gravity",
                                   lambda m: gravity_times.append(time.monotonic()), 100)
@@ -349,5 +395,7 @@ def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
     # Sending 200 MB over loopback takes the sender and the DDS threads seconds of the two
     # cores, so not every input is answered (typed: 609 in 36.5 s, 8 % of 200 Hz).
     assert len(during) >= 0.25 * 200 * (finished - started), (len(during), finished - started)
-    assert gaps.max() < MAX_GAP_IN_PROCESS, gaps.max()
-    assert node.rejection_counts == {"bad_forward_dynamics_request": 1}
+    assert gaps.max() < (MAX_GAP_WORKER if worker else MAX_GAP_IN_PROCESS), gaps.max()
+    # Counted once (joint_states that waited out a stall may add too_old: not asserted here).
+    assert rig.spin_until(lambda: first_rejections(rig).get("bad_forward_dynamics_request")
+                          == 1, timeout=5.0), first_rejections(rig)

@@ -42,6 +42,7 @@ from std_msgs.msg import Float64MultiArray, String
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.ros import messages
+from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import (
     declare_parameters,
@@ -59,6 +60,7 @@ from robot_dynamics_ros.ros.qos import (
 from robot_dynamics_ros.ros.raw_requests import BatchRequestBytes
 from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
+from robot_dynamics_ros.server.mirror import ServingState, serving_state
 from robot_dynamics_ros.server.settings import (
     PARAMETERS,
     SPEC_BY_NAME,
@@ -158,6 +160,10 @@ class DynamicsTransport:
         if configured and not self.server.load_initial(time.monotonic()) \
                 and settings.has_model_source:
             raise StartupError(self.server.model_error)
+        self._worker = None  # forward dynamics in a worker process: see fd_worker
+        if settings.forward_dynamics_worker:
+            self._worker = WorkerSupervisor(node, self._worker_state, lambda: (
+                self.server.serving, self.server.active, self.server.settings))
         # Like robot_state_publisher: parameter callbacks only after the initial setup.
         node.add_on_set_parameters_callback(self.validate_parameters_callback)
         node.add_post_set_parameters_callback(self.apply_parameters_callback)
@@ -190,8 +196,10 @@ class DynamicsTransport:
         node.create_subscription(
             JointState, "joint_states", self.joint_states_callback, joint_states_qos(depth),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        raw_requests = self.server.settings.forward_dynamics_raw_requests
-        batch = () if raw_requests else (  # typed: the reference path
+        settings = self.server.settings
+        in_process = not settings.forward_dynamics_worker  # else the worker subscribes
+        raw_requests = in_process and settings.forward_dynamics_raw_requests
+        batch = () if raw_requests or not in_process else (  # typed: the reference path
             (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
             (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
              keep_all))
@@ -209,6 +217,14 @@ class DynamicsTransport:
             self._batch_requests = BatchRequestBytes(
                 node, self.server, node.get_fully_qualified_name(),
                 (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub))
+
+    def _worker_state(self) -> ServingState:
+        return serving_state(self.server, self._parameter_values())
+
+    def close(self) -> None:
+        """Stop the forward-dynamics worker, if there is one (before the node is destroyed)."""
+        if self._worker is not None:
+            self._worker.close()
 
     def _log(self, level: str, text: str) -> None:
         # One call site per severity: rclpy's logger refuses two severities from one site.
@@ -410,6 +426,8 @@ class DynamicsTransport:
         """The node's DiagnosticStatus: model, rates, latency, staleness, rejections."""
         status = messages.diagnostic_status(self.server.diagnostics(time.monotonic()),
                                             f"{self.node.get_name()}: dynamics")
+        if self._worker is not None:
+            self._worker.decorate(status)
         self.decorate_status(status)
         return status
 
@@ -438,6 +456,11 @@ class DynamicsFacade:
     def diagnostics_status(self) -> DiagnosticStatus:
         """See :meth:`DynamicsTransport.diagnostics_status`."""
         return self.transport.diagnostics_status()
+
+    def destroy_node(self):
+        """Stop the forward-dynamics worker process, then destroy the node."""
+        self.transport.close()
+        return super().destroy_node()
 
     def forward_dynamics_response(self, message: JointTrajectory) -> JointTrajectory:
         """See :meth:`DynamicsTransport.forward_dynamics_response`."""

@@ -43,12 +43,21 @@ from robot_dynamics_ros.ros.messages import RequestError
 from robot_dynamics_ros.ros.qos import request_qos
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Rejection
 
-#: Topics (relative to the serving node) of the two batch interfaces.
-REQUEST_TOPIC = "~/forward_dynamics/request"
-RESPONSE_TOPIC = "~/forward_dynamics/response"
-ERROR_TOPIC = "~/forward_dynamics/error"
-TRAJECTORY_TOPIC = "~/trajectory"
-TRAJECTORY_OUT_TOPIC = "~/trajectory_with_effort"
+
+@dataclass(frozen=True)
+class BatchTopics:
+    """The topics of the two batch interfaces (default: relative to the serving node)."""
+
+    request: str = "~/forward_dynamics/request"
+    response: str = "~/forward_dynamics/response"
+    error: str = "~/forward_dynamics/error"
+    trajectory: str = "~/trajectory"
+    trajectory_out: str = "~/trajectory_with_effort"
+
+    def resolved(self, node: Node) -> BatchTopics:
+        """The absolute names ``node`` resolves these to (its remappings included)."""
+        return BatchTopics(*(node.resolve_topic_name(name) for name in (
+            self.request, self.response, self.error, self.trajectory, self.trajectory_out)))
 
 
 @dataclass(frozen=True)
@@ -157,28 +166,28 @@ def trajectory_answer(server: DynamicsServer, data: bytes, now: float) -> bytes 
 class BatchRequestBytes:
     """Raw subscriptions to the two batch topics of ``node``, answered through ``server``.
 
+    :param hardware_id: the ``hardware_id`` of error statuses (the serving node's full name).
     :param publishers: ``(response, error, trajectory_with_effort)`` publishers to use (the
         node's own); None: created here on ``node`` (the worker process).
-    :param hardware_id: the ``hardware_id`` of error statuses (the serving node's full name).
-    :param topics: the request and trajectory topics (absolute in the worker).
+    :param topics: the topic names (absolute in the worker).
     """
 
     def __init__(self, node: Node, server: DynamicsServer, hardware_id: str,
                  publishers: tuple[Publisher, Publisher, Publisher] | None = None,
-                 topics: tuple[str, str] = (REQUEST_TOPIC, TRAJECTORY_TOPIC),
+                 topics: BatchTopics = BatchTopics(),
                  clock: Callable[[], float] = time.monotonic):
         keep_all = request_qos()
         self.server, self.hardware_id, self._clock = server, hardware_id, clock
         if publishers is None:
-            publishers = (node.create_publisher(JointTrajectory, RESPONSE_TOPIC, keep_all),
-                          node.create_publisher(DiagnosticStatus, ERROR_TOPIC, keep_all),
-                          node.create_publisher(JointTrajectory, TRAJECTORY_OUT_TOPIC,
+            publishers = (node.create_publisher(JointTrajectory, topics.response, keep_all),
+                          node.create_publisher(DiagnosticStatus, topics.error, keep_all),
+                          node.create_publisher(JointTrajectory, topics.trajectory_out,
                                                 keep_all))
         self._response_pub, self._error_pub, self._trajectory_pub = publishers
         self.subscriptions = [
             node.create_subscription(JointTrajectory, topic, callback, keep_all, raw=True)
-            for topic, callback in zip(topics, (self.on_request, self.on_trajectory),
-                                       strict=True)]
+            for topic, callback in ((topics.request, self.on_request),
+                                    (topics.trajectory, self.on_trajectory))]
 
     def on_request(self, data: bytes) -> None:
         """Answer one serialized forward-dynamics request (response, and error if refused)."""

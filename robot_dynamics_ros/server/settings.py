@@ -227,6 +227,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "count is checked against forward_dynamics.max_points before any point is read, "
               "and the answers are written as CDR (false: typed messages, the reference path).",
               read_only=True),
+    ParamSpec("forward_dynamics.worker", False, T.BOOL,
+              "Serve ~/forward_dynamics/request and ~/trajectory from a supervised worker "
+              "process (raw CDR, restarted when it exits), so that a big batch never stalls "
+              "the torque outputs; false: in this process.", read_only=True),
     ParamSpec("forward_dynamics.threads", 2, T.INTEGER,
               "Threads of the batch forward/inverse dynamics (Pinocchio abaInParallel over a "
               "ModelPool); a 10 000-point batch takes ~25 ms on 1 thread, ~13 ms on 2.",

@@ -1,0 +1,305 @@
+"""Forward dynamics and ``~/trajectory`` efforts in a supervised worker process (issue 12).
+
+A batch holds the GIL for its whole compute (``docs/performance-design.md`` C3), so in the
+node's process every 1000-point request stalls the 1 kHz torque path. With
+``forward_dynamics.worker`` the node starts this module as a second process of the same
+package (``python -m robot_dynamics_ros.ros.fd_worker``). It owns an rclpy node
+(``<node>_fd_worker``, same namespace) that subscribes *raw* to the node's resolved
+``~/forward_dynamics/request`` and ``~/trajectory`` and publishes ``~/forward_dynamics/response``,
+``~/forward_dynamics/error`` and ``~/trajectory_with_effort`` itself, with
+:mod:`~robot_dynamics_ros.ros.raw_requests`: the big messages never pass through the node's
+process. Peers see the same topics as before.
+
+The two processes talk over a socket pair (``multiprocessing.connection.Connection``: framed,
+pickled tuples):
+
+* node → worker: ``("state", ServingState)``
+  (:class:`~robot_dynamics_ros.server.mirror.ServingState`: parameter values, the URDF text
+  of the served model, the lifecycle gate) at start and after every change (settings, model
+  swap from parameters or ``robot_description``, activate/deactivate, checked every 20 ms);
+  the worker's :class:`~robot_dynamics_ros.server.mirror.ServerMirror` follows it. A request
+  that arrives before a change reached the worker is answered with the model of before, as
+  in process a request is answered with the model of the moment.
+* worker → node: ``("ready", pid)`` once subscribed; ``("stats", {...})`` (its request and
+  error counts, rejections by reason) when they change, for ``/diagnostics``.
+
+:class:`WorkerSupervisor` (in the node) starts the worker, restarts it with a backoff (0.5 s
+doubling to 10 s, reset after 30 s of running) when it exits, logs each exit and reports the
+worker in ``/diagnostics``. The worker never outlives the node: it exits when the socket
+closes (checked every 20 ms while idle) and it asks the kernel for SIGTERM when the node's
+process dies (``prctl(PR_SET_PDEATHSIG)``). It inherits the node's environment with
+``ROS_DOMAIN_ID`` set to the node's domain, so ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and the
+domain are the node's, and it lowers its own priority (``nice`` +10): the torque path should
+win when the two compete for a core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+from dataclasses import asdict
+import json
+from multiprocessing.connection import Connection
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from robot_dynamics_ros.ros import raw_requests
+from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
+
+#: Priority increment of the worker (``os.nice``).
+WORKER_NICE = 10
+#: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
+BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
+#: How often each side looks at the other (pipe, process, state), s.
+POLL_PERIOD = 0.02
+#: How long the worker waits for its first state before giving up, s.
+FIRST_STATE_TIMEOUT = 60.0
+_PR_SET_PDEATHSIG = 1
+
+
+class WorkerSupervisor:
+    """Starts, watches and restarts the worker process of one node (lives in the node).
+
+    :param node: the serving node (its name, namespace, domain and topic names are used).
+    :param state: returns the current :class:`ServingState` (called when it may have changed).
+    :param changed: returns a cheap tuple of objects; when one of them is not the same object
+        as at the last send, ``state()`` may differ and is sent again.
+    """
+
+    def __init__(self, node: Node, state, changed):
+        self._node, self._logger = node, node.get_logger()
+        self._state, self._changed = state, changed
+        self._topics = raw_requests.BatchTopics().resolved(node)
+        self._process: subprocess.Popen | None = None
+        self._connection: Connection | None = None
+        self._sent_token = None
+        self._started_at = 0.0
+        self._restart_at: float | None = None
+        self._backoff = BACKOFF_FIRST
+        self.restarts = 0
+        self.ready = False
+        self.last_exit = ""
+        self.stats: dict = {}
+        self._closed = False
+        self._start()
+        self._timer = node.create_timer(POLL_PERIOD, self.poll)
+
+    @property
+    def pid(self) -> int | None:
+        """The worker's process id (None while none runs)."""
+        return None if self._process is None else self._process.pid
+
+    def _start(self) -> None:
+        parent, child = socket.socketpair()
+        node = self._node
+        environment = dict(os.environ)
+        environment["ROS_DOMAIN_ID"] = str(node.context.get_domain_id())
+        command = [sys.executable, "-m", "robot_dynamics_ros.ros.fd_worker",
+                   "--fd", str(child.fileno()), "--parent", str(os.getpid()),
+                   "--name", f"{node.get_name()}_fd_worker",
+                   "--namespace", node.get_namespace(),
+                   "--hardware-id", node.get_fully_qualified_name(),
+                   "--topics", json.dumps(asdict(self._topics))]
+        self._process = subprocess.Popen(command, env=environment, pass_fds=(child.fileno(),))
+        child.close()
+        self._connection = Connection(parent.detach())
+        self._started_at, self.ready, self.stats = time.monotonic(), False, {}
+        self._sent_token = None
+        self._send_state()
+        self._logger.info(f"forward-dynamics worker started (pid {self._process.pid})")
+
+    def _send_state(self) -> None:
+        token = self._changed()
+        try:
+            self._connection.send(("state", self._state()))
+        except OSError:  # the worker is gone; poll() notices the exit and restarts it
+            return
+        self._sent_token = token
+
+    def poll(self) -> None:
+        """Timer: read the worker's messages, notice its exit, restart, send a new state."""
+        if self._closed:
+            return
+        now = time.monotonic()
+        if self._process is None:
+            if self._restart_at is not None and now >= self._restart_at:
+                self._restart_at = None
+                self.restarts += 1
+                self._start()
+            return
+        self._read()
+        code = self._process.poll()
+        if code is not None:
+            self._exited(code, now)
+            return
+        token = self._changed()
+        if self._sent_token is None or any(
+                new is not old for new, old in zip(token, self._sent_token, strict=True)):
+            self._send_state()
+
+    def _read(self) -> None:
+        try:
+            while self._connection.poll():
+                kind, value = self._connection.recv()
+                if kind == "ready":
+                    self.ready = True
+                elif kind == "stats":
+                    self.stats = value
+        except (EOFError, OSError):
+            pass  # it exited; the process poll says how
+
+    def _exited(self, code: int, now: float) -> None:
+        how = f"killed by signal {-code}" if code < 0 else f"exit status {code}"
+        self.last_exit = how
+        if now - self._started_at > RESET_AFTER:
+            self._backoff = BACKOFF_FIRST
+        self._restart_at = now + self._backoff
+        self._logger.error(f"forward-dynamics worker (pid {self._process.pid}) stopped: {how}; "
+                           f"restarting in {self._backoff:.1f} s")
+        self._backoff = min(BACKOFF_MAX, self._backoff * BACKOFF_FACTOR)
+        self._connection.close()
+        self._process = self._connection = None
+        self.ready = False
+
+    def decorate(self, status: DiagnosticStatus) -> None:
+        """Add the worker's state and counts to the node's DiagnosticStatus."""
+        running = self._process is not None and self.ready
+        extra = {"forward_dynamics_worker": "running" if running else
+                 ("starting" if self._process is not None else "restarting"),
+                 "forward_dynamics_worker_pid": str(self.pid or ""),
+                 "forward_dynamics_worker_restarts": str(self.restarts),
+                 "forward_dynamics_worker_last_exit": self.last_exit}
+        for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
+            if key in self.stats:  # the worker answers them, not this process
+                extra[key] = str(self.stats[key])
+        for reason, count in self.stats.get("rejected", {}).items():
+            extra[f"forward_dynamics_worker.rejected.{reason}"] = str(count)
+        kept = [kv for kv in status.values if kv.key not in extra]
+        status.values = kept + [KeyValue(key=key, value=value) for key, value in extra.items()]
+        if not running:  # forward dynamics is not served meanwhile: at least WARN
+            if status.level == DiagnosticStatus.OK:
+                status.level = DiagnosticStatus.WARN
+            status.message = f"{status.message}; forward-dynamics worker not running"
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Stop the worker (socket closed, then SIGTERM, then SIGKILL) and wait for it."""
+        if self._closed:
+            return
+        self._closed = True
+        self._timer.cancel()
+        process, connection = self._process, self._connection
+        self._process = self._connection = None
+        if connection is not None:
+            connection.close()  # the worker sees EOF and exits by itself
+        if process is None:
+            return
+        for stop in (None, signal.SIGTERM, signal.SIGKILL):
+            if stop is not None:
+                try:
+                    process.send_signal(stop)
+                except ProcessLookupError:
+                    break
+            try:
+                process.wait(timeout)
+                return
+            except subprocess.TimeoutExpired:
+                continue
+
+
+# ---------------------------------------------------------------------------- the worker side
+class _WorkerNode(Node):
+    """The worker's node: batch topics answered by the mirror's server."""
+
+    def __init__(self, options, connection: Connection, first: ServingState):
+        super().__init__(options.name, namespace=options.namespace)
+        self.connection, self.parent = connection, options.parent
+        self.parent_gone = False
+        log = self._log
+        self.mirror = ServerMirror(first, log)
+        self.batch = raw_requests.BatchRequestBytes(
+            self, self.mirror.server, options.hardware_id,
+            topics=raw_requests.BatchTopics(**json.loads(options.topics)))
+        self._sent_stats = None
+        self.create_timer(POLL_PERIOD, self.poll)
+        connection.send(("ready", os.getpid()))
+
+    def _log(self, level: str, text: str) -> None:
+        logger = self.get_logger()
+        if level == "warning":
+            logger.warning(text)
+        elif level == "error":
+            logger.error(text)
+        else:
+            logger.info(text)
+
+    def poll(self) -> None:
+        """Timer: apply new states, send changed counts, notice that the node is gone."""
+        try:
+            while self.connection.poll():
+                kind, value = self.connection.recv()
+                if kind == "state":
+                    reason = self.mirror.apply(value)
+                    if reason is not None:
+                        self.get_logger().error(f"state from the node refused: {reason}")
+            stats = self.stats()
+            if stats != self._sent_stats:
+                self.connection.send(("stats", stats))
+                self._sent_stats = stats
+        except (EOFError, OSError):
+            self.parent_gone = True
+        if os.getppid() != self.parent:
+            self.parent_gone = True
+
+    def stats(self) -> dict:
+        """The worker's counts: requests, errors, rejections by reason."""
+        server = self.mirror.server
+        values = server.diagnostics(time.monotonic()).values
+        return {"forward_dynamics_requests": values.get("forward_dynamics_requests", 0),
+                "forward_dynamics_errors": values.get("forward_dynamics_errors", 0),
+                "rejected": server.rejection_counts}
+
+
+def _die_with_parent() -> None:
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the socket's EOF still stops the worker
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the worker (started by :class:`WorkerSupervisor`, not by hand)."""
+    from robot_dynamics_ros.ros.spinning import run_node
+
+    parser = argparse.ArgumentParser(prog="fd_worker")
+    for option in ("--name", "--namespace", "--hardware-id", "--topics"):
+        parser.add_argument(option, required=True)
+    parser.add_argument("--fd", type=int, required=True)
+    parser.add_argument("--parent", type=int, required=True)
+    options = parser.parse_args(argv)
+    _die_with_parent()
+    if os.getppid() != options.parent:
+        return 0  # the node died before the kernel could be asked to tell us
+    os.nice(WORKER_NICE)
+    connection = Connection(options.fd)
+    if not connection.poll(FIRST_STATE_TIMEOUT):
+        return 1
+    try:
+        kind, first = connection.recv()
+    except EOFError:
+        return 0
+    if kind != "state":
+        return 1
+    return run_node(lambda: _WorkerNode(options, connection, first), "events", ["fd_worker"],
+                    done=lambda node: node.parent_gone, logger_name="fd_worker")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,285 @@
+"""Forward dynamics served by the supervised worker process (``forward_dynamics.worker``).
+
+Answers equal to the in-process ones are checked in ``test_raw_requests.py`` (every test
+there runs with the worker too). Here: the mirror that keeps the worker's server in the node's
+state (plain pytest), and with real nodes: a killed worker is restarted and reported, model
+swaps, parameter changes and the lifecycle gate reach it, and it never outlives its node.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+import psutil
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+import ros_test_utils
+from std_msgs.msg import String
+from test_forward_dynamics_errors import make_request
+from trajectory_msgs.msg import JointTrajectory
+from urdf_factory import serial_chain
+
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.example_models import planar_2r_urdf
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
+from robot_dynamics_ros.server.dynamics_server import DynamicsServer
+from robot_dynamics_ros.server.mirror import ServerMirror, serving_state
+from robot_dynamics_ros.server.settings import PARAMETERS, settings_from_values
+
+KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: s: a worker's start (a Python with rclpy and Pinocchio) on the shared 2-core machine.
+WORKER_START = 30.0
+REPO = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------ the mirror (plain pytest)
+def _values(**changes) -> dict:
+    values = {spec.name: spec.default for spec in PARAMETERS}
+    values.update(changes)
+    return values
+
+
+def _fd(server: DynamicsServer, q, v, tau) -> np.ndarray:
+    serving = server.admit("forward_dynamics", len(q), 0.0)
+    assert not isinstance(serving, tuple) and serving is not None
+    return server.forward_dynamics(serving, q, v, tau, 0.0)
+
+
+def test_the_mirror_serves_what_the_main_server_serves_through_every_change():
+    rng = np.random.default_rng(0)
+    values = _values(robot_description=planar_2r_urdf())
+    main = DynamicsServer(settings_from_values(values))
+    assert main.load_initial(0.0)
+    mirror = ServerMirror(serving_state(main, values), now=0.0)
+    q, v, tau = (rng.uniform(-1, 1, (5, 2)) for _ in range(3))
+    # Same model, same settings, same ABA: the same bits.
+    np.testing.assert_array_equal(_fd(mirror.server, q, v, tau), _fd(main, q, v, tau))
+    # A parameter that matters for forward dynamics (gravity).
+    values = {**values, "gravity": [0.0, -9.81, 0.0]}
+    assert main.apply(settings_from_values(values), {"gravity"}, 0.0) is None
+    assert mirror.apply(serving_state(main, values), 0.0) is None
+    np.testing.assert_array_equal(_fd(mirror.server, q, v, tau), _fd(main, q, v, tau))
+    # A new model named by a parameter (another URDF): the mirror gets its text.
+    chain = serial_chain(np.random.default_rng(4), ("revolute",) * 3)
+    values = {**values, "robot_description": chain}
+    assert main.apply(settings_from_values(values), {"robot_description"}, 0.0) is None
+    assert mirror.apply(serving_state(main, values), 0.0) is None
+    assert mirror.server.serving.joint_names == main.serving.joint_names
+    assert len(main.serving.joint_names) == 3
+    q3, v3, tau3 = (rng.uniform(-1, 1, (4, 3)) for _ in range(3))
+    np.testing.assert_array_equal(_fd(mirror.server, q3, v3, tau3), _fd(main, q3, v3, tau3))
+    # The lifecycle gate.
+    main.deactivate()
+    mirror.apply(serving_state(main, values), 0.0)
+    refusal = mirror.server.admit("forward_dynamics", 1, 0.0)
+    assert refusal.reason == "inactive"
+    # No model any more (lifecycle cleanup).
+    main.release()
+    mirror.apply(serving_state(main, values), 0.0)
+    assert mirror.server.serving is None
+
+
+# ------------------------------------------------------------------ real nodes
+class WorkerRig(ros_test_utils.RosRig):
+    """A node with its worker; the probe sends requests and collects answers by id."""
+
+    def __init__(self, context, node):
+        super().__init__(context, node, "fd_worker_probe")
+        base = node.get_fully_qualified_name()
+        self.responses: dict[str, JointTrajectory] = {}
+        self.errors: dict[str, DiagnosticStatus] = {}
+        self.requests = self.probe.create_publisher(
+            JointTrajectory, f"{base}/forward_dynamics/request", KEEP_ALL)
+        self.probe.create_subscription(
+            JointTrajectory, f"{base}/forward_dynamics/response",
+            lambda m: self.responses.__setitem__(m.header.frame_id, m), KEEP_ALL)
+        self.probe.create_subscription(
+            DiagnosticStatus, f"{base}/forward_dynamics/error",
+            lambda m: self.errors.__setitem__(m.name, m), KEEP_ALL)
+        self.base = base
+        self.wait_for_worker()
+
+    def diagnostics(self) -> dict[str, str]:
+        return {kv.key: kv.value for kv in self.node.diagnostics_status().values}
+
+    def endpoints(self) -> set[bytes]:
+        """The gids of the request subscriptions and response publishers in the graph."""
+        topics = (self.probe.get_subscriptions_info_by_topic(f"{self.base}/forward_dynamics/"
+                                                             "request"),
+                  self.probe.get_publishers_info_by_topic(f"{self.base}/forward_dynamics/"
+                                                          "response"))
+        return {bytes(info.endpoint_gid) for infos in topics for info in infos}
+
+    def wait_for_worker(self, old: set[bytes] = frozenset()) -> None:
+        """Until the worker runs and two endpoints that are not in ``old`` are in the graph.
+
+        A killed worker's endpoints stay in the graph until its DDS lease runs out, so after
+        a restart the new worker is recognised by endpoints that were not there before.
+        """
+        assert self.spin_until(lambda: (
+            self.diagnostics().get("forward_dynamics_worker") == "running"
+            and len(self.endpoints() - old) >= (2 if old else 3)
+            and self.requests.get_subscription_count() >= 1),
+            timeout=WORKER_START), self.diagnostics()
+        self.spin_for(0.2)  # the matching on the probe's side
+
+    def ask(self, request_id: str, names, q, v, tau, timeout: float = 10.0):
+        request = make_request(names, q, v, tau)
+        request.header.frame_id = request_id
+        self.requests.publish(request)
+        # A refusal is a response without points, then the error (a separate topic).
+        assert self.spin_until(lambda: request_id in self.responses and (
+            self.responses[request_id].points or request_id in self.errors), timeout=timeout)
+        return self.responses[request_id], self.errors.get(request_id)
+
+
+def accelerations(response) -> np.ndarray:
+    return np.array([point.accelerations for point in response.points])
+
+
+def worker_node(context, node_type=DynamicsNode, **parameters):
+    return ros_test_utils.dynamics_node(context, node_type, forward_dynamics__worker=True,
+                                        **parameters)
+
+
+@pytest.fixture(scope="module")
+def ur5() -> RobotDynamics:
+    return RobotDynamics(load_model(robot="ur5"), (0.0, 0.0, -9.81))
+
+
+def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
+    rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    rng = np.random.default_rng(1)
+    q, v, tau = (rng.uniform(-1, 1, (3, ur5.dof)) for _ in range(3))
+    response, error = rig.ask("before", ur5.joint_names, q, v, tau)
+    assert error is None
+    np.testing.assert_allclose(accelerations(response), ur5.forward_dynamics_batch(q, v, tau),
+                               rtol=1e-9, atol=1e-9)
+    first = rig.diagnostics()
+    pid = int(first["forward_dynamics_worker_pid"])
+    assert first["forward_dynamics_worker_restarts"] == "0"
+    before = rig.endpoints()
+    os.kill(pid, signal.SIGKILL)
+    assert rig.spin_until(lambda: rig.diagnostics()["forward_dynamics_worker"] != "running")
+    down = rig.node.diagnostics_status()
+    assert down.level == DiagnosticStatus.WARN
+    assert "worker not running" in down.message
+    rig.wait_for_worker(before)
+    after = rig.diagnostics()
+    assert after["forward_dynamics_worker_restarts"] == "1"
+    assert after["forward_dynamics_worker_last_exit"] == "killed by signal 9"
+    assert int(after["forward_dynamics_worker_pid"]) != pid
+    assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    again, error = rig.ask("after", ur5.joint_names, q, v, tau)
+    assert error is None
+    np.testing.assert_array_equal(accelerations(again), accelerations(response))
+    assert "worker not running" not in rig.node.diagnostics_status().message
+
+
+def until_answered(rig: WorkerRig, prefix: str, names, q, v, tau, accepted,
+                   timeout: float = 10.0):
+    """Ask again (ids ``prefix-0``, ``prefix-1``, ...) until ``accepted(response, error)``.
+
+    A change reaches the worker within its 20 ms poll; a request that arrives before that is
+    answered with the state of before, as in process a request is answered with the model
+    of the moment. Returns the accepted (response, error).
+    """
+    deadline = time.monotonic() + timeout
+    for attempt in range(1000):
+        response, error = rig.ask(f"{prefix}-{attempt}", names, q, v, tau)
+        if accepted(response, error):
+            return response, error
+        assert time.monotonic() < deadline, (prefix, error.message if error else response)
+    raise AssertionError(prefix)
+
+
+def test_model_swaps_and_parameter_changes_reach_the_worker(ros_context, ros_rig):
+    rig = ros_rig(worker_node(ros_context), rig_type=WorkerRig)  # waits for robot_description
+    description = rig.probe.create_publisher(String, "/robot_description", LATCHED)
+    rng = np.random.default_rng(2)
+    for index, urdf in enumerate((planar_2r_urdf(), serial_chain(np.random.default_rng(5),
+                                                                 ("revolute",) * 3))):
+        description.publish(String(data=urdf))
+        core = RobotDynamics(load_model(urdf_xml=urdf), (0.0, 0.0, -9.81))
+        assert rig.spin_until(lambda core=core: rig.node.serving_model is not None
+                              and rig.node.serving_model.joint_names == core.joint_names)
+        q, v, tau = (rng.uniform(-1, 1, (4, core.dof)) for _ in range(3))
+        response, _ = until_answered(rig, f"model-{index}", core.joint_names, q, v, tau,
+                                     lambda response, error: error is None)
+        np.testing.assert_allclose(accelerations(response),
+                                   core.forward_dynamics_batch(q, v, tau), rtol=1e-9, atol=1e-9)
+    # A runtime parameter that changes forward dynamics: gravity along -y.
+    result = rig.node.set_parameters([Parameter("gravity", value=[0.0, -9.81, 0.0])])
+    assert result[0].successful, result[0].reason
+    sideways = RobotDynamics(load_model(urdf_xml=urdf), (0.0, -9.81, 0.0))
+    expected = sideways.forward_dynamics_batch(q, v, tau)
+    until_answered(rig, "gravity", core.joint_names, q, v, tau, lambda response, error: (
+        np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
+
+
+def test_the_lifecycle_gate_reaches_the_worker(ros_context, ros_rig, ur5):
+    node = worker_node(ros_context, LifecycleDynamicsNode, robot="ur5")
+    rig = ros_rig(node, rig_type=WorkerRig)
+    q = np.zeros((1, ur5.dof))
+    _, error = rig.ask("unconfigured", ur5.joint_names, q, q, q)
+    assert "no robot model loaded" in error.message
+    assert node.trigger_configure().success and node.trigger_activate().success
+    until_answered(rig, "active", ur5.joint_names, q, q, q,
+                   lambda response, error: error is None)
+    assert node.trigger_deactivate().success
+    until_answered(rig, "inactive", ur5.joint_names, q, q, q,
+                   lambda response, error: error is not None and "not active" in error.message)
+
+
+def _worker_of(node_process: psutil.Process, timeout: float) -> psutil.Process:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for child in node_process.children():
+            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
+                return child
+        time.sleep(0.1)
+    raise AssertionError("no worker process appeared")
+
+
+def _gone(process: psutil.Process, timeout: float) -> bool:
+    try:
+        process.wait(timeout)
+    except psutil.TimeoutExpired:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGKILL], ids=["sigint", "sigkill"])
+def test_the_worker_never_outlives_its_node(ros_env, venv_bin, tmp_path, ros_namespace, stop):
+    script = venv_bin / "dynamics_node"
+    command = ([str(script)] if script.exists()
+               else [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node"])
+    command += ["--ros-args", "-p", "robot:=ur5", "-p", "forward_dynamics.worker:=true",
+                "-r", f"__ns:={ros_namespace}"]
+    node = ros_test_utils.start_in_session(command, ros_env, tmp_path / "node.log", cwd=REPO)
+    try:
+        worker = _worker_of(psutil.Process(node.pid), WORKER_START)
+        # It runs on the node's network settings.
+        environment = worker.environ()
+        assert environment["ROS_DOMAIN_ID"] == ros_env["ROS_DOMAIN_ID"]
+        assert environment["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        time.sleep(1.0)  # let both finish starting (a signal during start-up is another test)
+        node.send_signal(stop)
+        status = node.wait(15.0)
+        assert _gone(worker, 10.0), (tmp_path / "node.log").read_text(errors="replace")
+        if stop == signal.SIGINT:
+            assert status == 0, (tmp_path / "node.log").read_text(errors="replace")
+            assert "forward-dynamics worker" in (tmp_path / "node.log").read_text()
+    finally:
+        ros_test_utils.kill_process_group(node)
