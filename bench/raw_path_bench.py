@@ -20,6 +20,8 @@ B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a c
    ``worker``       by a second process (same code, FD only) subscribed to the request topic,
    the gravity server then doing gravity only (raw),
    ``worker-nice``  the same with the worker at ``nice 10`` (the control path wins the CPU).
+   With ``--target1``: the real ``dynamics_node`` with ``forward_dynamics.worker`` true and
+   false, judged PASS/FAIL against issue 12 target 1's limits.
 
 Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]``; results go to
 ``bench/results/local/`` (git-ignored): ``raw_path.json`` and ``raw_path.md``. Every process
@@ -216,6 +218,19 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                 sys.executable, str(BENCH_DIR / "echo_node.py"), "--executor", "events",
                 "--outputs", "1", "--ros-args"])]),
         }
+    if kind == "target1":  # the node itself, forward dynamics in its worker or in process
+        # The driver's stamps are sequence numbers, not times: no stamp age check.
+        return {
+            "node-worker": Group("node, forward_dynamics.worker: true", "/t1_worker", [
+                bench.node_server("/t1_worker", "panda", "events",
+                                  ["-p", "forward_dynamics.worker:=true",
+                                   "-p", "stamp_check:=false"])]),
+            "node-inproc": Group("node, forward_dynamics.worker: false (raw in process)",
+                                 "/t1_inproc", [
+                bench.node_server("/t1_inproc", "panda", "events",
+                                  ["-p", "forward_dynamics.worker:=false",
+                                   "-p", "stamp_check:=false"])]),
+        }
     node = bench.node_server("/b_node", "panda", "events")
     worker_gravity = Server("worker gravity", "/b_worker", server_command("raw"))
     worker_fd = Server("worker fd", "/b_worker",
@@ -360,6 +375,10 @@ class FdLoad:
         if self.running:
             self.send()
 
+    def matched(self) -> bool:
+        """Whether a server subscribes to the requests."""
+        return self._publisher.get_subscription_count() > 0
+
     def send(self, request: bytes | None = None) -> None:
         """Publish ``request`` (default: the closed-loop one) and mark it outstanding."""
         self.outstanding = True
@@ -430,11 +449,14 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
 
 
 def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir: Path,
-                   big: bool) -> dict:
-    """Part B: every configuration idle, with the closed-loop FD load, and alone (FD only)."""
+                   big: bool, kind: str = "isolation") -> dict:
+    """Part B: every configuration idle, with the closed-loop FD load, and alone (FD only).
+
+    ``kind="target1"``: the node itself with and without its forward-dynamics worker.
+    """
     from sensor_msgs.msg import JointState
 
-    groups = build_groups(bench, "isolation")
+    groups = build_groups(bench, kind)
     request, big_request = fd_request(FD_POINTS), fd_request(BIG_POINTS) if big else None
     result = {key: {"label": group.label} for key, group in groups.items()}
     try:
@@ -444,6 +466,9 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
         for key, group in groups.items():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
+            # A worker subscribes only once it has started: a request sent before is lost.
+            driver.spin_until(lambda load=loads[key]: load.matched(), 60.0)
+            driver.spin_until(lambda: False, 0.5)  # and its response publisher matched too
             loads[key].send()
             if not driver.spin_until(lambda load=loads[key]: not load.outstanding, 60.0):
                 raise RuntimeError(f"{group.label}: no FD response")
@@ -489,6 +514,23 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
         for group in groups.values():
             group.stop()
     return result
+
+
+#: Issue 12 target 1: loaded loss ≤ 0.5 %; loaded p99 ≤ 2× idle p99 or ≤ 3 ms; batch
+#: throughput with the stream ≥ 80 % of alone.
+TARGET1_LOSS_PCT, TARGET1_P99_RATIO, TARGET1_P99_US, TARGET1_THROUGHPUT = 0.5, 2.0, 3000.0, 0.8
+
+
+def target1_verdict(value: dict) -> dict:
+    """PASS/FAIL of one configuration of part B against issue 12 target 1's limits."""
+    idle, loaded, fd = value["idle"], value["loaded"], value["fd_points_per_s"]
+    share = fd["loaded"] / fd["alone"] if fd["alone"] else float("nan")
+    checks = {
+        "loss": loaded["loss_pct"] <= TARGET1_LOSS_PCT,
+        "p99": (loaded["rtt_p99_us"] <= TARGET1_P99_RATIO * idle["rtt_p99_us"]
+                or loaded["rtt_p99_us"] <= TARGET1_P99_US),
+        "throughput": share >= TARGET1_THROUGHPUT}
+    return {"checks": checks, "throughput_share": share, "pass": all(checks.values())}
 
 
 def big_request_run(bench, driver, group: Group, message, load: FdLoad, request: bytes) -> dict:
@@ -686,6 +728,22 @@ def markdown(report: dict) -> str:
                 f"{loaded['loss_pct']:.1f} % ({per}) | "
                 f"{loaded['rtt_p99_us'] / idle['rtt_p99_us']:.1f}× | "
                 f"{fd['loaded']:.0f} / {fd['alone']:.0f} |")
+        if report.get("target1"):
+            lines += ["", "### Issue 12 target 1 (loss ≤ 0.5 %, p99 ≤ 2× idle or ≤ 3 ms, "
+                      "throughput ≥ 80 % of alone)", "",
+                      "| FD served by | idle loss | loaded loss | p99 loaded / idle µs | "
+                      "throughput share | verdict |", "|---|---|---|---|---|---|"]
+            for value in isolation.values():
+                verdict = target1_verdict(value)
+                checks = verdict["checks"]
+                word = {True: "PASS", False: "FAIL"}
+                lines.append(
+                    f"| {value['label']} | {value['idle']['loss_pct']:.2f} % | "
+                    f"{value['loaded']['loss_pct']:.2f} % "
+                    f"{word[checks['loss']]} | {value['loaded']['rtt_p99_us']:.0f} / "
+                    f"{value['idle']['rtt_p99_us']:.0f} {word[checks['p99']]} | "
+                    f"{verdict['throughput_share']:.0%} {word[checks['throughput']]} | "
+                    f"**{word[verdict['pass']]}** |")
         if any("big_request" in value for value in isolation.values()):
             lines += ["", f"## B2. one {BIG_POINTS}-point FD request sent 0.5 s into a 4 s "
                       "stream", "",
@@ -712,8 +770,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--per-round", type=int)
     parser.add_argument("--skip", nargs="*", default=[],
                         choices=("cost", "isolation", "big", "micro"))
+    parser.add_argument("--target1", action="store_true",
+                        help="only part B on the node itself, forward_dynamics.worker true "
+                        "vs false, with target 1's PASS/FAIL")
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
+    if options.target1:
+        options.skip = ["cost", "big", "micro"]
     import run_bench as bench
 
     RATE[0] = options.rate
@@ -743,8 +806,10 @@ def main(argv: list[str] | None = None) -> int:
             report["cost"] = part_cost(bench, driver, message, rounds, per_round, log_dir)
         if "isolation" not in options.skip:
             print("[raw-path] B: isolation ...", flush=True)
-            report["isolation"] = part_isolation(bench, driver, message, rounds, per_round,
-                                                 log_dir, "big" not in options.skip)
+            report["isolation"] = part_isolation(
+                bench, driver, message, rounds, per_round, log_dir, "big" not in options.skip,
+                "target1" if options.target1 else "isolation")
+            report["target1"] = options.target1
     finally:
         driver.close()
     report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
