@@ -144,9 +144,16 @@ def dynamics_node(context, node_type=None, **parameters):
     """A dynamics node (``DynamicsNode`` unless ``node_type``) with ``parameters`` overridden.
 
     Keyword names use ``__`` for ``.`` (``payload__mass=1.0``); pass a dict with ``**`` for
-    names that are not identifiers.
+    names that are not identifiers. Forward dynamics is served in this process unless
+    ``forward_dynamics__worker=True``: these tests call the node's methods and read its
+    counts directly, and a worker process per node would double the suite's start-ups
+    (``test_fd_worker.py`` and the worker variants of ``test_raw_requests.py`` test it; the
+    executables run with the default, the worker).
     """
     from rclpy.parameter import Parameter
+
+    if "forward_dynamics.worker" not in parameters:
+        parameters.setdefault("forward_dynamics__worker", False)
 
     if node_type is None:
         from robot_dynamics_ros.ros.dynamics_node import DynamicsNode as node_type

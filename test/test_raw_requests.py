@@ -122,12 +122,8 @@ class Pair(ros_test_utils.RosRig):
 
 
 def first_rejections(pair: Pair) -> dict[str, int]:
-    """Rejections counted for the first node's requests (by its worker, if it has one)."""
-    if not pair.worker:
-        return pair.node.rejection_counts
-    prefix = "forward_dynamics_worker.rejected."
-    return {kv.key[len(prefix):]: int(kv.value) for kv in pair.node.diagnostics_status().values
-            if kv.key.startswith(prefix)}
+    """Rejections counted for the first node's requests (with its worker's, if it has one)."""
+    return pair.node.rejection_counts
 
 
 def assert_rejections(pair: Pair, expected: dict[str, int]) -> None:

@@ -221,6 +221,19 @@ class DynamicsTransport:
     def _worker_state(self) -> ServingState:
         return serving_state(self.server, self._parameter_values())
 
+    def state_changed(self) -> None:
+        """Tell the forward-dynamics worker now (model, settings or gate may have changed)."""
+        if self._worker is not None:
+            self._worker.push()
+
+    def rejection_counts(self) -> dict[str, int]:
+        """Rejected inputs by reason code: this process's and its worker's."""
+        counts = self.server.rejection_counts
+        if self._worker is not None:
+            for reason, count in self._worker.counts()["rejected"].items():
+                counts[reason] = counts.get(reason, 0) + count
+        return counts
+
     def close(self) -> None:
         """Stop the forward-dynamics worker, if there is one (before the node is destroyed)."""
         if self._worker is not None:
@@ -287,6 +300,7 @@ class DynamicsTransport:
         try:
             self.server.commit()
             self.on_parameters_applied(parameters)
+            self.state_changed()
         except Exception as error:  # noqa: BLE001 - logged; the node keeps serving
             self._logger.error(f"applying parameters {names} failed: "
                                f"{type(error).__name__}: {error}")
@@ -297,6 +311,7 @@ class DynamicsTransport:
     def robot_description_callback(self, message: String) -> None:
         """Serve a new URDF from the topic, or keep the old model (the server logs why)."""
         self.server.set_robot_description(message.data, time.monotonic())
+        self.state_changed()
 
     # ------------------------------------------------------------------ inputs
     @guarded
@@ -446,8 +461,9 @@ class DynamicsFacade:
 
     serving_model = property(lambda self: self.transport.server.serving,
                              doc="The model being served (None while waiting for one).")
-    rejection_counts = property(lambda self: self.transport.server.rejection_counts,
-                                doc="Rejected inputs counted by reason code.")
+    rejection_counts = property(lambda self: self.transport.rejection_counts(),
+                                doc="Rejected inputs counted by reason code (with the "
+                                "forward-dynamics worker's).")
     stale = property(lambda self: self.transport.server.stale,
                      doc="True while joint_states are older than ``stale_timeout``.")
     model_error = property(lambda self: self.transport.server.model_error,

@@ -87,6 +87,8 @@ class WorkerSupervisor:
         self.ready = False
         self.last_exit = ""
         self.stats: dict = {}
+        #: The summed counts of the workers that exited (a new one counts from zero).
+        self._previous: dict = {}
         self._closed = False
         self._start()
         self._timer = node.create_timer(POLL_PERIOD, self.poll)
@@ -139,10 +141,36 @@ class WorkerSupervisor:
         if code is not None:
             self._exited(code, now)
             return
+        self.push()
+
+    def push(self) -> None:
+        """Send the state now if it may have changed.
+
+        Called right after a change, so that the worker has it before any request that is
+        sent after the change.
+        """
+        if self._process is None or self._closed:
+            return
         token = self._changed()
         if self._sent_token is None or any(
                 new is not old for new, old in zip(token, self._sent_token, strict=True)):
             self._send_state()
+
+    def counts(self) -> dict:
+        """The worker's counts (of every worker so far): requests, errors, rejections.
+
+        Reads what the worker has sent first. The worker sends its counts before it
+        publishes an answer, so once an answer has arrived its counts are included.
+        """
+        if self._connection is not None and not self._closed:
+            self._read()
+        total = {"forward_dynamics_requests": 0, "forward_dynamics_errors": 0, "rejected": {}}
+        for stats in (self._previous, self.stats):
+            for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
+                total[key] += int(stats.get(key, 0))
+            for reason, count in stats.get("rejected", {}).items():
+                total["rejected"][reason] = total["rejected"].get(reason, 0) + count
+        return total
 
     def _read(self) -> None:
         try:
@@ -158,6 +186,8 @@ class WorkerSupervisor:
     def _exited(self, code: int, now: float) -> None:
         how = f"killed by signal {-code}" if code < 0 else f"exit status {code}"
         self.last_exit = how
+        self._read()  # its last counts
+        self._previous, self.stats = self.counts(), {}
         if now - self._started_at > RESET_AFTER:
             self._backoff = BACKOFF_FIRST
         self._restart_at = now + self._backoff
@@ -169,20 +199,26 @@ class WorkerSupervisor:
         self.ready = False
 
     def decorate(self, status: DiagnosticStatus) -> None:
-        """Add the worker's state and counts to the node's DiagnosticStatus."""
+        """Add the worker's counts and state to the node's DiagnosticStatus.
+
+        ``forward_dynamics_requests``, ``forward_dynamics_errors`` and ``rejected.<reason>``
+        become the node's plus the worker's (the worker answers the requests).
+        """
         running = self._process is not None and self.ready
-        extra = {"forward_dynamics_worker": "running" if running else
-                 ("starting" if self._process is not None else "restarting"),
-                 "forward_dynamics_worker_pid": str(self.pid or ""),
-                 "forward_dynamics_worker_restarts": str(self.restarts),
-                 "forward_dynamics_worker_last_exit": self.last_exit}
+        counts = self.counts()
+        values = {kv.key: kv.value for kv in status.values}
         for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
-            if key in self.stats:  # the worker answers them, not this process
-                extra[key] = str(self.stats[key])
-        for reason, count in self.stats.get("rejected", {}).items():
-            extra[f"forward_dynamics_worker.rejected.{reason}"] = str(count)
-        kept = [kv for kv in status.values if kv.key not in extra]
-        status.values = kept + [KeyValue(key=key, value=value) for key, value in extra.items()]
+            values[key] = str(int(values.get(key, 0)) + counts[key])
+        for reason, count in sorted(counts["rejected"].items()):
+            key = f"rejected.{reason}"
+            values[key] = str(int(values.get(key, 0)) + count)
+        values.update({
+            "forward_dynamics_worker": "running" if running else
+            ("starting" if self._process is not None else "restarting"),
+            "forward_dynamics_worker_pid": str(self.pid or ""),
+            "forward_dynamics_worker_restarts": str(self.restarts),
+            "forward_dynamics_worker_last_exit": self.last_exit})
+        status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
         if not running:  # forward dynamics is not served meanwhile: at least WARN
             if status.level == DiagnosticStatus.OK:
                 status.level = DiagnosticStatus.WARN
@@ -225,7 +261,8 @@ class _WorkerNode(Node):
         self.mirror = ServerMirror(first, log)
         self.batch = raw_requests.BatchRequestBytes(
             self, self.mirror.server, options.hardware_id,
-            topics=raw_requests.BatchTopics(**json.loads(options.topics)))
+            topics=raw_requests.BatchTopics(**json.loads(options.topics)),
+            on_receive=self.read_states, on_answered=self.send_stats)
         self._sent_stats = None
         self.create_timer(POLL_PERIOD, self.poll)
         connection.send(("ready", os.getpid()))
@@ -241,6 +278,17 @@ class _WorkerNode(Node):
 
     def poll(self) -> None:
         """Timer: apply new states, send changed counts, notice that the node is gone."""
+        self.read_states()
+        self.send_stats()
+        if os.getppid() != self.parent:
+            self.parent_gone = True
+
+    def read_states(self) -> None:
+        """Apply every state the node has sent.
+
+        Also called before each request: a change the node made before the request was sent
+        is then in force for it.
+        """
         try:
             while self.connection.poll():
                 kind, value = self.connection.recv()
@@ -248,14 +296,24 @@ class _WorkerNode(Node):
                     reason = self.mirror.apply(value)
                     if reason is not None:
                         self.get_logger().error(f"state from the node refused: {reason}")
-            stats = self.stats()
-            if stats != self._sent_stats:
-                self.connection.send(("stats", stats))
-                self._sent_stats = stats
         except (EOFError, OSError):
             self.parent_gone = True
-        if os.getppid() != self.parent:
+
+    def send_stats(self) -> None:
+        """Send the counts if they changed.
+
+        Also called before an answer goes out, so that a peer that has the answer finds the
+        counts in the node (see :meth:`WorkerSupervisor.counts`).
+        """
+        stats = self.stats()
+        if stats == self._sent_stats:
+            return
+        try:
+            self.connection.send(("stats", stats))
+        except OSError:
             self.parent_gone = True
+            return
+        self._sent_stats = stats
 
     def stats(self) -> dict:
         """The worker's counts: requests, errors, rejections by reason."""

@@ -81,11 +81,20 @@ class LifecycleDynamicsNode(DynamicsFacade, Node):
         self.transport.on_parameters_applied = self._parameters_applied
         self.transport.decorate_status = self._decorate_status
         self._machine = LifecycleStateMachine({
-            "configure": self._on_configure, "activate": self._on_activate,
-            "deactivate": self._on_deactivate, "cleanup": self._release_all,
-            "shutdown": self._release_all, "error": self._release_all,
-        })
+            label: self._then_tell_the_worker(callback) for label, callback in {
+                "configure": self._on_configure, "activate": self._on_activate,
+                "deactivate": self._on_deactivate, "cleanup": self._release_all,
+                "shutdown": self._release_all, "error": self._release_all}.items()})
         self._interface = LifecycleInterface(self, self._machine)
+
+    def _then_tell_the_worker(self, callback):
+        """``callback``, then the new model or gate to the forward-dynamics worker at once."""
+        def transition():
+            try:
+                return callback()
+            finally:
+                self.transport.state_changed()
+        return transition
 
     # ------------------------------------------------------------------ transitions
     def request_transition(self, transition_id: int, label: str = "") -> TransitionOutcome:

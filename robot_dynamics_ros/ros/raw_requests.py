@@ -170,14 +170,20 @@ class BatchRequestBytes:
     :param publishers: ``(response, error, trajectory_with_effort)`` publishers to use (the
         node's own); None: created here on ``node`` (the worker process).
     :param topics: the topic names (absolute in the worker).
+    :param on_receive: called before a message is handled (the worker applies the node's
+        newest state first); ``on_answered``: after it is handled, before the answer is
+        published (the worker sends its counts first).
     """
 
     def __init__(self, node: Node, server: DynamicsServer, hardware_id: str,
                  publishers: tuple[Publisher, Publisher, Publisher] | None = None,
                  topics: BatchTopics = BatchTopics(),
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 on_receive: Callable[[], None] = lambda: None,
+                 on_answered: Callable[[], None] = lambda: None):
         keep_all = request_qos()
         self.server, self.hardware_id, self._clock = server, hardware_id, clock
+        self._on_receive, self._on_answered = on_receive, on_answered
         if publishers is None:
             publishers = (node.create_publisher(JointTrajectory, topics.response, keep_all),
                           node.create_publisher(DiagnosticStatus, topics.error, keep_all),
@@ -191,7 +197,9 @@ class BatchRequestBytes:
 
     def on_request(self, data: bytes) -> None:
         """Answer one serialized forward-dynamics request (response, and error if refused)."""
+        self._on_receive()
         answer = forward_dynamics_answer(self.server, data, self._clock())
+        self._on_answered()
         if answer.response is not None:
             self._response_pub.publish(answer.response)
         if answer.error is not None:
@@ -200,6 +208,8 @@ class BatchRequestBytes:
 
     def on_trajectory(self, data: bytes) -> None:
         """Publish one serialized ``~/trajectory`` with its efforts, unless refused."""
+        self._on_receive()
         answer = trajectory_answer(self.server, data, self._clock())
+        self._on_answered()
         if answer is not None:
             self._trajectory_pub.publish(answer)

@@ -227,7 +227,7 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "count is checked against forward_dynamics.max_points before any point is read, "
               "and the answers are written as CDR (false: typed messages, the reference path).",
               read_only=True),
-    ParamSpec("forward_dynamics.worker", False, T.BOOL,
+    ParamSpec("forward_dynamics.worker", True, T.BOOL,
               "Serve ~/forward_dynamics/request and ~/trajectory from a supervised worker "
               "process (raw CDR, restarted when it exits), so that a big batch never stalls "
               "the torque outputs; false: in this process.", read_only=True),
