@@ -3,7 +3,8 @@
 A batch holds the GIL for its whole compute (``docs/performance-design.md`` C3), so in the
 node's process every 1000-point request stalls the 1 kHz torque path. With
 ``forward_dynamics.worker`` the node starts this module as a second process of the same
-package (``python -m robot_dynamics_ros.ros.fd_worker``). It owns an rclpy node
+package (``python -m robot_dynamics_ros.ros.fd_worker_process``, which sets the process up
+before the heavy imports and runs :func:`main`). It owns an rclpy node
 (``<node>_fd_worker``, same namespace) that subscribes *raw* to the node's resolved
 ``~/forward_dynamics/request`` and ``~/trajectory`` and publishes ``~/forward_dynamics/response``,
 ``~/forward_dynamics/error`` and ``~/trajectory_with_effort`` itself, with
@@ -25,18 +26,19 @@ pickled tuples):
 
 :class:`WorkerSupervisor` (in the node) starts the worker, restarts it with a backoff (0.5 s
 doubling to 10 s, reset after 30 s of running) when it exits, logs each exit and reports the
-worker in ``/diagnostics``. The worker never outlives the node: it exits when the socket
-closes (checked every 20 ms while idle) and it asks the kernel for SIGTERM when the node's
-process dies (``prctl(PR_SET_PDEATHSIG)``). It inherits the node's environment with
-``ROS_DOMAIN_ID`` set to the node's domain, so ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and the
-domain are the node's, and it lowers its own priority (``nice`` +10): the torque path should
-win when the two compete for a core.
+worker in ``/diagnostics`` (WARN while it is down after an exit; its first start is part of
+the node's). The worker never outlives the node: it exits when the socket
+closes (checked every 20 ms while idle; the node also sends SIGTERM when it stops) and it asks
+the kernel for SIGTERM when the node's process dies (``prctl(PR_SET_PDEATHSIG)``; strictly, when
+the thread that started it ends: the node starts it from its executor's thread). It inherits
+the node's environment with ``ROS_DOMAIN_ID`` set to the node's domain, so
+``ROS_AUTOMATIC_DISCOVERY_RANGE`` and the domain are the node's, and it lowers its own priority
+(``nice`` +10): the torque path should win when the two compete for a core.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 from dataclasses import asdict
 import json
 from multiprocessing.connection import Connection
@@ -53,15 +55,12 @@ from rclpy.node import Node
 from robot_dynamics_ros.ros import raw_requests
 from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
-#: Priority increment of the worker (``os.nice``).
-WORKER_NICE = 10
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
 #: How often each side looks at the other (pipe, process, state), s.
 POLL_PERIOD = 0.02
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
-_PR_SET_PDEATHSIG = 1
 
 
 class WorkerSupervisor:
@@ -103,7 +102,7 @@ class WorkerSupervisor:
         node = self._node
         environment = dict(os.environ)
         environment["ROS_DOMAIN_ID"] = str(node.context.get_domain_id())
-        command = [sys.executable, "-m", "robot_dynamics_ros.ros.fd_worker",
+        command = [sys.executable, "-m", "robot_dynamics_ros.ros.fd_worker_process",
                    "--fd", str(child.fileno()), "--parent", str(os.getpid()),
                    "--name", f"{node.get_name()}_fd_worker",
                    "--namespace", node.get_namespace(),
@@ -134,7 +133,12 @@ class WorkerSupervisor:
             if self._restart_at is not None and now >= self._restart_at:
                 self._restart_at = None
                 self.restarts += 1
-                self._start()
+                try:
+                    self._start()
+                except OSError as error:  # e.g. out of processes: try again later
+                    self._logger.error(f"forward-dynamics worker not started: {error}")
+                    self._restart_at = now + self._backoff
+                    self._backoff = min(BACKOFF_MAX, self._backoff * BACKOFF_FACTOR)
             return
         self._read()
         code = self._process.poll()
@@ -219,13 +223,19 @@ class WorkerSupervisor:
             "forward_dynamics_worker_restarts": str(self.restarts),
             "forward_dynamics_worker_last_exit": self.last_exit})
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
-        if not running:  # forward dynamics is not served meanwhile: at least WARN
+        if not running and (self._process is None or self.restarts):
+            # down after an exit: forward dynamics is not served meanwhile (the first start
+            # is part of the node's start, like waiting for the first joint_states)
             if status.level == DiagnosticStatus.OK:
                 status.level = DiagnosticStatus.WARN
             status.message = f"{status.message}; forward-dynamics worker not running"
 
-    def close(self, timeout: float = 5.0) -> None:
-        """Stop the worker (socket closed, then SIGTERM, then SIGKILL) and wait for it."""
+    def close(self, timeout: float = 3.0) -> None:
+        """Stop the worker (socket closed and SIGTERM, then SIGKILL) and wait for it.
+
+        SIGTERM at once: a worker that is still starting would notice the closed socket only
+        once it spins, and the node's own stop must not wait for that.
+        """
         if self._closed:
             return
         self._closed = True
@@ -233,17 +243,16 @@ class WorkerSupervisor:
         process, connection = self._process, self._connection
         self._process = self._connection = None
         if connection is not None:
-            connection.close()  # the worker sees EOF and exits by itself
+            connection.close()
         if process is None:
             return
-        for stop in (None, signal.SIGTERM, signal.SIGKILL):
-            if stop is not None:
-                try:
-                    process.send_signal(stop)
-                except ProcessLookupError:
-                    break
+        for stop, wait in ((signal.SIGTERM, timeout), (signal.SIGKILL, timeout)):
             try:
-                process.wait(timeout)
+                process.send_signal(stop)
+            except ProcessLookupError:
+                return
+            try:
+                process.wait(wait)
                 return
             except subprocess.TimeoutExpired:
                 continue
@@ -265,7 +274,10 @@ class _WorkerNode(Node):
             on_receive=self.read_states, on_answered=self.send_stats)
         self._sent_stats = None
         self.create_timer(POLL_PERIOD, self.poll)
-        connection.send(("ready", os.getpid()))
+        try:
+            connection.send(("ready", os.getpid()))
+        except OSError:  # the node stopped while this worker was starting
+            self.parent_gone = True
 
     def _log(self, level: str, text: str) -> None:
         logger = self.get_logger()
@@ -324,16 +336,8 @@ class _WorkerNode(Node):
                 "rejected": server.rejection_counts}
 
 
-def _die_with_parent() -> None:
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):  # not Linux: the socket's EOF still stops the worker
-        pass
-
-
 def main(argv: list[str] | None = None) -> int:
-    """Run the worker (started by :class:`WorkerSupervisor`, not by hand)."""
+    """Run the worker (started by :class:`WorkerSupervisor` through ``fd_worker_process``)."""
     from robot_dynamics_ros.ros.spinning import run_node
 
     parser = argparse.ArgumentParser(prog="fd_worker")
@@ -342,22 +346,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fd", type=int, required=True)
     parser.add_argument("--parent", type=int, required=True)
     options = parser.parse_args(argv)
-    _die_with_parent()
     if os.getppid() != options.parent:
         return 0  # the node died before the kernel could be asked to tell us
-    os.nice(WORKER_NICE)
     connection = Connection(options.fd)
-    if not connection.poll(FIRST_STATE_TIMEOUT):
-        return 1
     try:
+        if not connection.poll(FIRST_STATE_TIMEOUT):
+            return 1
         kind, first = connection.recv()
-    except EOFError:
+    except (EOFError, OSError):
         return 0
     if kind != "state":
         return 1
     return run_node(lambda: _WorkerNode(options, connection, first), "events", ["fd_worker"],
                     done=lambda node: node.parent_gone, logger_name="fd_worker")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
