@@ -66,8 +66,14 @@ def graph(ros_context):
 
 def _start_node(command: list[str], env, log: Path, graph) -> subprocess.Popen:
     node, executor = graph
+    name = NODES[Path(command[0]).name]
+    # A node of the same name that has just exited (the block's previous one) can still be
+    # in the probe's graph for a moment: it must be gone first, or the wait below would see
+    # it and the new node would get its SIGINT before it has even started.
+    ros_test_utils.spin_until(executor, lambda: name not in {
+        f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}, 30.0)
     process = ros_test_utils.start_in_session(command, env, log, cwd=REPO)
-    _wait_on_graph(executor, node, NODES[Path(command[0]).name], 90.0,
+    _wait_on_graph(executor, node, name, 90.0,
                    lambda: f"{command} did not come up:\n{log.read_text()}")
     return process
 
