@@ -45,6 +45,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.ros import messages
+from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import (
     declare_parameters,
@@ -59,6 +60,7 @@ from robot_dynamics_ros.ros.qos import (
     robot_description_qos,
     stream_qos,
 )
+from robot_dynamics_ros.ros.raw_requests import BatchRequestBytes
 from robot_dynamics_ros.ros.raw_transport import (
     ArrayOutput,
     JointStateInput,
@@ -70,6 +72,7 @@ from robot_dynamics_ros.ros.raw_transport import (
 )
 from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
+from robot_dynamics_ros.server.mirror import ServingState, serving_state
 from robot_dynamics_ros.server.settings import (
     PARAMETERS,
     SPEC_BY_NAME,
@@ -169,6 +172,10 @@ class DynamicsTransport:
         if configured and not self.server.load_initial(time.monotonic()) \
                 and settings.has_model_source:
             raise StartupError(self.server.model_error)
+        self._worker = None  # forward dynamics in a worker process: see fd_worker
+        if settings.forward_dynamics_worker:
+            self._worker = WorkerSupervisor(node, self._worker_state, lambda: (
+                self.server.serving, self.server.active, self.server.settings))
         # Like robot_state_publisher: parameter callbacks only after the initial setup.
         node.add_on_set_parameters_callback(self.validate_parameters_callback)
         node.add_post_set_parameters_callback(self.apply_parameters_callback)
@@ -193,18 +200,48 @@ class DynamicsTransport:
             node, "joint_states", self.joint_state_message_callback, joint_states_qos(depth),
             raw, self._joint_states_refused, self.server.settings.max_joint_names,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        settings = self.server.settings
+        in_process = not settings.forward_dynamics_worker  # else the worker subscribes
+        raw_requests = in_process and settings.forward_dynamics_raw_requests
+        batch = () if raw_requests or not in_process else (  # typed: the reference path
+            (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
+            (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
+             keep_all))
         for message_type, topic, callback, qos in (
                 (JointTrajectory, "~/reference", self.reference_callback, stream_qos(depth)),
-                (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
+                *batch,
                 (WrenchStamped, "~/tip_wrench", self.tip_wrench_callback, stream_qos(depth)),
-                (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
-                 keep_all),
                 (Imu, "~/base_imu", self.base_imu_callback, joint_states_qos(depth)),
                 (Vector3Stamped, "~/gravity_vector", self.gravity_vector_callback,
                  joint_states_qos(depth)),
                 (String, "robot_description", self.robot_description_callback,
                  robot_description_qos())):
             node.create_subscription(message_type, topic, callback, qos)
+        if raw_requests:  # bytes in, bytes out: see raw_requests
+            self._batch_requests = BatchRequestBytes(
+                node, self.server, node.get_fully_qualified_name(),
+                (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub))
+
+    def _worker_state(self) -> ServingState:
+        return serving_state(self.server, self._parameter_values())
+
+    def state_changed(self) -> None:
+        """Tell the forward-dynamics worker now (model, settings or gate may have changed)."""
+        if self._worker is not None:
+            self._worker.push()
+
+    def rejection_counts(self) -> dict[str, int]:
+        """Rejected inputs by reason code: this process's and its worker's."""
+        counts = self.server.rejection_counts
+        if self._worker is not None:
+            for reason, count in self._worker.counts()["rejected"].items():
+                counts[reason] = counts.get(reason, 0) + count
+        return counts
+
+    def close(self) -> None:
+        """Stop the forward-dynamics worker, if there is one (before the node is destroyed)."""
+        if self._worker is not None:
+            self._worker.close()
 
     def _log(self, level: str, text: str) -> None:
         # One call site per severity: rclpy's logger refuses two severities from one site.
@@ -254,6 +291,7 @@ class DynamicsTransport:
             self.server.commit()
             self._joint_states.decoder.max_names = self.server.settings.max_joint_names
             self.on_parameters_applied(parameters)
+            self.state_changed()
         except Exception as error:  # noqa: BLE001 - logged; the node keeps serving
             self._logger.error(f"applying parameters {names} failed: "
                                f"{type(error).__name__}: {error}")
@@ -264,6 +302,7 @@ class DynamicsTransport:
     def robot_description_callback(self, message: String) -> None:
         """Serve a new URDF from the topic, or keep the old model (the server logs why)."""
         self.server.set_robot_description(message.data, time.monotonic())
+        self.state_changed()
 
     # ------------------------------------------------------------------ inputs
     @guarded
@@ -414,6 +453,8 @@ class DynamicsTransport:
         """The node's DiagnosticStatus: model, rates, latency, staleness, rejections."""
         status = messages.diagnostic_status(self.server.diagnostics(time.monotonic()),
                                             f"{self.node.get_name()}: dynamics")
+        if self._worker is not None:
+            self._worker.decorate(status)
         self.decorate_status(status)
         return status
 
@@ -432,8 +473,9 @@ class DynamicsFacade:
 
     serving_model = property(lambda self: self.transport.server.serving,
                              doc="The model being served (None while waiting for one).")
-    rejection_counts = property(lambda self: self.transport.server.rejection_counts,
-                                doc="Rejected inputs counted by reason code.")
+    rejection_counts = property(lambda self: self.transport.rejection_counts(),
+                                doc="Rejected inputs counted by reason code (with the "
+                                "forward-dynamics worker's).")
     stale = property(lambda self: self.transport.server.stale,
                      doc="True while joint_states are older than ``stale_timeout``.")
     model_error = property(lambda self: self.transport.server.model_error,
@@ -442,6 +484,11 @@ class DynamicsFacade:
     def diagnostics_status(self) -> DiagnosticStatus:
         """See :meth:`DynamicsTransport.diagnostics_status`."""
         return self.transport.diagnostics_status()
+
+    def destroy_node(self):
+        """Stop the forward-dynamics worker process, then destroy the node."""
+        self.transport.close()
+        return super().destroy_node()
 
     def forward_dynamics_response(self, message: JointTrajectory) -> JointTrajectory:
         """See :meth:`DynamicsTransport.forward_dynamics_response`."""
