@@ -34,7 +34,7 @@ Implementation: :class:`MovingBaseDynamics` appends the fixed-base Pinocchio mod
 joint and calls ``pin.rnea`` with the free-flyer's local velocity ``(v, ω)`` and acceleration
 ``(a − ω × v, ω̇)`` (Pinocchio puts the linear part first); the arm's joint torques are
 ``τ[6:]``, folded onto the independent joints like :class:`RobotDynamics` does (mimic coupling),
-plus the same friction, torque-offset and tip-wrench terms.
+plus the same friction and tip-wrench terms, and the same torque scales and offsets.
 """
 
 from __future__ import annotations
@@ -501,10 +501,10 @@ class MovingBaseDynamics:
                          tip_wrench: TipWrench | None = None) -> np.ndarray:
         """Joint torques (N·m / N) that move the arm with ``(q, q̇, q̈)`` while the base moves.
 
-        ``τ = RNEA(q, q̇, q̈; base) + τ_f(q̇) + o + Jᵀ F_tip``, with ``τ_f``, the torque offsets
-        ``o`` and ``F_tip`` exactly as in :meth:`RobotDynamics.inverse_dynamics` (friction acts
-        on the joints' velocities relative to their parent links; the tip wrench is applied by
-        the robot to the environment).
+        ``τ = s ⊙ (RNEA(q, q̇, q̈; base) + τ_f(q̇) + Jᵀ F_tip) + o``, with ``τ_f``, ``F_tip``,
+        the torque scales ``s`` and offsets ``o`` exactly as in
+        :meth:`RobotDynamics.inverse_dynamics` (friction acts on the joints' velocities relative
+        to their parent links; the tip wrench is applied by the robot to the environment).
 
         :param q: positions (rad / m); :param v: velocities; :param a: accelerations, all
             relative to the base, in ``joint_names`` order.
@@ -512,14 +512,12 @@ class MovingBaseDynamics:
         :param tip_wrench: optional wrench ``[fx fy fz τx τy τz]`` in a model frame.
         :raises DynamicsError: wrong shapes, unknown tip frame or bad wrench.
         """
-        torques = self._rigid_body_and_friction(q, v, a, base, tip_wrench)
-        if self.dynamics.torque_offsets.any():
-            torques += self.dynamics.torque_offsets
-        return torques
+        return self.dynamics.efforts_of_joint_torques(
+            self._rigid_body_and_friction(q, v, a, base, tip_wrench))
 
     def _rigid_body_and_friction(self, q, v, a, base: BaseMotion,
                                  tip_wrench: TipWrench | None = None) -> np.ndarray:
-        """``RNEA(q, q̇, q̈; base) + τ_f(q̇) + Jᵀ F_tip`` on the independent joints (no offsets)."""
+        """``RNEA(q, q̇, q̈; base) + τ_f(q̇) + Jᵀ F_tip`` on the independent joints (no s, o)."""
         self._synchronise(base)
         v_joints = self._fill(q, v, a, base)
         tau = np.array(pin.rnea(self.model, self.data, self._q, self._v, self._a)[self.ROOT_DOF:])
@@ -544,7 +542,8 @@ class MovingBaseDynamics:
     def holding_torques(self, q, base: BaseMotion) -> np.ndarray:
         """Torques (N·m / N) the model predicts to hold the arm still at ``q`` on the base.
 
-        ``gravity_torques(q, base) + o`` (the torque offsets of the ``RobotDynamics``), that is
+        ``s ⊙ gravity_torques(q, base) + o`` (the torque scales and offsets of the
+        ``RobotDynamics``), that is
         :meth:`inverse_dynamics` at ``q̇ = q̈ = 0``: the moving-base counterpart of
         :meth:`RobotDynamics.holding_torques`, published on ``~/gravity``.
         """

@@ -1,4 +1,4 @@
-"""Rigid-body dynamics of a fixed-base robot: ``τ = M(q) q̈ + c(q, q̇) + g(q) + τ_f(q̇) + o + Jᵀ F``.
+"""Rigid-body dynamics of a fixed-base robot: ``τ = s ⊙ (M q̈ + c + g + τ_f + Jᵀ F) + o``.
 
 Pure Python + Pinocchio (no rclpy). Every method takes and returns joint-space vectors with one
 entry per independent joint, in :attr:`RobotDynamics.joint_names` order:
@@ -13,16 +13,21 @@ Frames follow REP-103; the world frame is the URDF root link and gravity is a ve
 * ``M(q)`` mass matrix (CRBA, rotor inertia/armature on the diagonal),
 * ``c(q, q̇)`` Coriolis and centrifugal torques, ``g(q)`` gravity torques, ``h = c + g`` (bias),
 * ``τ_f`` viscous and Coulomb joint friction (:mod:`robot_dynamics_ros.core.friction`),
-* ``o`` constant torque offsets per joint (N·m / N, :meth:`RobotDynamics.set_torque_offsets`):
-  the offset column of the identification model ``τ = Y·π + τ_f + o``
-  (:mod:`robot_dynamics_ros.core.base_parameters`); zero unless set,
 * ``F_tip`` the wrench the end-effector applies to the environment, expressed in a named frame at
-  its origin, ``[fx, fy, fz, τx, τy, τz]`` (N, N·m): the robot must supply ``J(q)ᵀ F_tip`` more.
+  its origin, ``[fx, fy, fz, τx, τy, τz]`` (N, N·m): the robot must supply ``J(q)ᵀ F_tip`` more,
+* ``s`` torque scales and ``o`` torque offsets per joint (dimensionless and N·m / N,
+  :meth:`RobotDynamics.set_torque_scales`, :meth:`RobotDynamics.set_torque_offsets`): the
+  drive's effort convention, ``effort = s ⊙ joint torque + o``, as identified by
+  ``robot-dynamics identify`` (the scale and offset columns of
+  :mod:`robot_dynamics_ros.core.identification` and
+  :mod:`robot_dynamics_ros.core.base_parameters`); ``s = 1`` and ``o = 0`` unless set.
 
-``τ_f``, ``o`` and ``Jᵀ F_tip`` (every torque beyond the rigid-body ``M q̈ + h``) are summed in
-ONE place, :meth:`RobotDynamics._extra_torques`; inverse and forward dynamics, single and
-batched, with and without mimic joints all take them from there, so a new joint-torque term is
-one edit.
+``τ_f`` and ``Jᵀ F_tip`` (every joint torque beyond the rigid-body ``M q̈ + h``) are summed in
+ONE place, :meth:`RobotDynamics._extra_torques`; ``s`` and ``o`` are applied in ONE place on the
+independent joints, :meth:`RobotDynamics.efforts_of_joint_torques` (inverse dynamics, holding
+torques) and its inverse :meth:`RobotDynamics.joint_torques_of_efforts` (forward dynamics:
+``q̈ = M⁻¹((τ − o) / s − h − τ_f − Jᵀ F)``). Inverse and forward dynamics, single and batched,
+with and without mimic joints all take them from there, so a new joint-torque term is one edit.
 
 Inverse dynamics is the recursive Newton–Euler algorithm; forward dynamics is the
 articulated-body algorithm (never an explicit ``inv(M)``); models with mimic joints solve the
@@ -122,11 +127,13 @@ class RobotDynamics:
             [loaded.urdf_damping.get(name, 0.0) for name in velocity_names],
             [loaded.urdf_friction.get(name, 0.0) for name in velocity_names],
         )
-        #: Torque offsets ``o`` in Pinocchio velocity coordinates (nv,), non-zero only at the
-        #: independent joints' indices, or None when every offset is 0 (see set_torque_offsets).
-        self._offset_torques_full: np.ndarray | None = None
+        #: Torque offsets ``o`` and scales ``s`` of the independent joints (read-only arrays),
+        #: and whether either differs from 0 / 1 (see efforts_of_joint_torques).
         self._torque_offsets = np.zeros(self.dof)
         self._torque_offsets.setflags(write=False)
+        self._torque_scales = np.ones(self.dof)
+        self._torque_scales.setflags(write=False)
+        self._has_offsets = self._has_scales = False
         #: URDF joint limits in :attr:`joint_names` order.
         self.joint_limits: JointLimitArrays = _joint_limit_arrays(loaded, self.joint_names)
         #: Effort limits (N·m / N, inf = none), the same array as ``joint_limits.effort``.
@@ -313,13 +320,13 @@ class RobotDynamics:
         ``o`` is the offset column of the identification model (``τ = Y·π + τ_f + o``,
         :mod:`robot_dynamics_ros.core.base_parameters`): a torque that does not depend on the
         state, which the joint needs (or its effort reading shows) on top of the rigid body and
-        friction. It is a joint torque like friction, so it goes through
-        :meth:`_extra_torques`: inverse dynamics adds it, forward dynamics subtracts it
-        (``q̈ = M⁻¹(τ − h − τ_f − o)``), single and batched, with or without mimic joints.
-        Being state-independent it is also part of the torque that holds the robot still,
-        :meth:`holding_torques` ``= g(q) + o``; :meth:`gravity_torques` stays ``g(q)``.
-        Mimic followers have no offset of their own: ``o_j`` acts on the independent joint
-        ``j`` (after the ``Gᵀ`` folding, exactly ``o_j``).
+        friction. It goes through the effort seam :meth:`efforts_of_joint_torques`, after the
+        torque scales (``s ⊙ τ + o``): inverse dynamics adds it, forward dynamics takes it off
+        the effort (``q̈ = M⁻¹((τ − o) / s − h − τ_f)``), single and batched, with or without
+        mimic joints. Being state-independent it is also part of the torque that holds the
+        robot still, :meth:`holding_torques` ``= s ⊙ g(q) + o``; :meth:`gravity_torques` stays
+        ``g(q)``. Mimic followers have no offset of their own: ``o_j`` acts on the independent
+        joint ``j``.
 
         :param offsets: ``dof`` finite values in :attr:`joint_names` order; empty = all 0.
         :raises DynamicsError: another length, or a value that is not finite.
@@ -346,12 +353,82 @@ class RobotDynamics:
             raise DynamicsError(f"torque offsets must be finite, got {values.tolist()}")
         values.setflags(write=False)
         self._torque_offsets = values
-        if not values.any():
-            self._offset_torques_full = None
-            return
-        full = np.zeros(self.model.nv)
-        full[self.layout.independent_v_index] = values
-        self._offset_torques_full = full
+        self._has_offsets = bool(values.any())
+
+    @property
+    def torque_scales(self) -> np.ndarray:
+        """Torque scales ``s`` (dimensionless, 1 = none), (dof,) :attr:`joint_names`; read-only."""
+        return self._torque_scales
+
+    def set_torque_scales(self, scales) -> None:
+        """Set the torque scale ``s_j > 0`` of every independent joint (dimensionless).
+
+        ``s = 1 + δ`` is the scale column of the payload identification
+        (``τ_meas = s ⊙ τ_model + Y·π + o``, :mod:`robot_dynamics_ros.core.identification`): a
+        drive whose torque constant (or torque-sensor gain) is off by the factor ``s_j``
+        reports, and needs as command, ``s_j`` times the joint torque. ``s`` multiplies the
+        WHOLE joint torque the model predicts, ``M q̈ + c + g + τ_f + Jᵀ F_tip`` (payloads and
+        armature are in ``M``, ``c``, ``g``; friction and the tip wrench are joint torques the
+        motor supplies like the rest), and the torque offsets are added after it:
+        ``effort = s ⊙ τ + o`` (:meth:`efforts_of_joint_torques`). Forward dynamics inverts
+        it, ``q̈ = M⁻¹((τ − o) / s − h − τ_f − Jᵀ F)``; :meth:`holding_torques` is
+        ``s ⊙ g(q) + o``; :meth:`gravity_torques`, :meth:`coriolis_torques`,
+        :meth:`mass_matrix` and :meth:`friction_torques` stay the rigid body's terms.
+
+        :param scales: ``dof`` finite values > 0 in :attr:`joint_names` order; empty = all 1.
+        :raises DynamicsError: another length, or a value that is not finite or not > 0.
+
+        Example (planar 2R: joint 1's drive needs 10 % more effort than the joint torque)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> dyn.set_torque_scales([1.1, 1.0])
+            >>> dyn.inverse_dynamics([0.0, 0.0], [0.0, 0.0], [1.0, 0.0]).round(6).tolist()
+            [37.873, 11.81]
+            >>> dyn.forward_dynamics([0.0, 0.0], [0.0, 0.0], [37.873, 11.81]).round(6).tolist()
+            [1.0, 0.0]
+        """
+        values = np.array(scales, dtype=float).reshape(-1)
+        if values.size == 0:
+            values = np.ones(self.dof)
+        if values.shape != (self.dof,):
+            raise DynamicsError(f"torque scales must have {self.dof} values (one per joint: "
+                                f"{', '.join(self.joint_names)}), got {values.size}")
+        if not np.isfinite(values).all():
+            raise DynamicsError(f"torque scales must be finite, got {values.tolist()}")
+        if (values <= 0.0).any():
+            raise DynamicsError(f"torque scales must be > 0, got {values.tolist()}")
+        values.setflags(write=False)
+        self._torque_scales = values
+        self._has_scales = bool((values != 1.0).any())
+
+    def efforts_of_joint_torques(self, torques: np.ndarray) -> np.ndarray:
+        """The drive efforts ``s ⊙ τ + o`` (N·m / N) of joint torques ``τ``: THE effort seam.
+
+        ``τ`` is what the rigid body, friction and tip wrench need (``M q̈ + h + τ_f + Jᵀ F``,
+        folded onto the independent joints), (dof,) or (N, dof) in :attr:`joint_names` order;
+        ``s`` = :attr:`torque_scales`, ``o`` = :attr:`torque_offsets`. Every model torque
+        leaves through here (inverse dynamics single and batched, :meth:`holding_torques`,
+        the moving base), and :meth:`joint_torques_of_efforts` is its inverse for forward
+        dynamics. With ``s = 1`` and ``o = 0`` it returns ``torques`` itself (bitwise).
+        """
+        if self._has_scales:
+            torques = torques * self._torque_scales
+        if self._has_offsets:
+            torques = torques + self._torque_offsets
+        return torques
+
+    def joint_torques_of_efforts(self, efforts: np.ndarray) -> np.ndarray:
+        """The joint torques ``(τ − o) / s`` (N·m / N) behind drive efforts ``τ``.
+
+        The inverse of :meth:`efforts_of_joint_torques` (same shapes), used by forward
+        dynamics before the accelerations are solved for. ``efforts`` itself when ``s = 1``
+        and ``o = 0``.
+        """
+        if self._has_offsets:
+            efforts = efforts - self._torque_offsets
+        if self._has_scales:
+            efforts = efforts / self._torque_scales
+        return efforts
 
     def set_payload(self, payload: Payload | None, scale: float = 1.0) -> None:
         """Attach ``payload`` (``scale`` ∈ [0, 1] of its mass and inertia) or remove it (None).
@@ -425,13 +502,13 @@ class RobotDynamics:
                        tip_wrench: TipWrench | None = None) -> np.ndarray | None:
         """Every joint torque beyond the rigid-body terms, in Pinocchio velocity coordinates.
 
-        ``τ_extra = τ_f(q̇) + o + J(q)ᵀ F_tip`` (N·m / N): the torque the motors supply on top
-        of ``M q̈ + h`` (``o``: :meth:`set_torque_offsets`, at the independent joints' velocity
-        indices, so the ``Gᵀ`` folding gives exactly ``o``). THE one place for such terms:
-        inverse dynamics adds it, forward dynamics subtracts it, single and batched, with or
-        without mimic joints (the callers fold it onto the independent joints with the rest of
-        the generalised forces). Armature is not here: it is inertia, so it lives in
-        ``model.armature`` where RNEA, CRBA and ABA all see it.
+        ``τ_extra = τ_f(q̇) + J(q)ᵀ F_tip`` (N·m / N): the torque the motors supply on top of
+        ``M q̈ + h``. THE one place for such terms: inverse dynamics adds it, forward dynamics
+        subtracts it, single and batched, with or without mimic joints (the callers fold it onto
+        the independent joints with the rest of the generalised forces). Armature is not here:
+        it is inertia, so it lives in ``model.armature`` where RNEA, CRBA and ABA all see it.
+        Torque scales and offsets are not here either: they map the whole joint torque to the
+        drive's effort, after the folding (:meth:`efforts_of_joint_torques`).
 
         :param q_full: Pinocchio configuration (nq,), only needed with a tip wrench.
         :param v_full: Pinocchio velocities, (nv,) for one state or (N, nv) for a batch.
@@ -440,9 +517,6 @@ class RobotDynamics:
             then skip the addition).
         """
         extra = None if self.friction.is_zero else self.friction.torques(v_full)
-        offsets = self._offset_torques_full
-        if offsets is not None:  # (nv,): broadcasts over a batch's (N, nv)
-            extra = offsets if extra is None else extra + offsets
         if tip_wrench is not None:
             tip = self._tip_forces(q_full, tip_wrench)
             extra = tip if extra is None else extra + tip
@@ -495,13 +569,14 @@ class RobotDynamics:
         return np.array(self.layout.project_forces(gravity_full))
 
     def holding_torques(self, q) -> np.ndarray:
-        """Torques (N·m / N) the model predicts to hold the robot still at ``q``: ``g(q) + o``.
+        """Efforts (N·m / N) the model predicts hold the robot still at ``q``: ``s ⊙ g(q) + o``.
 
         That is :meth:`inverse_dynamics` at ``q̇ = q̈ = 0`` without a tip wrench (friction is 0
         at rest, ``sign(0) = 0``), and what the node publishes on ``~/gravity``. The torque
-        offsets ``o`` (:meth:`set_torque_offsets`) are in it because they are constant: the
-        identification model ``τ = Y·π + τ_f + o`` predicts ``g(q) + o`` for a robot at rest.
-        Without offsets it is :meth:`gravity_torques` itself (the same array values).
+        scales ``s`` and offsets ``o`` (:meth:`set_torque_scales`,
+        :meth:`set_torque_offsets`) are in it because the identification model predicts
+        ``s ⊙ g(q) + o`` for a robot at rest. Without them it is :meth:`gravity_torques`
+        itself (the same array values).
 
         Example (planar 2R straight, 0.5 N·m offset on joint 2)::
 
@@ -510,10 +585,7 @@ class RobotDynamics:
             >>> dyn.holding_torques([0.0, 0.0]).round(6).tolist()
             [29.43, 10.31]
         """
-        gravity = self.gravity_torques(q)
-        if self._offset_torques_full is not None:
-            gravity += self._torque_offsets
-        return gravity
+        return self.efforts_of_joint_torques(self.gravity_torques(q))
 
     def coriolis_torques(self, q, v) -> np.ndarray:
         """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N).
@@ -609,7 +681,7 @@ class RobotDynamics:
         return float(pin.computePotentialEnergy(self.model, self.data, q_full))
 
     def inverse_dynamics(self, q, v, a, tip_wrench: TipWrench | None = None) -> np.ndarray:
-        """Joint torques ``τ = M q̈ + c + g + τ_f + o + Jᵀ F_tip`` (N·m / N) by Newton–Euler (RNEA).
+        """Joint efforts ``τ = s ⊙ (M q̈ + c + g + τ_f + Jᵀ F_tip) + o`` (N·m / N) by RNEA.
 
         :param q: positions (rad / m); :param v: velocities; :param a: accelerations.
         :param tip_wrench: optional wrench the robot applies to the environment.
@@ -631,10 +703,10 @@ class RobotDynamics:
         extra = self._extra_torques(q_full, v_full, tip_wrench)
         if extra is not None:
             tau_full += extra
-        return np.array(self.layout.project_forces(tau_full))
+        return self.efforts_of_joint_torques(np.array(self.layout.project_forces(tau_full)))
 
     def forward_dynamics(self, q, v, tau, tip_wrench: TipWrench | None = None) -> np.ndarray:
-        """Joint accelerations ``q̈ = M⁻¹(τ − h − τ_f − o − Jᵀ F_tip)`` (rad/s² / m/s²).
+        """Joint accelerations ``q̈ = M⁻¹((τ − o) / s − h − τ_f − Jᵀ F_tip)`` (rad/s² / m/s²).
 
         Articulated-body algorithm (ABA) for models without mimic joints.
 
@@ -653,19 +725,20 @@ class RobotDynamics:
             [1.0, 0.0]
         """
         q_full, v_full = self._state(q, v)
-        tau = self.check_joint_vector(tau, "efforts")
+        efforts = self.check_joint_vector(tau, "efforts")
+        tau = self.joint_torques_of_efforts(efforts)
         extra = self._extra_torques(q_full, v_full, tip_wrench)
         if self.layout.is_identity:
             effective = tau if extra is None else tau - extra
             accelerations = np.array(pin.aba(self.model, self.data, q_full, v_full, effective))
             if not np.isfinite(accelerations).all():
-                raise DynamicsError(self._singular_reason(q, v, tau))
+                raise DynamicsError(self._singular_reason(q, v, efforts))
             return accelerations
         bias_full = np.array(pin.nonLinearEffects(self.model, self.data, q_full, v_full))
         if extra is not None:
             bias_full += extra
         mass = self._mass_matrix_full_to_independent(q_full)
-        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full), q, v, tau)
+        return self._solve_spd(mass, tau - self.layout.project_forces(bias_full), q, v, efforts)
 
     def _solve_spd(self, mass: np.ndarray, rhs: np.ndarray, *inputs) -> np.ndarray:
         """Solve ``mass · x = rhs`` for one (n, n) system or a stack (N, n, n).
@@ -731,7 +804,7 @@ class RobotDynamics:
 
         Uses Pinocchio's compiled ``abaInParallel`` (no Python loop) when the model has no mimic
         joints; with mimic joints, CRBA and the bias per point, then the reduced systems
-        ``GᵀMG q̈ = τ − Gᵀ(h + τ_f + o)`` solved all at once by batched Cholesky.
+        ``GᵀMG q̈ = (τ − o) / s − Gᵀ(h + τ_f)`` solved all at once by batched Cholesky.
 
         :raises DynamicsError: wrong shapes, or a singular mass matrix at any point.
 
@@ -748,10 +821,11 @@ class RobotDynamics:
         shape = positions.shape
         if shape[0] == 0:
             return np.zeros(shape)
+        torques = self.joint_torques_of_efforts(efforts)
         if not self.layout.is_identity:
-            return self._forward_dynamics_batch_coupled(positions, velocities, efforts)
+            return self._forward_dynamics_batch_coupled(positions, velocities, torques, efforts)
         extra = self._extra_torques(None, velocities)  # identity layout: v_full is velocities
-        effective = efforts if extra is None else efforts - extra
+        effective = torques if extra is None else torques - extra
         accelerations = pin.abaInParallel(
             threads,
             self._model_pool(threads),
@@ -770,7 +844,8 @@ class RobotDynamics:
             raise DynamicsError(f"batch arrays must all have shape (N, {self.dof})")
         return arrays
 
-    def _forward_dynamics_batch_coupled(self, positions, velocities, efforts) -> np.ndarray:
+    def _forward_dynamics_batch_coupled(self, positions, velocities, torques,
+                                        efforts) -> np.ndarray:
         layout, model, data = self.layout, self.model, self.data
         count, nv = positions.shape[0], model.nv
         configurations = layout.configurations(positions)
@@ -786,13 +861,13 @@ class RobotDynamics:
         if extra is not None:
             bias += extra
         coupling = layout.coupling
-        rhs = efforts - bias @ coupling
+        rhs = torques - bias @ coupling
         return self._solve_spd(coupling.T @ mass @ coupling, rhs, positions, velocities, efforts)
 
     def inverse_dynamics_batch(self, positions, velocities, accelerations, threads: int = 1):
         """Inverse dynamics of N states: (N, dof) arrays in, (N, dof) torques (N·m / N) out.
 
-        Friction and torque offsets included, no tip wrench; each row is
+        Friction, torque scales and offsets included, no tip wrench; each row is
         :meth:`inverse_dynamics` of that row.
 
         Example (planar 2R straight: holding still, then accelerating joint 1 at 1 rad/s²)::
@@ -820,7 +895,8 @@ class RobotDynamics:
         extra = self._extra_torques(None, velocities_full)
         if extra is not None:
             torques = torques + extra
-        return np.array(torques if layout.is_identity else torques @ layout.coupling)
+        return self.efforts_of_joint_torques(
+            np.array(torques if layout.is_identity else torques @ layout.coupling))
 
 
 def _joint_limit_arrays(loaded: LoadedModel, joint_names) -> JointLimitArrays:

@@ -23,8 +23,14 @@ squares sense over all selected samples and joints::
     τ_meas − τ_model = Y·π  [+ o_j]  [+ δ_j·τ_model,j]
 
 ``o_j`` is an optional per-joint torque offset (N·m) and ``s_j = 1 + δ_j`` an optional per-joint
-scale of the model torque (a drive's torque-constant error; first order: the product δ·Y·π of
-two small terms is neglected). Columns are scaled to unit norm, then a truncated SVD solves the
+scale of the model torque (a drive's torque-constant error). With scales the model is the one
+the node serves (``torque_scales``, ``torque_offsets``: ``RobotDynamics.set_torque_scales``),
+``τ_meas = s ⊙ (τ_model + Y·π) + o``: the scale multiplies the payload's torque too. That is
+bilinear in ``(δ, π)``; the linear system above is its first-order form (``δ·Y·π`` left out),
+and Gauss–Newton steps from that solution (the payload columns multiplied by ``s``, the scale
+columns ``τ_model + Y·π``, the right-hand side plus ``δ·Y·π``: the same linear solve each time)
+converge to the exact model's least-squares fit in a few iterations, since ``δ·Y·π`` is small.
+Columns are scaled to unit norm, then a truncated SVD solves the
 system: singular values below ``rcond`` (0.01) times the largest span the *numerical null
 space*. A parameter whose unit direction has a component larger than ``null_tolerance`` (0.01)
 in that null space is **not identifiable from this data**: the data cannot tell its value apart
@@ -182,6 +188,8 @@ class IdentificationOptions:
     :param max_scale_std: a scale whose standard deviation is larger is reported as not
         identifiable: its joint's model torque is too small next to the noise (column scaling
         makes a column of tiny torques look as well-conditioned as any other).
+    :param max_scale_iterations: Gauss–Newton steps of the exact scale model at most (see the
+        module docstring); they stop when no parameter changes by more than 1e-12 relative.
     """
 
     fit_inertia: bool = False
@@ -193,6 +201,7 @@ class IdentificationOptions:
     rcond: float = 1e-2
     null_tolerance: float = 1e-2
     max_scale_std: float = 0.1
+    max_scale_iterations: int = 20
 
 
 @dataclass
@@ -335,9 +344,9 @@ def identify_payload(dynamics: RobotDynamics, frame: str, recording: JointRecord
     count, dof = positions.shape
     model_torques = dynamics.inverse_dynamics_batch(positions, velocities, accelerations)
     payload_count = len(PAYLOAD_PARAMETERS) if options.fit_inertia else STATIC_PARAMETER_COUNT
-    blocks = [np.array([payload_regressor(dynamics, frame, q, v, a)[:, :payload_count]
-                        for q, v, a in zip(positions, velocities, accelerations,
-                                           strict=True)])]
+    regressors = np.array([payload_regressor(dynamics, frame, q, v, a)[:, :payload_count]
+                           for q, v, a in zip(positions, velocities, accelerations, strict=True)])
+    blocks = [regressors]
     names = list(PAYLOAD_PARAMETERS[:payload_count])
     joint_names = dynamics.joint_names
     if options.fit_offsets:
@@ -348,13 +357,28 @@ def identify_payload(dynamics: RobotDynamics, frame: str, recording: JointRecord
         names += [f"scale.{name}" for name in joint_names]
     matrix = np.concatenate(blocks, axis=2).reshape(count * dof, -1)
     before = measured - model_torques
+    rhs = before.ravel()
     solution, deviation, identifiable, relative, rank, condition, _ = _solve(
-        matrix, before.ravel(), options)
+        matrix, rhs, options)
+    scale_start = payload_count + (dof if options.fit_offsets else 0)
+    for _ in range(options.max_scale_iterations if options.fit_scales else 0):
+        # Gauss–Newton on τ_meas = (1 + δ) ⊙ (τ_model + Y·π) + o, linearised at this solution
+        payload_torques = regressors @ solution[:payload_count]  # (count, dof)
+        scales = 1.0 + solution[scale_start:]
+        blocks[0] = regressors * scales[None, :, None]
+        blocks[-1] = (model_torques + payload_torques)[:, :, None] * np.eye(dof)[None]
+        matrix = np.concatenate(blocks, axis=2).reshape(count * dof, -1)
+        rhs = (before + (scales - 1.0) * payload_torques).ravel()
+        previous = solution
+        solution, deviation, identifiable, relative, rank, condition, _ = _solve(
+            matrix, rhs, options)
+        if np.abs(solution - previous).max() <= 1e-12 * (1.0 + np.abs(solution).max()):
+            break
     if options.fit_scales:
-        start = payload_count + (dof if options.fit_offsets else 0)
-        identifiable[start:] &= deviation[start:] <= options.max_scale_std
-    # The truncated solution has no null-space component: A·θ is the fit of what is determined.
-    after = before - (matrix @ solution).reshape(count, dof)
+        identifiable[scale_start:] &= deviation[scale_start:] <= options.max_scale_std
+    # The truncated solution has no null-space component: A·θ is the fit of what is determined
+    # (with scales, at convergence: τ_meas − ((1 + δ) ⊙ (τ_model + Y·π) + o)).
+    after = (rhs - matrix @ solution).reshape(count, dof)
 
     def value(index):
         return float(solution[index]) if identifiable[index] else None
@@ -377,8 +401,8 @@ def identify_payload(dynamics: RobotDynamics, frame: str, recording: JointRecord
     if options.fit_offsets:
         result.offsets = {name: value(offset_start + j) for j, name in enumerate(joint_names)}
     if options.fit_scales:
-        start = offset_start + (dof if options.fit_offsets else 0)
-        result.scales = {name: (None if value(start + j) is None else 1.0 + value(start + j))
+        result.scales = {name: (None if value(scale_start + j) is None
+                                else 1.0 + value(scale_start + j))
                          for j, name in enumerate(joint_names)}
     _derive_payload(result, solution[:payload_count], identifiable[:payload_count])
     return result
