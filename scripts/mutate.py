@@ -271,8 +271,8 @@ CORE_MUTANTS = (
         "batched FD of a mimic model (the soak's Panda) forgets the finger damping"),
     Mutant(
         "torque_offsets_left_out_of_the_seam", "robot_dynamics_ros/core/dynamics.py",
-        "        if offsets is not None:  # (nv,): broadcasts",
-        "        if False:  # (nv,): broadcasts",
+        "        if self._has_offsets:\n            torques = torques + self._torque_offsets",
+        "        if False:\n            torques = torques + self._torque_offsets",
         ("test/test_torque_offsets.py",
          f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd"),
         "issue 14: torque_offsets accepted but no torque or acceleration sees them"),
@@ -284,8 +284,8 @@ CORE_MUTANTS = (
         "issue 14: ~/gravity disagrees with the inverse dynamics at rest by the offsets"),
     Mutant(
         "trajectory_subtract_gravity_removes_the_offsets", DYNAMICS_SERVER,
-        "torques = torques - (gravity - serving.dynamics.torque_offsets)",
-        "torques = torques - gravity",
+        "torques = torques - serving.dynamics.joint_torques_of_efforts(at_rest)",
+        "torques = torques - at_rest",
         (f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd",),
         "issue 14: subtract_gravity takes the offsets out of the trajectory efforts only"),
 )

@@ -387,9 +387,13 @@ def test_activation_ramps_every_torque_output_linearly():
     ({"friction.viscous": [0.1, -0.1]}, "friction.viscous values must be >= 0"),
     ({"torque_offsets": [0.1, float("nan")]}, "torque_offsets must be finite"),
     ({"torque_offsets": [float("inf"), 0.0]}, "torque_offsets must be finite"),
+    ({"torque_scales": [1.0, 0.0]}, r"torque_scales values must be > 0, got \[1.0, 0.0\]"),
+    ({"torque_scales": [-1.1, 1.0]}, "torque_scales values must be > 0"),
+    ({"torque_scales": [1.0, float("nan")]}, "torque_scales must be finite"),
+    ({"torque_scales": [float("inf"), 1.0]}, "torque_scales must be finite"),
 ], ids=["negative_mass", "inertia_not_psd", "triangle", "gravity_nan", "gravity_length",
         "inertia_nine", "locked_lengths", "duplicate_commands", "negative_friction",
-        "offset_nan", "offset_inf"])
+        "offset_nan", "offset_inf", "scale_zero", "scale_negative", "scale_nan", "scale_inf"])
 def test_bad_parameter_values_refused_by_the_settings(values, text):
     with pytest.raises(SettingsError, match=text):
         settings_from_values({"robot_description": URDF, **values})
@@ -401,7 +405,10 @@ def test_bad_parameter_values_refused_by_the_settings(values, text):
     ({"payload.mass": 1.0, "payload.frame": "nowhere"}, "payload.frame 'nowhere'"),
     ({"torque_offsets": [0.5]}, "torque_offsets needs 2 values (one per joint: joint1, "
                                 "joint2) or none, got 1"),
-], ids=["command_joint_unknown", "friction_length", "payload_frame", "offsets_length"])
+    ({"torque_scales": [1.1, 0.9, 1.0]}, "torque_scales needs 2 values (one per joint: joint1, "
+                                         "joint2) or none, got 3"),
+], ids=["command_joint_unknown", "friction_length", "payload_frame", "offsets_length",
+        "scales_length"])
 def test_parameter_change_that_does_not_fit_the_model_refused_old_state_stays(values, text):
     server, _ = make_server()
     before = server.settings
@@ -474,6 +481,64 @@ def test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd():
     np.testing.assert_allclose(outputs.inverse_dynamics, terms.tau, rtol=0, atol=CLOSED_FORM)
     np.testing.assert_allclose(outputs.residual, measured - at_zero_acceleration, rtol=0,
                                atol=CLOSED_FORM)
+
+
+SCALES = np.array([1.1, 0.8])  # dimensionless
+
+
+def test_torque_scales_multiply_every_model_torque_before_the_offsets_fd_inverts_them():
+    """``torque_scales`` (issue 14): the served model is s ⊙ τ + o, the identification's.
+
+    ``~/gravity`` = s ⊙ g + o, ``~/inverse_dynamics`` and the trajectory efforts s ⊙ τ + o
+    (with ``subtract_gravity`` minus the rigid body's g(q), unscaled, as on the offsets' test),
+    ``~/residual`` = measured − (s ⊙ τ(q̈ = 0) + o), forward dynamics q̈ = M⁻¹((τ − o)/s − h).
+    Set at runtime back to empty (= all 1); refusals are the settings tests above.
+    """
+    values = {"robot_description": URDF, "publish.residual": True, "reference_timeout": 0.0,
+              "torque_offsets": list(OFFSETS), "torque_scales": list(SCALES)}
+    server, _ = make_server(**{name.replace(".", "__"): value for name, value in values.items()
+                               if name != "robot_description"})
+    v, a = np.array([0.4, -0.3]), np.array([1.0, -2.0])
+    terms = planar_2r_closed_form(M1, M2, L1, L2, Q, v, a)
+    measured = np.array([3.0, -1.0])
+    reference(server, NAMES, Q, v, a, now=1.0)
+    outputs = feed(server, Q, now=1.0, velocities=v, efforts=measured)
+    np.testing.assert_allclose(outputs.gravity, SCALES * terms.g + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, SCALES * terms.tau + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+    at_zero_acceleration = planar_2r_closed_form(M1, M2, L1, L2, Q, v, (0.0, 0.0)).tau
+    np.testing.assert_allclose(outputs.residual,
+                               measured - (SCALES * at_zero_acceleration + OFFSETS), rtol=0,
+                               atol=CLOSED_FORM)
+    serving = server.admit("forward_dynamics", 1, 1.0)
+    accelerations = server.forward_dynamics(serving, Q[None], v[None],
+                                            (SCALES * terms.tau + OFFSETS)[None], 1.0)
+    np.testing.assert_allclose(accelerations[0], a, rtol=0, atol=1e-8)  # as in the FD test
+    trajectory = server.trajectory_efforts(serving, Q[None], v[None], a[None], 1.0)
+    np.testing.assert_allclose(trajectory[0], SCALES * terms.tau + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+
+    subtracting = settings_from_values({**values, "subtract_gravity": True})
+    assert server.apply(subtracting, {"subtract_gravity"}, 2.0) is None
+    outputs = feed(server, Q, now=2.0, velocities=v)
+    np.testing.assert_allclose(outputs.gravity, SCALES * terms.g + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, SCALES * terms.tau + OFFSETS - terms.g,
+                               rtol=0, atol=CLOSED_FORM)
+    trajectory = server.trajectory_efforts(server.admit("trajectory", 1, 2.0), Q[None],
+                                           v[None], a[None], 2.0)
+    np.testing.assert_allclose(trajectory[0], SCALES * terms.tau + OFFSETS - terms.g, rtol=0,
+                               atol=CLOSED_FORM)
+
+    cleared = settings_from_values({**values, "torque_scales": []})
+    assert server.apply(cleared, {"torque_scales", "subtract_gravity"}, 3.0) is None
+    outputs = feed(server, Q, now=3.0, velocities=v, efforts=measured)
+    np.testing.assert_allclose(outputs.gravity, terms.g + OFFSETS, rtol=0, atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.inverse_dynamics, terms.tau + OFFSETS, rtol=0,
+                               atol=CLOSED_FORM)
+    np.testing.assert_allclose(outputs.residual, measured - at_zero_acceleration - OFFSETS,
+                               rtol=0, atol=CLOSED_FORM)
 
 
 def test_malformed_description_refused_old_model_keeps_serving():

@@ -66,6 +66,28 @@ def test_bad_torque_offsets_at_start_up_exit_1_with_the_reason(ros_env, value, r
     assert len(fatal) == 1 and fatal[0].endswith(f'cannot start: {reason}'), out
 
 
+@pytest.mark.parametrize('value, reason', [
+    ('[1.0, 0.0, 1.0, 1.0, 1.0, 1.0]', 'torque_scales values must be > 0, got '
+                                       '[1.0, 0.0, 1.0, 1.0, 1.0, 1.0]'),
+    ('[1.0, .nan, 1.0, 1.0, 1.0, 1.0]', 'torque_scales must be finite, got '
+                                        '[1.0, nan, 1.0, 1.0, 1.0, 1.0]'),
+    ('[1.0, 1.1]', 'torque_scales needs 6 values (one per joint: shoulder_pan_joint, '
+                   'shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, '
+                   'wrist_3_joint) or none, got 2'),
+], ids=['zero', 'nan', 'length'])
+def test_bad_torque_scales_at_start_up_exit_1_with_the_reason(ros_env, value, reason):
+    """The identification's ``torque_scales`` (issue 14): 0, NaN or a wrong length: no start."""
+    process, out, _ = ros_test_utils.communicate_in_session(
+        [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args',
+         '-p', 'robot:=ur5', '-p', f'torque_scales:={value}'],
+        dict(ros_env, PYTHONPATH=str(ROOT)), timeout=60,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert process.returncode == 1, out
+    assert 'Traceback' not in out, out
+    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1 and fatal[0].endswith(f'cannot start: {reason}'), out
+
+
 def test_a_parameter_set_that_raises_inside_is_refused_and_the_node_serves_on(
         tmp_path, ros_env, ros_context):
     """``~user/...`` makes ``Path.expanduser`` raise RuntimeError: refused, node alive."""

@@ -511,7 +511,7 @@ class DynamicsServer:
                                    "~/gravity_vector (base_motion.on_stale: stop): torque "
                                    "outputs stopped", now)
         outputs = Outputs(serving.joint_names)
-        # ~/gravity: what the model predicts holds the robot still, g(q) + torque offsets
+        # ~/gravity: what the model predicts holds the robot still, s ⊙ g(q) + o
         gravity = (dynamics.holding_torques(q) if base is None
                    else serving.moving_base().holding_torques(q, base))
         self._finish_torques(serving, outputs, "gravity", gravity, now)
@@ -569,8 +569,8 @@ class DynamicsServer:
                   now: float, base: BaseMotion | None = None) -> None:
         """``~/residual``: measured effort − model torque, for the joints with a known effort.
 
-        Model torque = inverse dynamics of the served model (payload, friction and torque
-        offsets included, no tip wrench, no gravity subtraction, no clamping) at the measured
+        Model torque = inverse dynamics of the served model (payload, friction, torque scales
+        and offsets included, no tip wrench, no gravity subtraction, no clamping) at the measured
         ``q``, ``q̇`` and ``q̈ = 0``, or with ``residual.acceleration_filter`` the estimate of
         :class:`~robot_dynamics_ros.core.identification.AccelerationFilter` (backward
         difference of ``q̇`` between messages, header stamps as time, first-order low-pass with
@@ -628,10 +628,11 @@ class DynamicsServer:
 
     def _inverse_torques(self, serving: ServingModel, q, v, a, now: float,
                          base: BaseMotion | None = None) -> np.ndarray:
-        """``~/inverse_dynamics``: the model torque (offsets included), ``− g(q)`` if asked.
+        """``~/inverse_dynamics``: the model effort ``s ⊙ τ + o``, ``− g(q)`` if asked.
 
-        ``subtract_gravity`` removes ``g(q)`` only: a drive that compensates gravity itself
-        does not supply the torque offsets, so they stay in the feed-forward.
+        ``subtract_gravity`` removes ``g(q)`` only (the rigid body's, unscaled): a drive that
+        compensates gravity itself computes its own ``g(q)``; it does not supply this robot's
+        torque offsets or scales, so they stay in the feed-forward.
         """
         if base is not None:
             moving = serving.moving_base()
@@ -850,8 +851,8 @@ class DynamicsServer:
                            now: float) -> np.ndarray | Rejection:
         """Inverse dynamics (N, dof; N·m / N) of every trajectory point, or why not.
 
-        With ``subtract_gravity`` the points' ``g(q)`` is removed (the torque offsets stay, as
-        on ``~/inverse_dynamics``). Not clamped, not gain-scaled (a planning output, not a
+        With ``subtract_gravity`` the points' ``g(q)`` is removed (the torque scales and offsets
+        stay, as on ``~/inverse_dynamics``). Not clamped, not gain-scaled (a planning output, not a
         command).
         """
         serving.advance_payload_ramp(now)
@@ -859,11 +860,11 @@ class DynamicsServer:
         try:
             torques = serving.dynamics.inverse_dynamics_batch(
                 positions, velocities, accelerations, settings.forward_dynamics_threads)
-            if settings.subtract_gravity:  # g(q) = ID(q, 0, 0) − o: friction(0) = 0
+            if settings.subtract_gravity:  # ID(q, 0, 0) = s ⊙ g(q) + o: friction(0) = 0
                 rest = np.zeros_like(positions)
-                gravity = serving.dynamics.inverse_dynamics_batch(
+                at_rest = serving.dynamics.inverse_dynamics_batch(
                     positions, rest, rest, settings.forward_dynamics_threads)
-                torques = torques - (gravity - serving.dynamics.torque_offsets)
+                torques = torques - serving.dynamics.joint_torques_of_efforts(at_rest)
         except DynamicsError as error:
             return self.reject("bad_trajectory", f"~/trajectory: {error}", now)
         if not np.isfinite(torques).all():

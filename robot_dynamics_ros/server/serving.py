@@ -136,6 +136,7 @@ def build_serving_model(
         if settings.armature:
             dynamics.set_armature(name, settings.armature[index])
     dynamics.set_torque_offsets(settings.torque_offsets)  # empty = 0; length checked above
+    dynamics.set_torque_scales(settings.torque_scales)  # empty = 1; > 0 checked by Settings
     ignored = tuple(m.name for m in loaded.mimic_joints) + tuple(loaded.removed_joints)
     merger = JointStateMerger(dynamics.joint_names, ignored, settings.max_joint_names)
     ramp = None

@@ -63,7 +63,8 @@ class ParamSpec:
     """One declared parameter: name, default, type, description (with units), constraints.
 
     ``length``: exact number of values of an array; ``nonnegative``: every value >= 0;
-    ``unique``: no duplicate entries. Double arrays must always be finite.
+    ``positive``: every value > 0; ``unique``: no duplicate entries. Double arrays must always
+    be finite.
     """
 
     name: str
@@ -77,6 +78,7 @@ class ParamSpec:
     model_source: bool = False  # changing it reloads the robot model
     length: int | None = None
     nonnegative: bool = False
+    positive: bool = False
     unique: bool = False
 
     @property
@@ -119,6 +121,8 @@ class ParamSpec:
             raise SettingsError(f"{self.name} must be finite, got {list(values)}")
         if self.nonnegative and (array < 0.0).any():
             raise SettingsError(f"{self.name} values must be >= 0")
+        if self.positive and (array <= 0.0).any():
+            raise SettingsError(f"{self.name} values must be > 0, got {list(values)}")
         return tuple(float(x) for x in array)
 
 
@@ -164,6 +168,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "with the inertial parameters (calibration.yaml): added to every model torque "
               "(~/gravity, ~/inverse_dynamics, trajectory efforts, the residual's model "
               "torque) and taken off the effort in forward dynamics; empty = 0."),
+    ParamSpec("torque_scales", [], T.DOUBLE_ARRAY,
+              "Torque scale per joint (output joint order), dimensionless, > 0, as identified "
+              "by robot-dynamics identify --scales: every model torque (rigid body, payload, "
+              "friction, tip wrench) is multiplied by it before torque_offsets is added "
+              "(s * tau + o, the same outputs as torque_offsets); forward dynamics uses "
+              "(tau - o) / s; empty = all 1.", positive=True),
     ParamSpec("command_joints", [], T.STRING_ARRAY,
               "If set: publish ~/gravity/command and ~/inverse_dynamics/command as "
               "Float64MultiArray in exactly this joint order (for a JointGroupEffortController).",
@@ -373,7 +383,8 @@ def check_against_model(settings: Settings, joint_names: tuple[str, ...],
     for name, array in (("friction.viscous", settings.friction_viscous),
                         ("friction.coulomb", settings.friction_coulomb),
                         ("armature", settings.armature),
-                        ("torque_offsets", settings.torque_offsets)):
+                        ("torque_offsets", settings.torque_offsets),
+                        ("torque_scales", settings.torque_scales)):
         if array and len(array) != dof:
             raise SettingsError(f"{name} needs {dof} values (one per joint: "
                                 f"{', '.join(joint_names)}) or none, got {len(array)}")
