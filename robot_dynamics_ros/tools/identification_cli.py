@@ -22,7 +22,11 @@ identified, writes ``-o`` in the node's params-file format::
 
 so ``dynamics_node --ros-args --params-file config/panda.yaml --params-file payload.yaml``
 serves the identified payload. Without ``--inertia`` the payload is a point mass (inertia 0).
-Offsets and scales are reported only (the node has no parameter for them).
+With ``--offsets`` / ``--scales`` the file also holds ``torque_offsets`` / ``torque_scales``
+(one value per joint in model order, under ``ros__parameters``), which the node applies as
+``s ⊙ τ + o`` on every model torque, the model of the fit. A joint whose offset or scale the
+data did not identify is written as the neutral value (offset 0, scale 1: no correction, what
+the node does without the parameter), named in a comment on that line and in the report.
 
 Exit status: 0 identified, 3 the data did not identify the payload (nothing written; the
 report names the parameters it could not identify), 2 bad input.
@@ -95,6 +99,23 @@ def _yaml_float(value: float) -> str:
     return text + "0" if text.endswith(".") else text
 
 
+def drive_parameters(result: IdentificationResult) -> dict[str, tuple[list[float], list[str]]]:
+    """``torque_offsets`` / ``torque_scales`` of the fit, for the node (only those fitted).
+
+    Each value is (one number per joint in ``result.joint_names`` order, the joints written as
+    the neutral value because the data did not identify them: offset 0, scale 1).
+    """
+    parameters = {}
+    for name, fitted, neutral in (("torque_offsets", result.offsets, 0.0),
+                                  ("torque_scales", result.scales, 1.0)):
+        if fitted:
+            values = [fitted[joint] for joint in result.joint_names]
+            parameters[name] = ([neutral if value is None else value for value in values],
+                                [joint for joint, value in zip(result.joint_names, values,
+                                                               strict=True) if value is None])
+    return parameters
+
+
 def params_yaml(result: IdentificationResult, source: str) -> str:
     """The node params-file text of the identified payload (``result.payload`` must be set)."""
     payload = result.payload
@@ -112,7 +133,12 @@ def params_yaml(result: IdentificationResult, source: str) -> str:
         f"      com: [{com}]  # m, in payload.frame\n"
         f"      inertia: [{inertia}]  # kg m^2 about the com\n"
         f"      frame: \"{payload.frame}\"\n"
-    )
+    ) + "".join(
+        f"    {name}: [{', '.join(_yaml_float(x) for x in values)}]  # "
+        + ("N m" if name == "torque_offsets" else "1") + ", model joint order"
+        + (f"; not identifiable, written as {_yaml_float(float(name == 'torque_scales'))}: "
+           + ", ".join(neutral) if neutral else "") + "\n"
+        for name, (values, neutral) in drive_parameters(result).items())
 
 
 def _print_report(result: IdentificationResult, robot: str,
@@ -150,6 +176,10 @@ def _print_report(result: IdentificationResult, robot: str,
               f"inertia about com: {inertia}")
     for problem in result.problems:
         print(f"payload not identified: {problem}")
+    for name, (_, neutral) in drive_parameters(result).items():
+        if neutral:
+            value = "1 (no correction)" if name == "torque_scales" else "0 (no correction)"
+            print(f"{name}: not identifiable for {', '.join(neutral)}: written as {value}")
 
 
 def run_identify(args) -> int:
@@ -174,7 +204,10 @@ def run_identify(args) -> int:
     if args.json:
         report = result.to_dict()
         report.update(robot=loaded.name, recording=recording.source,
-                      skipped_messages=recording.skipped, written=written)
+                      skipped_messages=recording.skipped, written=written,
+                      node_parameters={name: {"values": values, "written_neutral": neutral}
+                                       for name, (values, neutral)
+                                       in drive_parameters(result).items()})
         print(json.dumps(report, indent=2))
     else:
         _print_report(result, loaded.name, options)
