@@ -28,6 +28,7 @@ robot_dynamics:
     #   coulomb: [...]                   # N m
     # armature: [...]                    # kg m^2
     # torque_offsets: [...]              # N m, on every model torque (~/gravity too)
+    # torque_scales: [...]               # 1, s * tau + o (robot-dynamics identify --scales)
     # Float64MultiArray outputs in this order, for effort_controllers/JointGroupEffortController.
     command_joints: ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4",
                      "panda_joint5", "panda_joint6", "panda_joint7"]

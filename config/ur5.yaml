@@ -23,6 +23,7 @@ robot_dynamics:
     #   coulomb: [...]                   # N m
     # armature: [...]                    # kg m^2
     # torque_offsets: [...]              # N m, on every model torque (~/gravity too)
+    # torque_scales: [...]               # 1, s * tau + o (robot-dynamics identify --scales)
     command_joints: ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint",
                      "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
     subtract_gravity: false

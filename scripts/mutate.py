@@ -288,6 +288,22 @@ CORE_MUTANTS = (
         "torques = torques - at_rest",
         (f"{SERVER}::test_torque_offsets_on_every_model_torque_output_and_off_the_effort_in_fd",),
         "issue 14: subtract_gravity takes the offsets out of the trajectory efforts only"),
+    Mutant(
+        "torque_scales_left_out_of_the_effort_seam", "robot_dynamics_ros/core/dynamics.py",
+        "            torques = torques * self._torque_scales",
+        "            torques = torques * 1.0",
+        ("test/test_torque_scales.py",
+         f"{SERVER}::test_torque_scales_multiply_every_model_torque_before_the_offsets_fd_"
+         "inverts_them"),
+        "issue 14: torque_scales accepted but no model torque carries them"),
+    Mutant(
+        "forward_dynamics_ignores_the_torque_scales", "robot_dynamics_ros/core/dynamics.py",
+        "            efforts = efforts / self._torque_scales",
+        "            efforts = efforts / 1.0",
+        ("test/test_torque_scales.py",
+         f"{SERVER}::test_torque_scales_multiply_every_model_torque_before_the_offsets_fd_"
+         "inverts_them"),
+        "issue 14: forward dynamics reads a scaled effort as the joint torque (FD(ID) != qdd)"),
 )
 
 MUTANTS = NODE_AND_SERVER_MUTANTS + CORE_MUTANTS
