@@ -363,8 +363,8 @@ class RobotDynamics:
     def set_torque_scales(self, scales) -> None:
         """Set the torque scale ``s_j > 0`` of every independent joint (dimensionless).
 
-        ``s = 1 + δ`` is the scale column of the payload identification
-        (``τ_meas = s ⊙ τ_model + Y·π + o``, :mod:`robot_dynamics_ros.core.identification`): a
+        ``s = 1 + δ`` is the scale of the payload identification
+        (``τ_meas = s ⊙ (τ_model + Y·π) + o``, :mod:`robot_dynamics_ros.core.identification`): a
         drive whose torque constant (or torque-sensor gain) is off by the factor ``s_j``
         reports, and needs as command, ``s_j`` times the joint torque. ``s`` multiplies the
         WHOLE joint torque the model predicts, ``M q̈ + c + g + τ_f + Jᵀ F_tip`` (payloads and
