@@ -35,6 +35,7 @@ from robot_dynamics_ros.core.identification import IdentificationOptions, identi
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
 from robot_dynamics_ros.core.recording import JointRecording
+from robot_dynamics_ros.tools import cli
 
 ULPS = 4
 EXACT_FIT = 1e-6
@@ -211,3 +212,14 @@ def test_identification_fits_the_model_the_node_serves_exactly():
                                    IdentificationOptions(fit_offsets=True, fit_scales=True,
                                                          max_scale_iterations=0))
     assert abs(first_order.mass - payload.mass) > 0.05  # what the iterations are for
+
+
+def test_full_model_refuses_scales_instead_of_ignoring_them(tmp_path, capsys):
+    """``--model full`` fits no scales: ``--scales`` is bad input (exit 2), nothing written."""
+    recording = tmp_path / 'rec.csv'
+    recording.write_text('t,joint1.position,joint1.effort\n0.0,0.0,0.0\n')
+    status = cli.main(['identify', 'ur5', str(recording), '--model', 'full', '--scales', '-o',
+                       str(tmp_path / 'calibration')])
+    assert status == 2
+    assert '--scales is fitted by --model payload only' in capsys.readouterr().err
+    assert not (tmp_path / 'calibration').exists()

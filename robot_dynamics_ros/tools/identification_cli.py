@@ -185,6 +185,10 @@ def _print_report(result: IdentificationResult, robot: str,
 def run_identify(args) -> int:
     """Run ``robot-dynamics identify``; return the exit status (see the module docstring)."""
     if args.identified_model == "full":
+        if args.scales:
+            raise ValueError("--scales is fitted by --model payload only: the full model has "
+                             "no scale columns (its calibration.yaml holds torque_offsets, "
+                             "no torque_scales)")
         return run_full_identify(args)
     if not args.frame:
         raise ValueError("identify --model payload needs --frame (the link carrying it)")
