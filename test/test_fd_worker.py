@@ -226,6 +226,18 @@ def test_model_swaps_and_parameter_changes_reach_the_worker(ros_context, ros_rig
     expected = sideways.forward_dynamics_batch(q, v, tau)
     until_answered(rig, "gravity", core.joint_names, q, v, tau, lambda response, error: (
         np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
+    # The calibrated drive model (issue 14): q̈ = M⁻¹((τ − o)/s − h) in the worker too.
+    offsets, scales = [0.3, -0.2, 0.1], [0.9, 1.1, 1.05]
+    result = rig.node.set_parameters([Parameter("torque_offsets", value=offsets),
+                                      Parameter("torque_scales", value=scales)])
+    assert result[0].successful and result[1].successful
+    plain = expected
+    sideways.set_torque_offsets(np.array(offsets))
+    sideways.set_torque_scales(np.array(scales))
+    expected = sideways.forward_dynamics_batch(q, v, tau)
+    assert not np.allclose(expected, plain, rtol=1e-3)  # the check below can tell them apart
+    until_answered(rig, "drive", core.joint_names, q, v, tau, lambda response, error: (
+        np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
 
 
 def test_the_lifecycle_gate_reaches_the_worker(ros_context, ros_rig, ur5):
