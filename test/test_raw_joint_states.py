@@ -181,6 +181,16 @@ class Oracle:
         return all(any(m.header.stamp.sec == sec for m in self.received[key, "gravity"])
                    for key in self.nodes)
 
+    def quiesce(self, quiet: float = 0.5, timeout: float = 30.0) -> None:
+        """Spin until no output arrived for ``quiet`` s (both nodes drained their queues)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            before = sum(len(received) for received in self.received.values())
+            self.rig.spin_for(quiet)
+            if sum(len(received) for received in self.received.values()) == before:
+                return
+        raise AssertionError(f"outputs still arriving after {timeout} s")
+
     def clear(self) -> None:
         for received in self.received.values():
             received.clear()
@@ -205,7 +215,7 @@ def test_raw_and_typed_nodes_publish_bitwise_equal_torques_and_count_equal_rejec
                                         for key in oracle.nodes))[1],
         20.0, "inverse dynamics from both nodes", step=0.1)
     oracle.rig.spin_until_or_fail(lambda: oracle.answered(2), 10.0, "warm-up answers")
-    oracle.rig.spin_for(0.3)
+    oracle.quiesce()  # every warm-up copy still queued (a busy machine) answered: then clear
     oracle.clear()
 
     sequence = oracle_sequence(core)
