@@ -636,7 +636,7 @@ def ratio(value, base):
 
 
 def targets(report: dict) -> list[tuple[str, str, bool]]:
-    """(target, measured, passed) for every target of issue 4."""
+    """(target, measured, passed) for every target of issue 4 (and issue 12 target 3)."""
     rows = []
     for robot in report["streams"]:
         g = robot["gravity"]
@@ -666,6 +666,9 @@ def targets(report: dict) -> list[tuple[str, str, bool]]:
         value = ratio(e2e["node"]["points_per_s"], e2e["echo"]["points_per_s"])
         rows.append((f"batch FD end to end at {int(largest)} points ≥ 0.8× echo",
                      f"{value:.2f}×", value >= 0.8))
+        rows.append((f"issue 12 target 3: batch FD end to end at {int(largest)} points ≥ 1.2× "
+                     "the typed trajectory echo (raw requests, worker)", f"{value:.2f}×",
+                     value >= 1.2))
         stage = batch["stage"][largest]
         value = ratio(stage["node_stage_points_per_s"], stage["raw_aba_loop_points_per_s"])
         rows.append((f"batch FD node stage at {int(largest)} points ≥ 1.0× raw pin.aba loop",
