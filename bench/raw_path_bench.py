@@ -27,9 +27,10 @@ B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a c
    With ``--target1``: the real ``dynamics_node`` with ``forward_dynamics.worker`` true and
    false, judged PASS/FAIL against issue 12 target 1's limits.
 
-Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]`` (``--skip cost isolation micro``:
-part N alone); results go to
-``bench/results/local/`` (git-ignored): ``raw_path.json`` and ``raw_path.md``. Every process
+Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]`` (``--skip cost isolation big
+micro``: part N alone). Results go to ``bench/results/local/`` (or ``--output``):
+``raw_path.json`` and ``raw_path.md`` (the latest) and a time-stamped copy of each; the runs
+that docs/performance-design.md quotes are committed there. Every process
 runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the environment's ``ROS_DOMAIN_ID``.
 The server side of this file is started by the bench itself with ``--serve``.
 """
