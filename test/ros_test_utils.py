@@ -218,3 +218,71 @@ class RosRig:
     def close(self) -> None:
         """Shut the executor down and destroy every node of the rig."""
         shutdown(self.executor, *self._nodes)
+
+
+class ResidualRig(RosRig):
+    """A DynamicsNode started from params files, and a peer that asks it for ``~/residual``.
+
+    The node publishes the residual always; stamps are synthetic (sec = 1, 2, ...), so there is
+    no clock check and no staleness between bursts; no payload ramp when the payload is
+    cleared at runtime.
+    """
+
+    def __init__(self, context, params_files, probe_name: str = "residual_peer"):
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+
+        arguments = ["--ros-args"]
+        for path in params_files:
+            arguments += ["--params-file", str(path)]
+        arguments += ["-p", "publish.residual:=true", "-p", "stamp_check:=false",
+                      "-p", "stale_timeout:=0.0", "-p", "payload.transition_time:=0.0"]
+        super().__init__(context, DynamicsNode(context=context, cli_args=arguments),
+                         probe_name)
+        self.joint_states = self.probe.create_publisher(JointState, "joint_states", 10)
+        self.residuals = self.collect(JointState, "/robot_dynamics/residual", QoSProfile(
+            history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+        self.stamp = 0
+        self.spin_until_or_fail(lambda: self.joint_states.get_subscription_count() > 0
+                                and self.node.count_subscribers("/robot_dynamics/residual") > 0,
+                                10.0, "discovery")
+
+    def residual_of(self, q, v, effort):
+        """Publish one joint_states (resent until answered) and return its ~/residual."""
+        import time
+
+        from builtin_interfaces.msg import Time
+        import numpy as np
+        from sensor_msgs.msg import JointState
+
+        self.stamp += 1
+        message = JointState(name=list(self.node.serving_model.joint_names), position=list(q),
+                             velocity=list(v), effort=list(effort))
+        message.header.stamp = Time(sec=self.stamp)
+
+        def answered():
+            return any(r.header.stamp.sec == self.stamp for r in self.residuals)
+
+        deadline = time.monotonic() + 10.0
+        while not answered():
+            assert time.monotonic() < deadline, "no ~/residual for a joint_states message"
+            self.joint_states.publish(message)
+            self.spin_until(answered, timeout=0.3)
+        reply = next(r for r in self.residuals if r.header.stamp.sec == self.stamp)
+        assert list(reply.name) == list(message.name)
+        return np.array(reply.effort)
+
+    def residuals_of(self, rows):
+        """(rows, joints) residuals of ``rows`` of (q, q̇, measured effort)."""
+        import numpy as np
+
+        return np.array([self.residual_of(q, v, effort) for q, v, effort in rows])
+
+    def set(self, name: str, value, kind=None):
+        """Set one parameter of the node (default type: double array); return the result."""
+        from rclpy.parameter import Parameter
+
+        kind = Parameter.Type.DOUBLE_ARRAY if kind is None else kind
+        return self.node.set_parameters([Parameter(name, kind, value)])[0]

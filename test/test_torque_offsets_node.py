@@ -22,15 +22,10 @@ from __future__ import annotations
 import contextlib
 import io
 from pathlib import Path
-import time
 
-from builtin_interfaces.msg import Time
 import numpy as np
 import pytest
-from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
-from sensor_msgs.msg import JointState
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.excitation import (
@@ -50,7 +45,6 @@ NOISE = 0.1  # N m, effort sensor noise of the simulated drives
 #: The drives' constant offsets (N m): each >= 4 × NOISE, so a residual without them is not noise.
 DRIVE_OFFSETS = np.array([0.6, -0.5, 0.4, -0.4, 0.5, -0.6])
 SAME_DOUBLES = 1e-9  # N m: two residuals of the same message differ by o, up to rounding
-RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 @pytest.fixture(scope="module")
@@ -85,58 +79,14 @@ def calibrated_ur5(tmp_path_factory):
     return directory / "calibration", list(zip(q_held, v_held, measured, strict=True))
 
 
-class Rig(ros_test_utils.RosRig):
-    """A DynamicsNode started from params files, and a peer collecting ~/residual."""
-
-    def __init__(self, context, params_files):
-        from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
-
-        arguments = ["--ros-args"]
-        for path in params_files:
-            arguments += ["--params-file", str(path)]
-        # synthetic stamps (sec = 1, 2, ...): no clock check, no staleness between bursts
-        arguments += ["-p", "publish.residual:=true", "-p", "stamp_check:=false",
-                      "-p", "stale_timeout:=0.0"]
-        super().__init__(context, DynamicsNode(context=context, cli_args=arguments),
-                         "offsets_peer")
-        self.joint_states = self.probe.create_publisher(JointState, "joint_states", 10)
-        self.residuals = self.collect(JointState, "/robot_dynamics/residual", RELIABLE_ALL)
-        self.stamp = 0
-        self.spin_until_or_fail(lambda: self.joint_states.get_subscription_count() > 0
-                                and self.node.count_subscribers("/robot_dynamics/residual") > 0,
-                                10.0, "discovery")
-
-    def residual_of(self, q, v, effort) -> np.ndarray:
-        """Publish one joint_states (resent until answered) and return its ~/residual."""
-        self.stamp += 1
-        message = JointState(name=list(self.node.serving_model.joint_names), position=list(q),
-                             velocity=list(v), effort=list(effort))
-        message.header.stamp = Time(sec=self.stamp)
-        answered = lambda: any(r.header.stamp.sec == self.stamp for r in self.residuals)  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not answered():
-            assert time.monotonic() < deadline, "no ~/residual for a joint_states message"
-            self.joint_states.publish(message)
-            self.spin_until(answered, timeout=0.3)
-        reply = next(r for r in self.residuals if r.header.stamp.sec == self.stamp)
-        assert list(reply.name) == list(message.name)
-        return np.array(reply.effort)
-
-    def residuals_of(self, rows) -> np.ndarray:
-        return np.array([self.residual_of(q, v, effort) for q, v, effort in rows])
-
-    def set(self, value):
-        parameter = Parameter("torque_offsets", Parameter.Type.DOUBLE_ARRAY, value)
-        return self.node.set_parameters([parameter])[0]
-
-
 def test_calibration_offsets_take_the_residual_to_the_noise(calibrated_ur5, ros_rig):
     directory, rows = calibrated_ur5
     identified = np.array(flat_parameters(
         (directory / "calibration.yaml").read_text())["torque_offsets"])
     # The fit found the drives' offsets (std ~0.01 N m from ~600 samples at 0.1 N m noise).
     np.testing.assert_allclose(identified, DRIVE_OFFSETS, rtol=0, atol=0.05)
-    rig = ros_rig([ROOT / "config" / "ur5.yaml", directory / "calibration.yaml"], rig_type=Rig)
+    rig = ros_rig([ROOT / "config" / "ur5.yaml", directory / "calibration.yaml"],
+                  rig_type=ros_test_utils.ResidualRig)
     dynamics = rig.node.serving_model.dynamics
     assert dynamics.loaded.source == str(directory / "ur5_calibrated.urdf")
     np.testing.assert_array_equal(dynamics.torque_offsets, identified)  # as written, in order
@@ -146,17 +96,17 @@ def test_calibration_offsets_take_the_residual_to_the_noise(calibrated_ur5, ros_
     assert (rms_with <= 2.0 * NOISE).all(), rms_with
 
     # Bad values at runtime: refused with the reason, the calibration stays in force.
-    refused = rig.set([0.1] * 5)
+    refused = rig.set("torque_offsets", [0.1] * 5)
     assert not refused.successful
     assert "torque_offsets needs 6 values" in refused.reason, refused.reason
-    refused = rig.set([0.1, float("nan"), 0.0, 0.0, 0.0, 0.0])
+    refused = rig.set("torque_offsets", [0.1, float("nan"), 0.0, 0.0, 0.0, 0.0])
     assert not refused.successful
     assert "torque_offsets must be finite" in refused.reason, refused.reason
     np.testing.assert_array_equal(rig.node.get_parameter("torque_offsets").value, identified)
     np.testing.assert_array_equal(rig.residual_of(*rows[0]), with_offsets[0])
 
     # Cleared at runtime: the residual is the offset again, not the noise.
-    assert rig.set([]).successful
+    assert rig.set("torque_offsets", []).successful
     without_offsets = rig.residuals_of(rows)
     np.testing.assert_allclose(without_offsets - with_offsets, np.tile(identified, (len(rows), 1)),
                                rtol=0, atol=SAME_DOUBLES)

@@ -25,15 +25,11 @@ from __future__ import annotations
 import contextlib
 import io
 from pathlib import Path
-import time
 
-from builtin_interfaces.msg import Time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
-from sensor_msgs.msg import JointState
 import yaml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
@@ -51,7 +47,6 @@ PAYLOAD = Payload(4.0, (0.04, -0.05, 0.07), frame="tool0")
 DRIVE_SCALES = np.array([1.1, 0.92, 1.08, 0.9, 1.1, 0.9])
 DRIVE_OFFSETS = np.array([0.4, -0.5, 0.3, -0.3, 0.2, -0.25])  # N m
 SAME_DOUBLES = 1e-9  # N m: two residuals of the same message differ by (s − 1) τ, rounding
-RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def _still_poses(dynamics, count, seed):
@@ -91,51 +86,6 @@ def identified_ur5(tmp_path_factory):
     return params, stdout.getvalue(), rows, joint_torques
 
 
-class Rig(ros_test_utils.RosRig):
-    """A DynamicsNode started from params files, and a peer collecting ~/residual."""
-
-    def __init__(self, context, params_files):
-        from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
-
-        arguments = ["--ros-args"]
-        for path in params_files:
-            arguments += ["--params-file", str(path)]
-        # synthetic stamps (sec = 1, 2, ...): no clock check, no staleness between bursts;
-        # no payload ramp when the payload is cleared at runtime
-        arguments += ["-p", "publish.residual:=true", "-p", "stamp_check:=false",
-                      "-p", "stale_timeout:=0.0", "-p", "payload.transition_time:=0.0"]
-        super().__init__(context, DynamicsNode(context=context, cli_args=arguments),
-                         "scales_peer")
-        self.joint_states = self.probe.create_publisher(JointState, "joint_states", 10)
-        self.residuals = self.collect(JointState, "/robot_dynamics/residual", RELIABLE_ALL)
-        self.stamp = 0
-        self.spin_until_or_fail(lambda: self.joint_states.get_subscription_count() > 0
-                                and self.node.count_subscribers("/robot_dynamics/residual") > 0,
-                                10.0, "discovery")
-
-    def residual_of(self, q, v, effort) -> np.ndarray:
-        """Publish one joint_states (resent until answered) and return its ~/residual."""
-        self.stamp += 1
-        message = JointState(name=list(self.node.serving_model.joint_names), position=list(q),
-                             velocity=list(v), effort=list(effort))
-        message.header.stamp = Time(sec=self.stamp)
-        answered = lambda: any(r.header.stamp.sec == self.stamp for r in self.residuals)  # noqa: E731
-        deadline = time.monotonic() + 10.0
-        while not answered():
-            assert time.monotonic() < deadline, "no ~/residual for a joint_states message"
-            self.joint_states.publish(message)
-            self.spin_until(answered, timeout=0.3)
-        reply = next(r for r in self.residuals if r.header.stamp.sec == self.stamp)
-        assert list(reply.name) == list(message.name)
-        return np.array(reply.effort)
-
-    def residuals_of(self, rows) -> np.ndarray:
-        return np.array([self.residual_of(q, v, effort) for q, v, effort in rows])
-
-    def set(self, name, value, kind=Parameter.Type.DOUBLE_ARRAY):
-        return self.node.set_parameters([Parameter(name, kind, value)])[0]
-
-
 def _rms(residuals):
     return np.sqrt(np.mean(residuals ** 2, axis=0))
 
@@ -155,7 +105,7 @@ def test_identified_scales_and_offsets_take_the_residual_to_the_noise(identified
     np.testing.assert_allclose(offsets, DRIVE_OFFSETS, rtol=0, atol=0.03)
     assert written["payload"]["mass"] == pytest.approx(PAYLOAD.mass, abs=0.05)
 
-    rig = ros_rig([ROOT / "config" / "ur5.yaml", params], rig_type=Rig)
+    rig = ros_rig([ROOT / "config" / "ur5.yaml", params], rig_type=ros_test_utils.ResidualRig)
     dynamics = rig.node.serving_model.dynamics
     np.testing.assert_array_equal(dynamics.torque_scales, scales)  # as written, in order
     np.testing.assert_array_equal(dynamics.torque_offsets, offsets)
