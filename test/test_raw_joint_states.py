@@ -23,7 +23,11 @@ message: the counts can then be compared exactly.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import struct
+import subprocess
+import sys
+import threading
 import time
 
 from builtin_interfaces.msg import Time
@@ -43,6 +47,7 @@ from robot_dynamics_ros.ros import cdr
 pytestmark = pytest.mark.ros
 
 ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
+HUGE_SENDER = Path(__file__).with_name("_huge_joint_state_process.py")
 FINGERS = ("panda_finger_joint1", "panda_finger_joint2")  # locked, and its mimic follower
 OTHER_ROBOT = ("ur_shoulder_pan_joint", "ur_elbow_joint")
 RELIABLE_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -373,43 +378,67 @@ def test_huge_joint_state_builder_matches_the_codec():
 
 
 def test_a_million_names_under_reliable_qos_are_refused_by_count_while_100_hz_is_answered(
-        ros_rig, ros_context, ros_namespace):
+        ros_rig, ros_context, ros_namespace, ros_env):
     """The 16 MB message is refused from its names count; the good stream keeps its answers.
 
-    The joint_states queue is 50 deep (``qos.depth``: 0.5 s at 100 Hz); the node must answer at
-    least 95 % of the good messages sent from the huge one on. Sending and receiving 16 MB in
-    this process holds it for up to 0.2 s on this shared machine, which the queue absorbs; a
-    callback that deserializes a million names holds the executor for more than a second
-    (1.3 s for rclpy's deserialization here), which loses over 25 % of the 3 s window. That the
-    decoder refuses before it builds a name is ``test_cdr``'s (traced memory).
+    The huge message comes from another process (``_huge_joint_state_process.py``), so that
+    building and sending it does not stall this one, which paces the good 100 Hz stream and
+    hosts the node. The joint_states queue is 25 deep (``qos.depth``: 0.25 s at 100 Hz); the
+    node must answer at least 95 % of the good messages sent from the huge one on. Measured
+    here: raw 100 % in 3 of 3 runs (longest answer 54–274 ms); the typed path, whose take
+    deserializes the million names first, 80–89 % in 3 of 3. That the decoder refuses before
+    it builds a name is ``test_cdr``'s (traced memory).
     """
-    harness = RawHarness(ros_rig, ros_context, ros_namespace, **{"qos.depth": 50})
-    hostile = harness.rig.add_node("hostile_peer").create_publisher(
-        JointState, harness.topic, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-    huge = huge_joint_state(1_000_000)
-    harness.rig.spin_until_or_fail(lambda: hostile.get_subscription_count(), 10.0, "discovery")
-    rng = np.random.default_rng(5)
-    harness.answer(1, np.zeros(7))
-    period, count, huge_at = 0.01, 400, 100
-    sent_after_huge: list[int] = []
-    start = time.monotonic()
-    for index in range(count):
-        due = start + index * period
-        while (now := time.monotonic()) < due:
-            harness.rig.executor.spin_once(timeout_sec=max(0.0, min(0.002, due - now)))
-        sec = 100 + index
-        harness.publisher.publish(joint_state(sec, ARM, rng.uniform(-0.5, 0.5, 7),
-                                              np.zeros(7)))
-        if index == huge_at:
-            hostile.publish(huge)
-        if index >= huge_at:
-            sent_after_huge.append(sec)
-    harness.rig.spin_until(lambda: harness.node.rejection_counts, 10.0)  # 16 MB, reliable
-    harness.rig.spin_for(0.5)
+    harness = RawHarness(ros_rig, ros_context, ros_namespace, **{"qos.depth": 25})
+    received_at: dict[int, float] = {}
+    harness.rig.probe.create_subscription(
+        JointState, f"{ros_namespace}/robot_dynamics/gravity",
+        lambda m: received_at.setdefault(m.header.stamp.sec, time.monotonic()), RELIABLE_ALL)
+    sender = subprocess.Popen(
+        [sys.executable, str(HUGE_SENDER), harness.topic, "1000000"], env=ros_env,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        ready = []
+        reader = threading.Thread(target=lambda: ready.append(sender.stdout.readline()),
+                                  daemon=True)
+        reader.start()
+        harness.rig.spin_until_or_fail(lambda: ready, 60.0, "the sender never matched")
+        assert ready[0].strip() == "ready", ready
+        rng = np.random.default_rng(5)
+        harness.answer(1, np.zeros(7))
+        period, count, huge_at = 0.01, 400, 100
+        sent_after_huge: list[int] = []
+        sent_at: dict[int, float] = {}
+        start = time.monotonic()
+        for index in range(count):
+            due = start + index * period
+            while (now := time.monotonic()) < due:
+                harness.rig.executor.spin_once(timeout_sec=max(0.0, min(0.002, due - now)))
+            sec = 100 + index
+            harness.publisher.publish(joint_state(sec, ARM, rng.uniform(-0.5, 0.5, 7),
+                                                  np.zeros(7)))
+            sent_at[sec] = time.monotonic()
+            if index == huge_at:
+                sender.stdin.write("go\n")
+                sender.stdin.flush()
+            if index >= huge_at:
+                sent_after_huge.append(sec)
+        harness.rig.spin_until(lambda: harness.node.rejection_counts, 10.0)  # 16 MB, reliable
+        harness.rig.spin_for(0.5)
+    finally:
+        try:
+            sender.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            sender.kill()
+            sender.communicate()
+    assert sender.returncode == 0
     assert harness.node.rejection_counts == {"too_many_names": 1}
     answered = {m.header.stamp.sec for m in harness.gravity}
     ratio = sum(sec in answered for sec in sent_after_huge) / len(sent_after_huge)
-    print(f"1e6 names: {ratio:.1%} of {len(sent_after_huge)} good messages answered")
+    latency = max(received_at[sec] - sent_at[sec] for sec in sent_after_huge
+                  if sec in received_at)
+    print(f"1e6 names: {ratio:.1%} of {len(sent_after_huge)} good messages answered, "
+          f"longest answer {latency * 1e3:.0f} ms")
     assert ratio >= 0.95, f"{ratio:.1%} of the good messages after the huge one answered"
     lines = [line for line in harness.log if "too_many_names" in line]
     assert lines and "1000000 names (more than 4096)" in lines[0], harness.log
