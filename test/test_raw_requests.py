@@ -40,8 +40,11 @@ LOCKED = {"panda_finger_joint1": 0.02}
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 BIG_REQUEST = Path(__file__).with_name("_big_request_process.py")
 #: Longest pause of the 200 Hz torque stream allowed while a 200 MB request is refused, s:
-#: in process (rclpy's take of the bytes holds the GIL) and with the worker taking them.
-MAX_GAP_IN_PROCESS, MAX_GAP_WORKER = 3.0, 0.5
+#: in process (rclpy's take of the bytes holds the GIL: ~1.3 s measured) and with the worker
+#: taking them (then only scheduling: the sender and the DDS threads shipping 200 MB hold the
+#: two cores; 0.55 s seen once with another suite running beside this one). That the bytes
+#: never reach the node's process with the worker is asserted on the graph, not timed.
+MAX_GAP_IN_PROCESS, MAX_GAP_WORKER = 3.0, 1.0
 
 
 def node_named(context, name: str, namespace: str, raw: bool, **parameters) -> DynamicsNode:
@@ -392,6 +395,10 @@ def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
     # cores, so not every input is answered (typed: 609 in 36.5 s, 8 % of 200 Hz).
     assert len(during) >= 0.25 * 200 * (finished - started), (len(during), finished - started)
     assert gaps.max() < (MAX_GAP_WORKER if worker else MAX_GAP_IN_PROCESS), gaps.max()
+    # Who took the 200 MB: the worker's node alone, or the node itself.
+    takers = {info.node_name for info in rig.probe.get_subscriptions_info_by_topic(
+        f"{ros_namespace}/robot_dynamics/forward_dynamics/request")}
+    assert takers == ({"robot_dynamics_fd_worker"} if worker else {"robot_dynamics"}), takers
     # Counted once (joint_states that waited out a stall may add too_old: not asserted here).
     assert rig.spin_until(lambda: first_rejections(rig).get("bad_forward_dynamics_request")
                           == 1, timeout=5.0), first_rejections(rig)
