@@ -21,6 +21,7 @@ import pytest
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from test_forward_dynamics_errors import make_request
 from trajectory_msgs.msg import JointTrajectory
@@ -295,3 +296,75 @@ def test_the_worker_never_outlives_its_node(ros_env, venv_bin, tmp_path, ros_nam
             assert "forward-dynamics worker" in (tmp_path / "node.log").read_text()
     finally:
         ros_test_utils.kill_process_group(node)
+
+
+@pytest.mark.parametrize("when", ["worker_starting", "running"])
+def test_ctrl_c_to_the_process_group_stops_node_and_worker_quietly(
+        ros_env, venv_bin, tmp_path, ros_namespace, when):
+    """Ctrl-C in a terminal signals the whole foreground group: the worker gets SIGINT too.
+
+    Its lifetime is the node's (SIGTERM, parent death, the socket's end), so it ignores SIGINT:
+    no KeyboardInterrupt traceback while it is still importing (seen in CI when the group was
+    signalled 0.5 s after start), and no "worker stopped; restarting" from a node that is
+    itself stopping.
+    """
+    script = venv_bin / "dynamics_node"
+    command = ([str(script)] if script.exists()
+               else [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node"])
+    command += ["--ros-args", "-p", "robot:=ur5", "-p", "forward_dynamics.worker:=true",
+                "-r", f"__ns:={ros_namespace}"]
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(command, ros_env, log, cwd=REPO)
+    try:
+        worker = _worker_of(psutil.Process(node.pid), WORKER_START)
+        if when == "running":
+            time.sleep(5.0)  # its imports and model load take 1-3 s here
+        os.killpg(node.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        status = node.wait(15.0)
+        assert _gone(worker, 10.0)
+        text = log.read_text(errors="replace")
+        assert status == 0, text
+        assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
+        assert "restarting in" not in text, text
+    finally:
+        ros_test_utils.kill_process_group(node)
+
+
+def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig, ur5):
+    """Stopped worker (SIGSTOP: as a hung one, or one in a long batch that holds its GIL).
+
+    The node sends its state after every parameter change. Each state (the URDF inside) is
+    ~13 kB for the UR5; blocking sends filled the 208 kB socket after ~15 unread states and
+    then froze the node's executor: no torques, no parameter answers, no diagnostics (found
+    by a hostile review). Now: every change returns, joint_states keep being answered, the
+    silence is reported, and once the worker reads again it serves the newest state.
+    """
+    rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    rng = np.random.default_rng(3)
+    q, v, tau = (rng.uniform(-1, 1, (2, ur5.dof)) for _ in range(3))
+    assert rig.ask("before", ur5.joint_names, q, v, tau)[1] is None
+    pid = int(rig.diagnostics()["forward_dynamics_worker_pid"])
+    gravity = rig.collect(JointState, "/robot_dynamics/gravity")
+    states = rig.probe.create_publisher(JointState, "/joint_states", 10)
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        for index in range(40):  # far more than the socket holds
+            value = [0.0, -9.81 * (1 + 0.01 * index), 0.0]
+            result = rig.node.set_parameters([Parameter("gravity", value=value)])[0]
+            assert result.successful, result.reason
+            states.publish(JointState(name=list(ur5.joint_names),
+                                      position=[0.1 * index] * ur5.dof))
+            rig.spin_for(0.02)
+        assert rig.spin_until(lambda: len(gravity) >= 30, timeout=5.0), len(gravity)
+        assert rig.spin_until(lambda: float(rig.diagnostics()
+                                            ["forward_dynamics_worker_silent_s"]) > 2.0,
+                              timeout=10.0)
+        status = rig.node.diagnostics_status()
+        assert status.level >= DiagnosticStatus.WARN and "worker silent" in status.message
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    newest = RobotDynamics(load_model(robot="ur5"), (0.0, -9.81 * 1.39, 0.0))
+    expected = newest.forward_dynamics_batch(q, v, tau)
+    until_answered(rig, "after", ur5.joint_names, q, v, tau, lambda response, error: (
+        error is None and np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
+    assert rig.spin_until(lambda: "worker silent" not in rig.node.diagnostics_status().message)

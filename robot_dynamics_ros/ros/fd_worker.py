@@ -40,11 +40,14 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import asdict
+import fcntl
 import json
 from multiprocessing.connection import Connection
 import os
+import pickle
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -61,6 +64,64 @@ BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
 POLL_PERIOD = 0.02
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
+#: The worker says it is alive this often, s; silent for longer than SILENT_AFTER s, it is
+#: reported (WARN): busy with a long batch (which holds its GIL), stopped, or hung.
+HEARTBEAT_PERIOD, SILENT_AFTER = 0.5, 2.0
+
+
+def frame(message) -> bytes:
+    """``message`` as one frame of ``multiprocessing.connection.Connection`` (what it reads)."""
+    payload = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    if len(payload) > 0x7FFFFFFF:
+        return struct.pack("!i", -1) + struct.pack("!Q", len(payload)) + payload
+    return struct.pack("!i", len(payload)) + payload
+
+
+class StateSender:
+    """Node → worker states that never block the node's executor; only the newest is kept.
+
+    The socket is written without blocking (``O_NONBLOCK`` only around the write: the same
+    descriptor is read blocking-free by ``Connection.poll``/``recv`` in the same thread). A
+    frame that the socket did not take whole is finished first; a state that finds another
+    one still waiting replaces it. So a worker that does not read (a long batch, stopped,
+    hung) leaves at most one frame in flight and one waiting, and the node goes on serving.
+    """
+
+    def __init__(self, fd: int):
+        self._fd = fd
+        self._partial = memoryview(b"")  # the rest of a frame already started
+        self._waiting: bytes | None = None  # the newest frame not started yet
+
+    def send(self, message) -> None:
+        """Queue ``message`` (replacing any waiting one) and write what the socket takes.
+
+        :raises OSError: the worker's end is closed.
+        """
+        self._waiting = frame(message)
+        self.flush()
+
+    @property
+    def pending(self) -> bool:
+        """True while some state has not been written yet."""
+        return bool(self._partial) or self._waiting is not None
+
+    def flush(self) -> None:
+        """Write as much as the socket takes now. :raises OSError: the worker's end is closed."""
+        flags = fcntl.fcntl(self._fd, fcntl.F_GETFL)
+        fcntl.fcntl(self._fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        try:
+            while True:
+                if not self._partial:
+                    if self._waiting is None:
+                        return
+                    self._partial, self._waiting = memoryview(self._waiting), None
+                try:
+                    written = os.write(self._fd, self._partial)
+                except BlockingIOError:
+                    return
+                self._partial = self._partial[written:]
+        finally:
+            fcntl.fcntl(self._fd, fcntl.F_SETFL, flags)
 
 
 class WorkerSupervisor:
@@ -78,6 +139,8 @@ class WorkerSupervisor:
         self._topics = raw_requests.BatchTopics().resolved(node)
         self._process: subprocess.Popen | None = None
         self._connection: Connection | None = None
+        self._sender: StateSender | None = None
+        self._heard_at = 0.0  # monotonic time of the worker's last message
         self._sent_token = None
         self._started_at = 0.0
         self._restart_at: float | None = None
@@ -108,10 +171,15 @@ class WorkerSupervisor:
                    "--namespace", node.get_namespace(),
                    "--hardware-id", node.get_fully_qualified_name(),
                    "--topics", json.dumps(asdict(self._topics))]
-        self._process = subprocess.Popen(command, env=environment, pass_fds=(child.fileno(),))
+        # A session of its own: Ctrl-C in a terminal signals the foreground process group,
+        # and the worker's lifetime is the node's (SIGTERM from close(), PDEATHSIG, EOF).
+        self._process = subprocess.Popen(command, env=environment, pass_fds=(child.fileno(),),
+                                         start_new_session=True)
         child.close()
         self._connection = Connection(parent.detach())
+        self._sender = StateSender(self._connection.fileno())
         self._started_at, self.ready, self.stats = time.monotonic(), False, {}
+        self._heard_at = self._started_at
         self._sent_token = None
         self._send_state()
         self._logger.info(f"forward-dynamics worker started (pid {self._process.pid})")
@@ -119,7 +187,7 @@ class WorkerSupervisor:
     def _send_state(self) -> None:
         token = self._changed()
         try:
-            self._connection.send(("state", self._state()))
+            self._sender.send(("state", self._state()))
         except OSError:  # the worker is gone; poll() notices the exit and restarts it
             return
         self._sent_token = token
@@ -145,6 +213,11 @@ class WorkerSupervisor:
         if code is not None:
             self._exited(code, now)
             return
+        if self._sender.pending:
+            try:
+                self._sender.flush()
+            except OSError:
+                pass  # gone: the next poll sees the exit
         self.push()
 
     def push(self) -> None:
@@ -180,6 +253,7 @@ class WorkerSupervisor:
         try:
             while self._connection.poll():
                 kind, value = self._connection.recv()
+                self._heard_at = time.monotonic()
                 if kind == "ready":
                     self.ready = True
                 elif kind == "stats":
@@ -210,6 +284,7 @@ class WorkerSupervisor:
         """
         running = self._process is not None and self.ready
         counts = self.counts()
+        silent = time.monotonic() - self._heard_at if running else 0.0
         values = {kv.key: kv.value for kv in status.values}
         for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
             values[key] = str(int(values.get(key, 0)) + counts[key])
@@ -221,8 +296,14 @@ class WorkerSupervisor:
             ("starting" if self._process is not None else "restarting"),
             "forward_dynamics_worker_pid": str(self.pid or ""),
             "forward_dynamics_worker_restarts": str(self.restarts),
-            "forward_dynamics_worker_last_exit": self.last_exit})
+            "forward_dynamics_worker_last_exit": self.last_exit,
+            "forward_dynamics_worker_silent_s": f"{silent:.1f}"})
         status.values = [KeyValue(key=key, value=value) for key, value in values.items()]
+        if silent > SILENT_AFTER:
+            if status.level == DiagnosticStatus.OK:
+                status.level = DiagnosticStatus.WARN
+            status.message = (f"{status.message}; forward-dynamics worker silent for "
+                              f"{silent:.1f} s (a long batch, stopped or hung)")
         if not running and (self._process is None or self.restarts):
             # down after an exit: forward dynamics is not served meanwhile (the first start
             # is part of the node's start, like waiting for the first joint_states)
@@ -264,6 +345,9 @@ class _WorkerNode(Node):
 
     def __init__(self, options, connection: Connection, first: ServingState):
         super().__init__(options.name, namespace=options.namespace)
+        # run_node has just installed its stop-flag handler for SIGINT too: the worker keeps
+        # ignoring it (see fd_worker_process); SIGTERM still stops it cleanly.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         self.connection, self.parent = connection, options.parent
         self.parent_gone = False
         log = self._log
@@ -273,6 +357,7 @@ class _WorkerNode(Node):
             topics=raw_requests.BatchTopics(**json.loads(options.topics)),
             on_receive=self.read_states, on_answered=self.send_stats)
         self._sent_stats = None
+        self._said_alive_at = 0.0
         self.create_timer(POLL_PERIOD, self.poll)
         try:
             connection.send(("ready", os.getpid()))
@@ -292,6 +377,13 @@ class _WorkerNode(Node):
         """Timer: apply new states, send changed counts, notice that the node is gone."""
         self.read_states()
         self.send_stats()
+        now = time.monotonic()
+        if now - self._said_alive_at >= HEARTBEAT_PERIOD:
+            self._said_alive_at = now
+            try:
+                self.connection.send(("alive", None))
+            except OSError:
+                self.parent_gone = True
         if os.getppid() != self.parent:
             self.parent_gone = True
 

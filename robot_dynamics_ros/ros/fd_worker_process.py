@@ -1,9 +1,11 @@
 """Entry point of the forward-dynamics worker process (``python -m`` of this module).
 
-Before anything heavy is imported (rclpy, Pinocchio: a second or more of CPU), the process
-asks the kernel for SIGTERM when its parent dies (``prctl(PR_SET_PDEATHSIG)``, Linux) and
-lowers its priority by :data:`WORKER_NICE`, so that even its start-up yields the CPU to the
-node's torque path. Then :func:`robot_dynamics_ros.ros.fd_worker.main` runs it.
+First of all the worker ignores SIGINT: its lifetime is the node's (SIGTERM from the node,
+the parent's death, the end of the socket). Before anything heavy is imported (rclpy,
+Pinocchio: a second or more of CPU), the process asks the kernel for SIGTERM when its parent
+dies (``prctl(PR_SET_PDEATHSIG)``, Linux) and lowers its priority by :data:`WORKER_NICE`, so
+that even its start-up yields the CPU to the node's torque path. Then
+:func:`robot_dynamics_ros.ros.fd_worker.main` runs it.
 """
 
 import ctypes
@@ -27,6 +29,7 @@ def die_with_parent() -> None:
 
 def main() -> int:
     """Set up the process, then run the worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
     os.nice(WORKER_NICE)
     from robot_dynamics_ros.ros.fd_worker import main as worker_main
