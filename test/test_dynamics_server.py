@@ -26,6 +26,19 @@ import sys
 
 import numpy as np
 import pytest
+from server_harness import (
+    CLOSED_FORM,
+    L1,
+    L2,
+    M1,
+    M2,
+    NAMES,
+    SAME_CORE,
+    URDF,
+    Q,
+    gravity_of,
+    make_server,
+)
 from urdf_factory import (
     inertial_xml,
     joint_xml,
@@ -44,44 +57,10 @@ from robot_dynamics_ros.server.dynamics_server import (
     ERROR,
     OK,
     WARN,
-    DynamicsServer,
     Outputs,
     Rejection,
 )
 from robot_dynamics_ros.server.settings import PARAMETERS, SettingsError, settings_from_values
-
-M1, M2, L1, L2 = 1.0, 2.0, 0.5, 0.4  # kg, kg, m, m
-NAMES = ("joint1", "joint2")
-URDF = planar_2r_point_masses(M1, M2, L1, L2)
-CLOSED_FORM = 1e-9
-SAME_CORE = 1e-12
-Q = np.array([0.3, -0.7])  # rad
-
-
-def gravity_of(q) -> np.ndarray:
-    """Closed-form g(q) of the notes' Example 3 (N·m)."""
-    return planar_2r_closed_form(M1, M2, L1, L2, q, (0.0, 0.0), (0.0, 0.0)).g
-
-
-class Log(list):
-    """The server's log sink: (level, text) pairs."""
-
-    def __call__(self, level: str, text: str) -> None:
-        self.append((level, text))
-
-    def containing(self, text: str, level: str | None = None) -> list[str]:
-        return [line for lvl, line in self if text in line and (level is None or lvl == level)]
-
-
-def make_server(urdf: str = URDF, active: bool = True, load: bool = True, **values):
-    """A server for ``urdf`` with the parameter ``values`` (``__`` stands for ``.``)."""
-    values = {name.replace("__", "."): value for name, value in values.items()}
-    values.setdefault("robot_description", urdf)
-    log = Log()
-    server = DynamicsServer(settings_from_values(values), log, active, now=0.0)
-    if load:
-        assert server.load_initial(0.0), log
-    return server, log
 
 
 def feed(server, q, now, stamp_ns=0, names=NAMES, velocities=None, efforts=(), **kwargs):

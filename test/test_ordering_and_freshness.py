@@ -17,7 +17,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 import numpy as np
 import pytest
-from urdf_factory import planar_2r_closed_form, planar_2r_point_masses
+from server_harness import (
+    CLOSED_FORM,
+    NAMES,
+    SAME_CORE,
+    URDF,
+    Log,
+    Q,
+    gravity_of,
+    make_server,
+)
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
@@ -32,12 +41,6 @@ from robot_dynamics_ros.server.dynamics_server import (
 )
 from robot_dynamics_ros.server.settings import settings_from_values
 
-M1, M2, L1, L2 = 1.0, 2.0, 0.5, 0.4  # kg, kg, m, m
-NAMES = ("joint1", "joint2")
-URDF = planar_2r_point_masses(M1, M2, L1, L2)
-CLOSED_FORM = 1e-9
-SAME_CORE = 1e-12
-Q = np.array([0.3, -0.7])  # rad
 HOUR_NS = 3600 * 10**9
 MS = 1_000_000  # ns
 PANDA = {"robot": "panda", "locked_joints": ["panda_finger_joint1"], "locked_positions": [0.02]}
@@ -45,36 +48,11 @@ PANDA = {"robot": "panda", "locked_joints": ["panda_finger_joint1"], "locked_pos
 PANDA_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
 
-class Log(list):
-    """The server's log sink: (level, text) pairs."""
-
-    def __call__(self, level: str, text: str) -> None:
-        self.append((level, text))
-
-    def containing(self, text: str, level: str | None = None) -> list[str]:
-        return [line for lvl, line in self if text in line and (level is None or lvl == level)]
-
-
-def make_server(**values) -> tuple[DynamicsServer, Log]:
-    """A loaded server (planar 2R unless ``robot``); ``__`` in names stands for ``.``."""
-    values = {name.replace("__", "."): value for name, value in values.items()}
-    if "robot" not in values:
-        values.setdefault("robot_description", URDF)
-    log = Log()
-    server = DynamicsServer(settings_from_values(values), log, True, now=0.0)
-    assert server.load_initial(0.0), log
-    return server, log
-
-
 def feed(server, q, now, stamp_ns=0, names=NAMES, velocities=(), efforts=(), clock_ns=0,
          **kwargs):
     return server.on_joint_state(list(names), [float(x) for x in q],
                                  [float(x) for x in velocities], [float(x) for x in efforts],
                                  stamp_ns, now, clock_ns=clock_ns, **kwargs)
-
-
-def gravity_of(q) -> np.ndarray:
-    return planar_2r_closed_form(M1, M2, L1, L2, q, (0.0, 0.0), (0.0, 0.0)).g
 
 
 def everyone_listens(output: str) -> bool:
