@@ -299,53 +299,11 @@ def raw_driver(bench):
             self.node.create_subscription(message_type, topic, callback, qos or self.reliable,
                                           raw=True)
 
-        def stream(self, server, message, topics, count, rate, measure_cpu=True) -> dict:
-            self.segment += 1
-            segment = self.segment
+        def outgoing(self, message, segment):
+            """The serialized message with (segment, index + 1) patched into its stamp."""
             template = serialize_message(message)
             head, tail = template[:4], template[12:]
-            send_ns = np.full(count, -1, dtype=np.int64)
-            for topic in topics:
-                self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
-            publisher = self.publisher(f"{server.namespace}/joint_states", type(message),
-                                       self.best_effort)
-            period_ns = int(1e9 / rate)
-            done = threading.Event()
-
-            def publish_all():
-                start = time.perf_counter_ns() + 20_000_000
-                for index in range(count):
-                    data = head + stamp.pack(segment, index + 1) + tail
-                    deadline = start + index * period_ns
-                    while True:
-                        remaining = deadline - time.perf_counter_ns()
-                        if remaining <= 0:
-                            break
-                        time.sleep(remaining * 1e-9 if remaining > 200_000 else 0)
-                    send_ns[index] = time.perf_counter_ns()
-                    publisher.publish(data)
-                done.set()
-
-            cpu_before = server.cpu_seconds() if measure_cpu else 0.0
-            wall_before = time.perf_counter()
-            thread = threading.Thread(target=publish_all, daemon=True)
-            thread.start()
-            self.spin_until(done.is_set, count / rate * 3 + 30)
-            sent_seconds = (send_ns[-1] - send_ns[0]) * 1e-9 if count > 1 else 0.0
-            self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in topics), 0.5)
-            cpu = server.cpu_seconds() - cpu_before if measure_cpu else float("nan")
-            wall = time.perf_counter() - wall_before
-            thread.join(5.0)
-            result = {"messages": count, "rate_hz": rate,
-                      "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
-                      "cpu_s": cpu, "wall_s": wall, "topics": {}}
-            for topic in topics:
-                received = self.receive_ns.pop(topic)
-                ok = received >= 0
-                result["topics"]["gravity"] = {
-                    "received": int(ok.sum()),
-                    "rtt_us": ((received[ok] - send_ns[ok]) / 1e3).tolist()}
-            return result
+            return lambda index: head + stamp.pack(segment, index + 1) + tail
 
     return RawDriver()
 

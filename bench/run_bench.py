@@ -198,6 +198,15 @@ class Driver:
             self.executor.spin_once(timeout_sec=0.02)
         return condition()
 
+    def outgoing(self, message, segment: int):
+        """``index -> what to publish``: ``message`` stamped (``segment``, ``index + 1``)."""
+        message.header.stamp.sec = segment
+
+        def at(index: int):
+            message.header.stamp.nanosec = index + 1
+            return message
+        return at
+
     def stream(self, server: Server, message, topics: list[str], count: int, rate: float,
                measure_cpu: bool = True) -> dict:
         """Publish ``count`` joint_states at ``rate`` Hz to ``server``; RTT, loss and CPU."""
@@ -211,19 +220,20 @@ class Driver:
         period_ns = int(1e9 / rate)
         done = threading.Event()
 
+        outgoing = self.outgoing(message, segment)
+
         def publish_all():
-            message.header.stamp.sec = segment
             start = time.perf_counter_ns() + 20_000_000
             for index in range(count):
+                data = outgoing(index)
                 deadline = start + index * period_ns
                 while True:
                     remaining = deadline - time.perf_counter_ns()
                     if remaining <= 0:
                         break
                     time.sleep(remaining * 1e-9 if remaining > 200_000 else 0)
-                message.header.stamp.nanosec = index + 1
                 send_ns[index] = time.perf_counter_ns()
-                publisher.publish(message)
+                publisher.publish(data)
             done.set()
 
         cpu_before = server.cpu_seconds() if measure_cpu else 0.0
