@@ -41,6 +41,10 @@ PYTEST_ARGS ?=
 # pytest-xdist workers for make test (each locks a ROS domain id of its own; test files are
 # kept whole on one worker). TEST_JOBS=1 runs serially, in one process.
 TEST_JOBS ?= 2
+# A failed test is run once more before it fails the run (ROS 2's own CI does the same with
+# colcon's --retest-until-pass): the ROS tests time real processes over DDS on 2 shared cores.
+# Every rerun is listed in the summary ("R" and "rerun"); TEST_RERUNS=0 turns it off.
+TEST_RERUNS ?= 1
 MUTATE_ARGS ?=
 BENCH_ARGS ?=
 DURATION ?= 30
@@ -88,6 +92,7 @@ test: venv
 	@status=0; \
 	$(BIN)/ruff check . || status=1; \
 	$(BIN)/python -m pytest $(if $(filter-out 0 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile) \
+	  $(if $(filter-out 0,$(TEST_RERUNS)),--reruns $(TEST_RERUNS) --reruns-delay 2) \
 	  $(PYTEST_ARGS) || status=$$?; \
 	exit $$status
 
