@@ -92,7 +92,7 @@ test: venv
 	@status=0; \
 	$(BIN)/ruff check . || status=1; \
 	$(BIN)/python -m pytest $(if $(filter-out 0 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile) \
-	  $(if $(filter-out 0,$(TEST_RERUNS)),--reruns $(TEST_RERUNS) --reruns-delay 2) \
+	  $(if $(filter-out 0,$(TEST_RERUNS)),--reruns $(TEST_RERUNS) --reruns-delay 2 -raR) \
 	  $(PYTEST_ARGS) || status=$$?; \
 	exit $$status
 
