@@ -46,40 +46,26 @@ def test_invalid_start_up_configuration_exits_1_with_one_fatal_line(ros_env, ros
     assert 'cannot load the robot model' not in out or parameter in ('robot', 'urdf_path'), out
 
 
-@pytest.mark.parametrize('value, reason', [
-    ('[0.1, 0.2]', 'torque_offsets needs 6 values (one per joint: shoulder_pan_joint, '
-                   'shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, '
-                   'wrist_3_joint) or none, got 2'),
-    ('[0.1, .nan, 0.0, 0.0, 0.0, 0.0]', 'torque_offsets must be finite, got '
-                                        '[0.1, nan, 0.0, 0.0, 0.0, 0.0]'),
-], ids=['length', 'nan'])
-def test_bad_torque_offsets_at_start_up_exit_1_with_the_reason(ros_env, value, reason):
-    """The calibration's ``torque_offsets`` (issue 14): wrong length or NaN is no start."""
-    process, out, _ = ros_test_utils.communicate_in_session(
-        [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args',
-         '-p', 'robot:=ur5', '-p', f'torque_offsets:={value}'],
-        dict(ros_env, PYTHONPATH=str(ROOT)), timeout=60,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    assert process.returncode == 1, out
-    assert 'Traceback' not in out, out
-    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
-    assert len(fatal) == 1 and fatal[0].endswith(f'cannot start: {reason}'), out
+_JOINTS = ('(one per joint: shoulder_pan_joint, shoulder_lift_joint, elbow_joint, '
+           'wrist_1_joint, wrist_2_joint, wrist_3_joint) or none, got 2')
 
 
-@pytest.mark.parametrize('value, reason', [
-    ('[1.0, 0.0, 1.0, 1.0, 1.0, 1.0]', 'torque_scales values must be > 0, got '
-                                       '[1.0, 0.0, 1.0, 1.0, 1.0, 1.0]'),
-    ('[1.0, .nan, 1.0, 1.0, 1.0, 1.0]', 'torque_scales must be finite, got '
-                                        '[1.0, nan, 1.0, 1.0, 1.0, 1.0]'),
-    ('[1.0, 1.1]', 'torque_scales needs 6 values (one per joint: shoulder_pan_joint, '
-                   'shoulder_lift_joint, elbow_joint, wrist_1_joint, wrist_2_joint, '
-                   'wrist_3_joint) or none, got 2'),
-], ids=['zero', 'nan', 'length'])
-def test_bad_torque_scales_at_start_up_exit_1_with_the_reason(ros_env, value, reason):
-    """The identification's ``torque_scales`` (issue 14): 0, NaN or a wrong length: no start."""
+@pytest.mark.parametrize('parameter, value, reason', [
+    ('torque_offsets', '[0.1, 0.2]', f'torque_offsets needs 6 values {_JOINTS}'),
+    ('torque_offsets', '[0.1, .nan, 0.0, 0.0, 0.0, 0.0]',
+     'torque_offsets must be finite, got [0.1, nan, 0.0, 0.0, 0.0, 0.0]'),
+    ('torque_scales', '[1.0, 0.0, 1.0, 1.0, 1.0, 1.0]',
+     'torque_scales values must be > 0, got [1.0, 0.0, 1.0, 1.0, 1.0, 1.0]'),
+    ('torque_scales', '[1.0, .nan, 1.0, 1.0, 1.0, 1.0]',
+     'torque_scales must be finite, got [1.0, nan, 1.0, 1.0, 1.0, 1.0]'),
+    ('torque_scales', '[1.0, 1.1]', f'torque_scales needs 6 values {_JOINTS}'),
+], ids=['offsets-length', 'offsets-nan', 'scales-zero', 'scales-nan', 'scales-length'])
+def test_bad_drive_calibration_at_start_up_exit_1_with_the_reason(ros_env, parameter, value,
+                                                                  reason):
+    """Issue 14's ``torque_offsets`` / ``torque_scales``: wrong length, NaN, scale 0: no start."""
     process, out, _ = ros_test_utils.communicate_in_session(
         [sys.executable, '-m', 'robot_dynamics_ros.ros.dynamics_node', '--ros-args',
-         '-p', 'robot:=ur5', '-p', f'torque_scales:={value}'],
+         '-p', 'robot:=ur5', '-p', f'{parameter}:={value}'],
         dict(ros_env, PYTHONPATH=str(ROOT)), timeout=60,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert process.returncode == 1, out
