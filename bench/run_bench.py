@@ -89,9 +89,21 @@ class Server:
         return process
 
     def cpu_seconds(self) -> float:
-        """User + system CPU time of the process (and its children), s."""
+        """User + system CPU time of the process and its children (running or ended), s.
+
+        A running child (the dynamics node's forward-dynamics worker) is counted too: its
+        CPU is the node's.
+        """
         times = self.psutil_process.cpu_times()
-        return times.user + times.system + times.children_user + times.children_system
+        running = 0.0
+        for child in self.psutil_process.children(recursive=True):
+            try:
+                child_times = child.cpu_times()
+            except psutil.Error:  # ended meanwhile: it is in children_* once reaped
+                continue
+            running += child_times.user + child_times.system
+        return (times.user + times.system + times.children_user + times.children_system
+                + running)
 
     def rss_mib(self) -> float:
         """Resident set size, MiB."""

@@ -62,15 +62,19 @@ class JointStateMerger:
         self.ignored_names = frozenset(ignored_names)
         self.max_names = max_names
         dof = len(self.joint_names)
-        self.positions = np.zeros(dof)
-        self.velocities = np.zeros(dof)
-        self.efforts = np.zeros(dof)
+        # One block, so that update_all merges a whole message with one copy.
+        self._state = np.zeros((3, dof))
+        self.positions, self.velocities, self.efforts = self._state  # row views
         self.known = np.zeros(dof, dtype=bool)
         self._complete = False
         #: Newest accepted stamp over all joints (ns): the ordering check of a message that
         #: names every joint, without a numpy reduction.
         self._newest_stamp_ns = 0
+        #: Stamp of the newest message that named every joint (ns): with ``last_stamp_ns``
+        #: (the joints' own, from partial messages) the newest stamp of each joint.
+        self._full_stamp_ns = 0
         self.efforts_known = np.zeros(dof, dtype=bool)
+        self._efforts_all_known = False  # every entry of efforts_known is True
         self.last_stamp_ns = np.zeros(dof, dtype=np.int64)
         #: When each joint's velocity / effort was last given (receive time, s; -inf: never).
         self.velocity_received = np.full(dof, -np.inf)
@@ -78,6 +82,8 @@ class JointStateMerger:
         #: Receive time of the last message that gave every joint's velocity (the fast path of
         #: :meth:`age_out`: while it is recent, no velocity can be too old).
         self._all_velocities_at = -math.inf
+        #: The same for efforts: the last message that gave every joint a finite effort.
+        self._all_efforts_at = -math.inf
         self._index_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple]] = {}
 
     @property
@@ -199,8 +205,12 @@ class JointStateMerger:
         if stamp_ns:
             # A message naming every joint is checked against the newest stamp (a Python int);
             # a partial one against the newest stamp of its own joints.
-            newest = (self._newest_stamp_ns if accepted.matched == len(self.joint_names)
-                      else int(self.last_stamp_ns[state_index].max(initial=0)))
+            if accepted.matched == len(self.joint_names):
+                newest = self._newest_stamp_ns
+            elif accepted.matched:
+                newest = max(self._full_stamp_ns, int(self.last_stamp_ns[state_index].max()))
+            else:
+                newest = 0  # none of the model's joints: no ordering
             if stamp_ns < newest:
                 return JointStateUpdate(
                     False,
@@ -228,13 +238,78 @@ class JointStateMerger:
             finite = np.isfinite(selected_efforts)
             self.efforts[state_index[finite]] = selected_efforts[finite]
             self.efforts_known[state_index] = finite
+            self._efforts_all_known = False  # maybe not; update_all finds out
             self.effort_received[state_index[finite]] = received
         if not self._complete:
             self.known[state_index] = True
         if stamp_ns:
-            self.last_stamp_ns[state_index] = stamp_ns
+            if accepted.matched == len(self.joint_names):
+                self._full_stamp_ns = stamp_ns  # not older than any joint's: checked above
+            else:
+                self.last_stamp_ns[state_index] = stamp_ns
             self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
         return accepted
+
+    def gather_index(self, names, columns) -> np.ndarray | None:
+        """Where :meth:`update_all` finds each joint's values in a flat array, or None.
+
+        :param names: the message's joint names (a tuple; the index is cached per tuple).
+        :param columns: where position, velocity and effort start in the flat array
+            (None: the message has none), e.g. ``(0, 9, 18)`` for three fields of 9 names.
+        :return: the (k, dof) flat indices, k = fields present, rows in model order; None
+            when the message does not name every joint of the model, names one twice or
+            has more than ``max_names`` names (then only :meth:`update` can take it).
+        """
+        names = tuple(names)
+        if len(names) > self.max_names:
+            return None
+        message_index, state_index, _, duplicates, accepted, _ = self._indices(names)
+        if duplicates or accepted.matched != len(self.joint_names):
+            return None
+        order = np.empty(len(self.joint_names), dtype=np.intp)
+        order[state_index] = message_index
+        return np.stack([order + start for start in columns if start is not None])
+
+    def update_all(self, gathered: np.ndarray, has_velocity: bool, has_effort: bool,
+                   stamp_ns: int = 0, received: float = 0.0, clock_ns: int = 0,
+                   max_stamp_age_ns: int = 0) -> bool:
+        """Merge a message that names every joint, values already in model order.
+
+        The fast form of :meth:`update` for the steady state of a stream (the raw lane):
+        ``gathered`` (k, dof) holds the positions, then the velocities and efforts if the
+        message has them (see :meth:`gather_index`). It merges only a message that
+        :meth:`update` would accept with every value finite, with the same effect;
+
+        :return: True: merged. False: the state is untouched and :meth:`update` must judge
+            the message (a non-finite value, a stamp out of order or too old or new).
+        """
+        if not np.isfinite(gathered).all():
+            return False
+        if stamp_ns:
+            if clock_ns and max_stamp_age_ns and abs(clock_ns - stamp_ns) > max_stamp_age_ns:
+                return False
+            if stamp_ns < self._newest_stamp_ns:
+                return False
+            self._newest_stamp_ns = self._full_stamp_ns = stamp_ns
+        state = self._state
+        if has_velocity and has_effort:
+            state[:] = gathered
+        else:
+            state[0] = gathered[0]
+            if has_velocity:
+                state[1] = gathered[1]
+            elif has_effort:
+                state[2] = gathered[1]
+        if has_velocity:
+            self._all_velocities_at = received
+        if has_effort:
+            self._all_efforts_at = received
+            if not self._efforts_all_known:
+                self.efforts_known[:] = True
+                self._efforts_all_known = True
+        if not self._complete:
+            self.known[:] = True
+        return True
 
     def age_out(self, now: float, max_age: float) -> None:
         """Forget velocities last given more than ``max_age`` s before ``now``: they become 0.
@@ -250,7 +325,13 @@ class JointStateMerger:
 
     def age_out_efforts(self, now: float, max_age: float) -> None:
         """Mark efforts last given more than ``max_age`` s before ``now`` unknown."""
-        self.efforts_known[self.effort_received < now - max_age] = False
+        oldest = now - max_age
+        if self._all_efforts_at < oldest:
+            received = np.maximum(self.effort_received, self._all_efforts_at)
+            old = received < oldest
+            if old.any():
+                self.efforts_known[old] = False
+                self._efforts_all_known = False
 
     def forget(self) -> None:
         """Forget every position, velocity and effort (after a stale period: all are old).
@@ -262,14 +343,15 @@ class JointStateMerger:
         self._complete = False
         self.velocities[:] = 0.0
         self.efforts_known[:] = False
+        self._efforts_all_known = False
         self.velocity_received[:] = -np.inf
         self.effort_received[:] = -np.inf
-        self._all_velocities_at = -math.inf
+        self._all_velocities_at = self._all_efforts_at = -math.inf
 
     def reset_stamps(self) -> None:
         """Forget the stamps seen so far (a restarted source may begin with older ones)."""
         self.last_stamp_ns[:] = 0
-        self._newest_stamp_ns = 0
+        self._newest_stamp_ns = self._full_stamp_ns = 0
 
     def copy_state_from(self, other: JointStateMerger) -> None:
         """Take over the merged state of ``other`` (same joint names), e.g. on a model swap."""
@@ -277,6 +359,9 @@ class JointStateMerger:
         self.efforts[:], self.known[:] = other.efforts, other.known
         self.efforts_known[:], self.last_stamp_ns[:] = other.efforts_known, other.last_stamp_ns
         self._newest_stamp_ns = other._newest_stamp_ns
+        self._full_stamp_ns = other._full_stamp_ns
         self.velocity_received[:] = other.velocity_received
         self.effort_received[:] = other.effort_received
         self._all_velocities_at = other._all_velocities_at
+        self._all_efforts_at = other._all_efforts_at
+        self._efforts_all_known = other._efforts_all_known

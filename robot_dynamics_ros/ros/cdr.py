@@ -246,7 +246,7 @@ class JointStateDecoder:
     """
 
     __slots__ = ("max_names", "max_bytes", "_names_bytes", "_names", "_frame_bytes",
-                 "_frame_id", "cache_hits", "cache_misses")
+                 "_frame_id", "cache_hits", "cache_misses", "_layout", "layout_columns")
 
     def __init__(self, max_names: int | None = None, max_bytes: int | None = None):
         self.max_names, self.max_bytes = max_names, max_bytes
@@ -254,6 +254,11 @@ class JointStateDecoder:
         self._names: tuple[str, ...] = ()
         self._frame_id = ""
         self.cache_hits = self.cache_misses = 0
+        #: The byte layout of the last decoded message, see :meth:`view_same_layout`.
+        self._layout: tuple | None = None
+        #: Where position, velocity and effort start in :meth:`view_same_layout`'s values
+        #: (None: the field is empty); valid while it returns a view.
+        self.layout_columns: tuple[int, int | None, int | None] = (0, None, None)
 
     def decode(self, data: bytes) -> JointStateMessage:
         """The message in ``data`` (the bytes a ``raw=True`` subscription receives).
@@ -262,7 +267,75 @@ class JointStateDecoder:
         :raises CdrLimitError: more than ``max_names`` names or ``max_bytes`` bytes.
         """
         message = self._decode_cached(data)
-        return message if message is not None else self._decode_checked(data)
+        if message is None:
+            message = self._decode_checked(data)
+        layout = self._layout
+        if layout is None or layout[3] is not self._names or not self._same_layout(data):
+            self._remember_layout(data, message)
+        return message
+
+    def forget_layout(self) -> None:
+        """Make :meth:`view_same_layout` answer None until the next :meth:`decode`."""
+        self._layout = None
+
+    def view_same_layout(self, data) -> tuple[tuple[str, ...], np.ndarray, int, int] | None:
+        """``(names, values, sec, nanosec)`` of a message laid out as the last decoded one.
+
+        The steady state of a joint_states stream: the same publisher, frame id, names and
+        field lengths, only the stamp and the values change. Then every byte that is not a
+        stamp or a value equals the last decoded message's (compared in place, 3-4 compares
+        of a few hundred bytes), and the values are one float64 view into ``data``:
+        ``values[c:c + len(names)]`` is position, velocity and effort for ``c`` in
+        :attr:`layout_columns` (between them lie the next field's count bytes, which are not
+        values). ``names`` is the tuple :meth:`decode` returned, the same object each time.
+        Nothing else is checked: the values may be NaN, the names need not suit the reader.
+
+        :return: None for anything else (another size, names, frame id or length; not
+            ``bytes``; no message decoded yet); then :meth:`decode` decodes or refuses it.
+        """
+        if not self._same_layout(data):
+            return None
+        layout = self._layout
+        sec, nanosec = _STAMP.unpack_from(data, _HEADER_SIZE)
+        return layout[3], np.frombuffer(data, _F8, layout[2][1], layout[2][0]), sec, nanosec
+
+    def _same_layout(self, data) -> bool:
+        layout = self._layout
+        if layout is None or type(data) is not bytes or len(data) != layout[0]:
+            return False
+        for offset, expected in layout[1]:
+            if not data.startswith(expected, offset):
+                return False
+        return True
+
+    def _remember_layout(self, data, message: JointStateMessage) -> None:
+        """Record where the values of ``data`` (just decoded as ``message``) lie."""
+        self._layout = None
+        count = len(message.names)
+        if type(data) is not bytes or not count or len(message.position) != count \
+                or len(message.velocity) not in (0, count) \
+                or len(message.effort) not in (0, count):
+            return  # only messages the merger could accept whole are worth a layout
+        offset = (12 + len(self._frame_bytes) + 3) & ~3
+        offset += len(self._names_bytes)
+        fixed, starts, previous_end = [(0, _CDR_LE)], [], 12
+        for values in (message.position, message.velocity, message.effort):
+            offset = ((offset + 3) & ~3) + 4  # the count
+            if len(values):
+                offset += (_HEADER_SIZE - offset) & 7
+                fixed.append((previous_end, data[previous_end:offset]))
+                starts.append(offset)
+                offset += 8 * len(values)
+                previous_end = offset
+            else:
+                starts.append(None)
+        if previous_end < len(data):
+            fixed.append((previous_end, data[previous_end:]))
+        first = starts[0]
+        self._layout = (len(data), tuple(fixed), (first, (previous_end - first) // 8),
+                        self._names)
+        self.layout_columns = tuple(None if start is None else (start - first) // 8
+                                    for start in starts)
 
     def _decode_cached(self, data) -> JointStateMessage | None:
         """The fast path, inlined: frame id and names as last time, every bound checked.
@@ -376,8 +449,10 @@ class JointStateEncoder:
 
         :raises ValueError: ``effort`` does not have one value per name.
         """
-        values = _as_f8(effort)
-        if values.size != len(self.names):
+        values = effort
+        if type(values) is not np.ndarray or values.dtype is not _F8 or values.ndim != 1:
+            values = _as_f8(effort)  # the 1 kHz case (a float64 vector) skips two numpy calls
+        if len(values) != len(self.names):
             raise ValueError(f"{values.size} effort values for {len(self.names)} names")
         return b"".join((ENCAPSULATION, _STAMP.pack(sec, nanosec), self._middle,
                          values.tobytes()))

@@ -124,15 +124,15 @@ def guarded(callback):
     torque loop) down. A forward-dynamics request still gets an error response.
     """
     @functools.wraps(callback)
-    def wrapper(self, message=None):
+    def wrapper(self, *arguments):
         try:
-            return callback(self, message) if message is not None else callback(self)
+            return callback(self, *arguments)
         except Exception as error:  # noqa: BLE001 - the node must keep serving
             what = f"{type(error).__name__}: {error}"
             self.server.reject("internal_error", f"{callback.__name__}: {what}",
                                time.monotonic())
             if callback.__name__ == "forward_dynamics_callback":
-                self._answer_error(message, f"internal error: {what}")
+                self._answer_error(arguments[0], f"internal error: {what}")
     return wrapper
 
 
@@ -199,6 +199,7 @@ class DynamicsTransport:
         self._joint_states = JointStateInput(
             node, "joint_states", self.joint_state_message_callback, joint_states_qos(depth),
             raw, self._joint_states_refused, self.server.settings.max_joint_names,
+            steady=self.steady_joint_state_callback,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         settings = self.server.settings
         in_process = not settings.forward_dynamics_worker  # else the worker subscribes
@@ -256,8 +257,9 @@ class DynamicsTransport:
         """Publish every output that is not None, stamped ``stamp``, in table order.
 
         ``stamp``: anything with ``sec`` and ``nanosec`` (a ``builtin_interfaces/Time``, a
-        decoded JointState). ``listening(field)`` (the server asks it per message) is rcl's
-        subscriber count, so that a new subscriber gets the very next output.
+        decoded JointState). ``listening(field)`` (the server asks it per message) is the
+        topic's subscriber count as of its last matched event, so that a new subscriber gets
+        the next output after the node learnt of it.
         """
         self._outputs.publish(outputs, stamp.sec, stamp.nanosec)
 
@@ -322,6 +324,25 @@ class DynamicsTransport:
         if type(outputs) is Outputs:
             self._outputs.publish(outputs, message.sec, message.nanosec)
             self.server.record_compute_latency(time.perf_counter() - started)
+
+    @guarded
+    def steady_joint_state_callback(self, names, values, columns, sec: int, nanosec: int):
+        """The raw lane: a message laid out as the last one, straight from its bytes.
+
+        :return: False when the server did not take it (then it is decoded and goes to
+            :meth:`joint_state_message_callback`); see
+            :meth:`~robot_dynamics_ros.server.dynamics_server.DynamicsServer.on_steady_joint_state`.
+        """
+        started = time.perf_counter()
+        outputs = self.server.on_steady_joint_state(
+            names, values, columns, sec * 1_000_000_000 + nanosec, time.monotonic(),
+            self._listening, self._clock_ns() if self.server.settings.stamp_check else 0)
+        if outputs is None:
+            return False
+        if type(outputs) is Outputs:
+            self._outputs.publish(outputs, sec, nanosec)
+            self.server.record_compute_latency(time.perf_counter() - started)
+        return True
 
     def _clock_ns(self) -> int:
         """The node's ROS clock, ns: the system time unless sim time drives it.

@@ -61,7 +61,7 @@ from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
 #: How often each side looks at the other (pipe, process, state), s.
-POLL_PERIOD = 0.02
+POLL_PERIOD = 0.1
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
 #: The worker says it is alive this often, s; silent for longer than SILENT_AFTER s, it is

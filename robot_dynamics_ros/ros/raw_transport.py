@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from rclpy.event_handler import PublisherEventCallbacks, UnsupportedEventTypeError
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import JointState
@@ -81,6 +82,12 @@ class JointStateInput:
         typed path has already deserialized them, the server must check). Change it later
         through ``decoder.max_names``.
     :param max_bytes: longer serialized messages are refused (raw path only).
+    :param steady: raw path only: tried first with ``(names, values, columns, sec, nanosec)``
+        for a message laid out as the last decoded one (see
+        :meth:`~robot_dynamics_ros.ros.cdr.JointStateDecoder.view_same_layout`: ``values`` is
+        one float64 view, ``columns`` where position, velocity and effort start in it); it
+        returns False when it did not take the message, which then is decoded and goes to
+        ``callback`` as usual.
     :param options: passed on to ``create_subscription`` (e.g. ``qos_overriding_options``).
     """
 
@@ -88,9 +95,10 @@ class JointStateInput:
                  qos: QoSProfile, raw: bool = True,
                  on_error: Callable[[Exception], Any] | None = None,
                  max_names: int | None = None,
-                 max_bytes: int | None = None, **options):
+                 max_bytes: int | None = None,
+                 steady: Callable[..., Any] | None = None, **options):
         self.raw = raw
-        self._callback = callback
+        self._callback, self._steady = callback, steady
         self._on_error = on_error or (lambda error: None)
         self._decoder = cdr.JointStateDecoder(max_names=max_names, max_bytes=max_bytes)
         handler = self._raw_callback if raw else self._typed_callback
@@ -103,6 +111,12 @@ class JointStateInput:
         return self._decoder
 
     def _raw_callback(self, data: bytes) -> None:
+        steady = self._steady
+        if steady is not None:
+            view = self._decoder.view_same_layout(data)
+            if view is not None and steady(view[0], view[1], self._decoder.layout_columns,
+                                           view[2], view[3]) is not False:
+                return
         try:
             message = self._decoder.decode(data)
         except Exception as error:  # noqa: BLE001 - CdrError, or a bug: never into the executor
@@ -114,7 +128,34 @@ class JointStateInput:
         self._callback(typed_to_decoded(message))
 
 
-class TorqueOutput:
+class _CountedPublisher:
+    """A publisher that knows its subscriber count without asking rcl per message.
+
+    The count follows the publisher's matched events (a subscriber matched or gone), so
+    :meth:`get_subscription_count` is an attribute read on the 1 kHz path instead of an rcl
+    call (~4 µs each, three per message). An RMW without matched events: rcl is asked.
+    """
+
+    def _create_publisher(self, node: Node, message_type, topic: str, qos: QoSProfile):
+        self._subscribers: int | None = 0
+        try:
+            return node.create_publisher(message_type, topic, qos, event_callbacks=(
+                PublisherEventCallbacks(matched=self._matched)))
+        except UnsupportedEventTypeError:
+            self._subscribers = None
+            return node.create_publisher(message_type, topic, qos)
+
+    def _matched(self, status) -> None:
+        self._subscribers = status.current_count
+
+    def get_subscription_count(self) -> int:
+        """Subscribers matched to the topic (as of the last matched event)."""
+        if self._subscribers is None:
+            return self.publisher.get_subscription_count()
+        return self._subscribers
+
+
+class TorqueOutput(_CountedPublisher):
     """A JointState torque publisher: fixed names, ``effort`` (N·m / N) per message.
 
     Peers receive ``sensor_msgs/JointState`` with ``header.stamp``, ``name`` and ``effort``
@@ -126,7 +167,7 @@ class TorqueOutput:
 
     def __init__(self, node: Node, topic: str, qos: QoSProfile, names=(), raw: bool = True):
         self.raw = raw
-        self.publisher = node.create_publisher(JointState, topic, qos)
+        self.publisher = self._create_publisher(node, JointState, topic, qos)
         self._message = JointState()
         self.set_names(names)
 
@@ -164,12 +205,8 @@ class TorqueOutput:
     #: One row of an :class:`OutputTable`: ``send(sec, nanosec, values, names)``.
     send = publish
 
-    def get_subscription_count(self) -> int:
-        """Subscribers matched to the topic."""
-        return self.publisher.get_subscription_count()
 
-
-class ArrayOutput:
+class ArrayOutput(_CountedPublisher):
     """A ``std_msgs/Float64MultiArray`` publisher with a fixed layout (e.g. ``~/*/command``).
 
     :param dims: ``(label, size, stride)`` per ``layout.dim`` (empty: plain vector).
@@ -178,7 +215,7 @@ class ArrayOutput:
 
     def __init__(self, node: Node, topic: str, qos: QoSProfile, dims=(), raw: bool = True):
         self.raw = raw
-        self.publisher = node.create_publisher(Float64MultiArray, topic, qos)
+        self.publisher = self._create_publisher(node, Float64MultiArray, topic, qos)
         self._message = Float64MultiArray()
         self.set_dims(dims)
 
@@ -199,10 +236,6 @@ class ArrayOutput:
     def send(self, sec: int, nanosec: int, values: np.ndarray, names=None) -> None:
         """One row of an :class:`OutputTable`: publish ``values`` (the message has no stamp)."""
         self.publish(values)
-
-    def get_subscription_count(self) -> int:
-        """Subscribers matched to the topic."""
-        return self.publisher.get_subscription_count()
 
 
 class MatrixOutput(ArrayOutput):

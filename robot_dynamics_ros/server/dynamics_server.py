@@ -197,6 +197,8 @@ class DynamicsServer:
         self._stalls, self._longest_stall, self._last_stall = 0, 0.0, None
         #: (model, lower, upper, counts, last warning time) of the URDF position-limit check.
         self._limits_state: tuple | None = None
+        #: on_steady_joint_state's plan for the last names and layout (see _steady_lane).
+        self._lane: list | None = None
         self._active = active
         self._activated_at: float | None = None
         self._ramp = 0.0
@@ -451,12 +453,80 @@ class DynamicsServer:
         if not merger.complete:
             return self.reject("incomplete", "waiting for joints never seen yet: "
                                + ", ".join(merger.missing_names()), now)
+        return self._merged_outputs(serving, len(efforts) > 0, stamp_ns, now, listening)
+
+    def on_steady_joint_state(self, names: tuple[str, ...], values: np.ndarray, columns,
+                              stamp_ns: int, now: float,
+                              listening: Callable[[str], bool] = _nobody_listens,
+                              clock_ns: int = 0) -> Outputs | Rejection | None:
+        """:meth:`on_joint_state` for the common message, when it can be taken whole.
+
+        The steady state of a stream: every joint of the model named, every value finite,
+        stamps in order, the node active and fresh. Then the message is merged with a few
+        array operations (:meth:`JointStateMerger.update_all`) instead of a pass over its
+        values, and the torques are computed by the same code as :meth:`on_joint_state`'s,
+        with the same result and the same counts.
+
+        :param names: the message's joint names; the same tuple object for the same names
+            (the raw decoder's), so that the gather index is looked up by identity.
+        :param values: the message's values, flat: position, velocity and effort start at
+            ``columns`` (None: the message has none), each ``len(names)`` long.
+        :return: None: not taken, nothing changed; call :meth:`on_joint_state` with the
+            message. Otherwise what :meth:`on_joint_state` would have returned.
+        """
+        serving = self._serving
+        if serving is None or not self._active:
+            return None
+        timeout = self._settings.stale_timeout
+        last = self._last_joint_state_time
+        if timeout and (last is None or now - last > timeout):
+            # The first message, or after a gap: on_joint_state judges it (goes stale, or
+            # fresh again: stale means no message accepted for longer than the timeout).
+            return None
+        lane = self._lane
+        if lane is None or lane[0] is not serving or lane[1] is not names or lane[2] != columns:
+            lane = self._lane = self._steady_lane(serving, names, columns)
+        if lane[3] is None:
+            return None
+        _, _, _, gather, gathered, has_velocity, has_effort, unknown = lane
+        np.take(values, gather, out=gathered)
+        if not serving.merger.update_all(
+                gathered, has_velocity, has_effort, stamp_ns, now, clock_ns,
+                int(timeout * 1e9) if self._settings.stamp_check else 0):
+            return None
+        self._input_rate.tick()
+        if unknown:
+            self._warn_unknown(unknown)
+            lane[7] = ()  # warned: once is enough
+        self._backwards_run = None
+        self._last_joint_state_time = now
+        return self._merged_outputs(serving, has_effort, stamp_ns, now, listening)
+
+    @staticmethod
+    def _steady_lane(serving: ServingModel, names: tuple[str, ...], columns) -> list:
+        """The lane of one name tuple and layout, a list (``unknown`` is emptied once warned).
+
+        ``[serving, names, columns, gather, gathered, has_velocity, has_effort, unknown]``;
+        ``gather`` None: messages with these names never take the steady lane.
+        """
+        gather = serving.merger.gather_index(names, columns)
+        if gather is None:
+            return [serving, names, columns, None, None, False, False, ()]
+        unknown = tuple(name for name in names if name not in serving.merger.index_of
+                        and name not in serving.merger.ignored_names)
+        return [serving, names, columns, gather, np.empty(gather.shape),
+                columns[1] is not None, columns[2] is not None, unknown]
+
+    def _merged_outputs(self, serving: ServingModel, has_efforts: bool, stamp_ns: int,
+                        now: float, listening: Callable[[str], bool]) -> Outputs | Rejection:
+        """After a complete state was merged while active: the outputs of this message."""
+        timeout = self._settings.stale_timeout
         if timeout:
-            merger.age_out(now, timeout)
+            serving.merger.age_out(now, timeout)
         self._check_position_limits(serving, now)
         if serving.ramp is not None:
             serving.advance_payload_ramp(now)
-        return self._joint_state_outputs(serving, len(efforts) > 0, stamp_ns, now, listening)
+        return self._joint_state_outputs(serving, has_efforts, stamp_ns, now, listening)
 
     def _ordering_lockout(self, merger, update, names, positions, velocities, efforts,
                           stamp_ns: int, now: float):
@@ -484,10 +554,18 @@ class DynamicsServer:
         if state is None or state[0] is not serving.loaded:
             limits = serving.dynamics.joint_limits
             state = [serving.loaded, limits.position_lower, limits.position_upper,
-                     np.zeros(serving.dynamics.dof, dtype=np.int64), -math.inf]
+                     np.zeros(serving.dynamics.dof, dtype=np.int64), -math.inf,
+                     tuple(zip(limits.position_lower.tolist(),
+                               limits.position_upper.tolist(), strict=True))]
             self._limits_state = state
-        _, lower, upper, counts, last_warned = state
+        _, lower, upper, counts, last_warned, bounds = state
         q = serving.merger.positions
+        # Python floats: cheaper than four numpy calls for the answer "all inside" at 1 kHz.
+        for position, (low, high) in zip(q.tolist(), bounds, strict=True):
+            if position < low or position > high:
+                break
+        else:
+            return
         outside = (q < lower) | (q > upper)
         if not outside.any():
             return
@@ -547,14 +625,21 @@ class DynamicsServer:
         gain = self.output_gain(now)
         if gain != 1.0:
             torques = torques * gain
-        # One reduction on the 1 kHz path: max |τ| is NaN or inf exactly when some τ is, and
-        # when it is within the SMALLEST effort limit no joint can saturate.
-        peak = float(np.abs(torques).max()) if torques.size else 0.0
-        if not math.isfinite(peak):
+        # One numpy call while every torque is finite and within its limit (the 1 kHz case):
+        # Python floats against effort_bounds. Otherwise the largest |τ_i| − limit_i is NaN
+        # or +inf exactly when some τ_i is (an unlimited joint gives −inf, never +inf), and
+        # > 0 exactly when some joint saturates.
+        for torque, bound in zip(torques.tolist(), serving.effort_bounds, strict=True):
+            if not -bound <= torque <= bound:
+                excess = float(np.subtract(np.abs(torques), serving.effort_limits).max())
+                break
+        else:
+            excess = -math.inf
+        if excess != excess or excess == math.inf:
             self.reject("non_finite_output", f"{name.replace('_', ' ')} torques were not "
                         "finite; not published", now)
             return
-        if serving.settings.clamp_to_effort_limits and peak > serving.smallest_effort_limit:
+        if excess > 0.0 and serving.settings.clamp_to_effort_limits:
             torques, saturated = clamp_to_limits(torques, serving.effort_limits)
             if saturated.any():
                 serving.saturation_counts[saturated] += 1

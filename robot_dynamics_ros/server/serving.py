@@ -8,6 +8,7 @@ took a reference to the old one finishes with the old one: no answer mixes two m
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import sys
 
 import numpy as np
 
@@ -75,9 +76,11 @@ class ServingModel:
     imu_mount: ImuMount | None = None
 
     def __post_init__(self):
-        """Derive the smallest effort limit once (N·m / N): torques within it never saturate."""
-        self.smallest_effort_limit = (float(self.effort_limits.min()) if self.effort_limits.size
-                                      else float("inf"))
+        """The effort limits as Python floats, inf as the largest float (see ``effort_bounds``)."""
+        #: ``|τ_i| <= effort_bounds[i]`` holds for a finite τ_i within its limit and fails for
+        #: NaN, ±inf and a τ_i beyond it: the torque check of the 1 kHz path without numpy.
+        self.effort_bounds = tuple(min(limit, sys.float_info.max)
+                                   for limit in self.effort_limits.tolist())
 
     @property
     def joint_names(self) -> tuple[str, ...]:
