@@ -241,6 +241,12 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                 bench.node_server("/t1_worker", "panda", "events",
                                   ["-p", "forward_dynamics.worker:=true",
                                    "-p", "stamp_check:=false"])]),
+            "node-worker-2t": Group(
+                "node, forward_dynamics.worker: true, forward_dynamics.threads: 2",
+                "/t1_worker2", [bench.node_server("/t1_worker2", "panda", "events",
+                                                  ["-p", "forward_dynamics.worker:=true",
+                                                   "-p", "forward_dynamics.threads:=2",
+                                                   "-p", "stamp_check:=false"])]),
             "node-inproc": Group("node, forward_dynamics.worker: false (raw in process)",
                                  "/t1_inproc", [
                 bench.node_server("/t1_inproc", "panda", "events",
@@ -322,53 +328,84 @@ def summarise(bench, runs: list[dict]) -> dict:
     return summary
 
 
-class FdLoad:
-    """Keeps one forward-dynamics request outstanding per namespace (closed loop), raw bytes."""
+class ProcessFdLoad:
+    """Keeps one forward-dynamics request outstanding (closed loop) from its own process.
 
-    def __init__(self, driver, namespace: str, request: bytes):
-        from trajectory_msgs.msg import JointTrajectory
+    The client is ``bench/fd_load_process.py``. In the driver's executor the closed loop
+    took each ~200 kB response and published the next request in the thread that timestamps
+    the torque stream, delaying those timestamps by milliseconds: the loaded p99 measured the
+    driver. In its own process it loads the node and the machine as a client would, and the
+    driver only times the stream.
+    """
 
-        topic = f"{namespace}/robot_dynamics/forward_dynamics"
-        self._publisher = driver.node.create_publisher(JointTrajectory, f"{topic}/request",
-                                                       driver.keep_all)
-        driver.node.create_subscription(JointTrajectory, f"{topic}/response",
-                                        self._response_callback, driver.keep_all, raw=True)
+    def __init__(self, namespace: str, request: bytes, points: int, big_points: int = 0):
+        import subprocess
+
         self._request = request
+        self._lock = threading.Lock()
+        self._process = subprocess.Popen(
+            [sys.executable, str(BENCH_DIR / "fd_load_process.py"), namespace,
+             "--points", str(points), "--big", str(big_points)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        self._status: dict = {"responses": 0, "outstanding": False, "matched": False,
+                              "last_bytes": 0, "latencies_s": []}
         self.running = False
-        self.responses = 0
-        self.last_response_bytes = 0
-        self.outstanding = False
-        self.latencies: list[float] = []
-        self._sent = 0.0
 
-    def _response_callback(self, data: bytes) -> None:
-        self.responses += 1
-        self.last_response_bytes = len(data)
-        self.outstanding = False
-        self.latencies.append(time.perf_counter() - self._sent)
-        if self.running:
-            self.send()
+    def _ask(self, command: str) -> dict:
+        with self._lock:
+            self._process.stdin.write(command + "\n")
+            self._process.stdin.flush()
+            line = self._process.stdout.readline()
+        if not line:
+            raise RuntimeError(f"the FD load process stopped (exit {self._process.poll()})")
+        self._status = json.loads(line)
+        return self._status
+
+    @property
+    def responses(self) -> int:
+        """Responses since the last :meth:`start`."""
+        return self._ask("status")["responses"]
+
+    @property
+    def outstanding(self) -> bool:
+        """Whether a request is waiting for its response."""
+        return self._ask("status")["outstanding"]
+
+    @property
+    def latencies(self) -> list[float]:
+        """Request-to-response times, s (the last 1000)."""
+        return self._ask("status")["latencies_s"]
+
+    @property
+    def last_response_bytes(self) -> int:
+        """Size of the last response, bytes."""
+        return self._ask("status")["last_bytes"]
 
     def matched(self) -> bool:
         """Whether a server subscribes to the requests."""
-        return self._publisher.get_subscription_count() > 0
+        return self._ask("status")["matched"]
 
     def send(self, request: bytes | None = None) -> None:
-        """Publish ``request`` (default: the closed-loop one) and mark it outstanding."""
-        self.outstanding = True
-        self._sent = time.perf_counter()
-        self._publisher.publish(request or self._request)
+        """Send the closed-loop request now, or the big one (any other ``request``)."""
+        self._ask("send" if request is None or request is self._request else "send_big")
 
     def start(self) -> None:
         """Start the closed loop: every response sends the next request."""
         self.running = True
-        self.responses, self.latencies = 0, []
-        if not self.outstanding:
-            self.send()
+        self._ask("start")
 
     def stop(self) -> None:
         """Stop sending (the outstanding request is still answered)."""
         self.running = False
+        self._ask("stop")
+
+    def close(self) -> None:
+        """End the process (EOF on its stdin)."""
+        self._process.stdin.close()
+        try:
+            self._process.wait(10.0)
+        except Exception:  # noqa: BLE001 - a bench: make sure it is gone
+            self._process.kill()
 
 
 def fd_request(points: int, seed: int = 5) -> bytes:
@@ -437,7 +474,9 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
     try:
         for group in groups.values():
             group.start(log_dir)
-        loads = {key: FdLoad(driver, group.namespace, request) for key, group in groups.items()}
+        loads = {key: ProcessFdLoad(group.namespace, request, FD_POINTS,
+                                    BIG_POINTS if big else 0)
+                 for key, group in groups.items()}
         for key, group in groups.items():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
@@ -486,6 +525,8 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                 result[key]["big_request"] = big_request_run(bench, driver, group, message,
                                                              loads[key], big_request)
     finally:
+        for load in locals().get("loads", {}).values():
+            load.close()
         for group in groups.values():
             group.stop()
     return result
@@ -508,7 +549,8 @@ def target1_verdict(value: dict) -> dict:
     return {"checks": checks, "throughput_share": share, "pass": all(checks.values())}
 
 
-def big_request_run(bench, driver, group: Group, message, load: FdLoad, request: bytes) -> dict:
+def big_request_run(bench, driver, group: Group, message, load: ProcessFdLoad,
+                    request: bytes) -> dict:
     """One BIG_POINTS request sent 0.5 s into a 4 s stream: the stream's loss and tail."""
     topics = [f"{group.namespace}/robot_dynamics/gravity"]
     sent = {}

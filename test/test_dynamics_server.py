@@ -736,3 +736,24 @@ def test_negative_torque_beyond_the_limit_is_clamped_to_minus_the_limit():
     assert g[1] < -2.0 and abs(g[0]) < 1000.0
     np.testing.assert_allclose(feed(server, q, now=1.0).gravity, [g[0], -2.0], rtol=0,
                                atol=CLOSED_FORM)
+
+
+@pytest.mark.parametrize("cpus, expected", [({0}, 1), (None, None)])
+def test_forward_dynamics_threads_zero_leaves_a_cpu_to_the_stream(cpus, expected):
+    """``forward_dynamics.threads: 0`` (the default) uses the usable CPUs less one, at least 1.
+
+    Run in a child process whose CPU affinity is set first: on one CPU it is 1 (not 0); with
+    every CPU of this machine it is one less than their number (1 on the 2-core CI machine).
+    A positive value is used as it is.
+    """
+    script = ("import os, sys\n"
+              f"cpus = {cpus!r}\n"
+              "if cpus is not None: os.sched_setaffinity(0, cpus)\n"
+              "from robot_dynamics_ros.server.dynamics_server import batch_threads\n"
+              "print(batch_threads(0), batch_threads(3), len(os.sched_getaffinity(0)))\n")
+    output = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            check=True, timeout=60).stdout.split()
+    automatic, explicit, usable = (int(value) for value in output[-3:])
+    assert explicit == 3
+    assert automatic == (expected if expected is not None else max(1, usable - 1))
+    assert 1 <= automatic < max(usable, 2)

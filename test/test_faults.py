@@ -125,7 +125,7 @@ def test_joint_state_publisher_killed_and_restarted_output_resumes(
         np.testing.assert_allclose(gravity[-1].effort, expected, rtol=0, atol=1e-9)
         assert observer.spin_until(lambda: statuses and statuses[-1][1]["stale"] == "False",
                                    10.0)
-        assert statuses[-1][0] == DiagnosticStatus.OK[0]
+        assert statuses[-1][0] == DiagnosticStatus.OK[0], sorted(statuses[-1][1].items())
         publisher.kill()
         killed_at = observer.node.get_clock().now().nanoseconds
         # The node notices the silence: /diagnostics says stale (ERROR) and gravity stops.
@@ -148,7 +148,7 @@ def test_joint_state_publisher_killed_and_restarted_output_resumes(
         seen = len(statuses)
         assert observer.spin_until(lambda: any(
             values["stale"] == "False" for _, values in statuses[seen:]), 10.0)
-        assert statuses[-1][0] == DiagnosticStatus.OK[0]  # fresh again: OK
+        assert statuses[-1][0] == DiagnosticStatus.OK[0], sorted(statuses[-1][1].items())
         assert node.popen.poll() is None  # the node never died
     finally:
         if publisher is not None:

@@ -368,3 +368,34 @@ def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig,
     until_answered(rig, "after", ur5.joint_names, q, v, tau, lambda response, error: (
         error is None and np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
     assert rig.spin_until(lambda: "worker silent" not in rig.node.diagnostics_status().message)
+
+
+def test_worker_messages_are_read_without_blocking_on_a_partial_frame():
+    """The node reads the worker's socket without blocking (FrameReader).
+
+    A frame the worker has only half written gives nothing now, instead of holding the
+    node's executor until the rest arrives; the complete frames before it are returned, the
+    rest of it later, in order; a closed end is EOFError. Frames are those of
+    ``multiprocessing.connection`` (what the worker's ``Connection.send`` writes).
+    """
+    import socket
+
+    from robot_dynamics_ros.ros.fd_worker import FrameReader, frame
+
+    node_end, worker_end = socket.socketpair()
+    try:
+        reader = FrameReader(node_end.fileno())
+        assert reader.read() == []  # nothing yet: returns at once
+        first, second = frame(("alive", None)), frame(("stats", {"forward_dynamics_requests": 3}))
+        worker_end.sendall(first + second[:5])
+        started = time.monotonic()
+        assert reader.read() == [("alive", None)]
+        assert time.monotonic() - started < 0.5  # did not wait for the rest of the second
+        assert reader.read() == []
+        worker_end.sendall(second[5:])
+        assert reader.read() == [("stats", {"forward_dynamics_requests": 3})]
+        worker_end.close()
+        with pytest.raises(EOFError):
+            reader.read()
+    finally:
+        node_end.close()

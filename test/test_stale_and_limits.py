@@ -180,6 +180,31 @@ def test_stale_timeout_zero_disables_the_check(ros_rig):
     assert not harness.node.stale
 
 
+def test_stale_timeout_changed_at_runtime_retimes_the_watchdog(ros_rig):
+    """The watchdog is re-timed when stale_timeout changes.
+
+    It ticks every stale_timeout / 10 (within 20-100 ms): after raising the timeout to 30 s
+    (ticks every 0.1 s) and lowering it to 0.1 s (every 20 ms), a stop of joint_states is
+    detected within the new timeout (plus scheduling), not the old one.
+    """
+    harness = ros_rig(rig_type=Harness, stale_timeout=30.0)
+    node = harness.node
+    timer = node.transport._stale_timer
+    assert timer.timer_period_ns == 100_000_000
+    for value in (30.0, 0.1):
+        result = node.set_parameters([Parameter("stale_timeout", value=value)])[0]
+        assert result.successful, result.reason
+    assert node.transport._stale_timer.timer_period_ns == 20_000_000
+    assert node.transport._stale_timer is not timer
+    harness.feed(Q)
+    assert harness.spin_until(lambda: harness.gravity)
+    harness.feed(Q)
+    stopped = node.get_clock().now()
+    assert harness.spin_until(lambda: node.stale, timeout=5.0)
+    detected_after = (node.get_clock().now() - stopped).nanoseconds * 1e-9
+    assert detected_after < 0.1 + 0.02 + 1.0, detected_after  # 1 s for a busy CI machine
+
+
 # ------------------------------------------------------------------ effort limits
 # 20 g: the panda's gravity torques at Q exceed the 87 N·m (joints 1-4) / 12 N·m limits.
 HEAVY_GRAVITY = [0.0, 0.0, -196.2]

@@ -36,15 +36,18 @@ FINGERS = ("panda_finger_joint1", "panda_finger_joint2")  # locked, and its mimi
 OTHER_ROBOT = ("ur_shoulder_pan_joint", "ur_elbow_joint")
 STALE_TIMEOUT = 0.05  # s
 PANDA = dict(robot="panda", locked_joints=["panda_finger_joint1"], locked_positions=[0.02],
-             stale_timeout=STALE_TIMEOUT, reference_timeout=0.0)
+             stale_timeout=STALE_TIMEOUT, reference_timeout=0.05)  # references expire
 CONFIGURATIONS = {
     "defaults": {},
     "measured_clamped_scaled": dict(
         feedforward__state="measured", clamp_to_effort_limits=True,
         torque_scales=[1.0, 6.0, 1.0, 6.0, 1.0, 1.5, 1.0],  # joint 2 and 4 beyond 87 N·m
         torque_offsets=[0.1, -0.2, 0.0, 0.3, 0.0, 0.05, -0.05],
-        command_joints=list(ARM[:6])),
+        command_joints=list(ARM[:6]), command_groups__wrist=list(ARM[4:])),
     "no_stamp_check": dict(stamp_check=False, clamp_to_effort_limits=True),
+    "reference_mode_beyond_effort_limits": dict(
+        feedforward__state="reference", clamp_to_effort_limits=True,
+        torque_scales=[1.0, 6.0, 1.0, 6.0, 1.0, 1.5, 1.0], command_joints=list(ARM[1:])),
 }
 LAYOUTS = (
     (ARM + FINGERS, True, False),  # what the benchmark sends

@@ -71,7 +71,12 @@ from robot_dynamics_ros.ros.raw_transport import (
     typed_to_decoded,
 )
 from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
-from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Outputs, Rejection
+from robot_dynamics_ros.server.dynamics_server import (
+    DynamicsServer,
+    Outputs,
+    Rejection,
+    stale_check_period,
+)
 from robot_dynamics_ros.server.mirror import ServingState, serving_state
 from robot_dynamics_ros.server.settings import (
     PARAMETERS,
@@ -181,9 +186,21 @@ class DynamicsTransport:
         node.add_post_set_parameters_callback(self.apply_parameters_callback)
         # Watchdogs on the steady clock: with use_sim_time a paused or dead simulator stops
         # the ROS clock, and staleness must still be detected.
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
-        node.create_timer(0.02, self.stale_check_callback, clock=steady)
+        self._steady_clock = steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._stale_timer = None
+        self._start_stale_timer()
         node.create_timer(settings.diagnostics_period, self.diagnostics_callback, clock=steady)
+
+    def _start_stale_timer(self) -> None:
+        """(Re)start the stale watchdog at :func:`stale_check_period` of ``stale_timeout``."""
+        period = stale_check_period(self.server.settings.stale_timeout)
+        timer = self._stale_timer
+        if timer is not None:
+            if timer.timer_period_ns == int(period * 1e9):
+                return
+            self.node.destroy_timer(timer)
+        self._stale_timer = self.node.create_timer(period, self.stale_check_callback,
+                                                   clock=self._steady_clock)
 
     def _create_entities(self, depth: int, raw: bool) -> None:
         node, keep_all = self.node, request_qos()
@@ -292,6 +309,7 @@ class DynamicsTransport:
         try:
             self.server.commit()
             self._joint_states.decoder.max_names = self.server.settings.max_joint_names
+            self._start_stale_timer()
             self.on_parameters_applied(parameters)
             self.state_changed()
         except Exception as error:  # noqa: BLE001 - logged; the node keeps serving

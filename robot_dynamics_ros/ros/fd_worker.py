@@ -61,7 +61,7 @@ from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
 #: How often each side looks at the other (pipe, process, state), s.
-POLL_PERIOD = 0.1
+POLL_PERIOD = 0.02
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
 #: The worker says it is alive this often, s; silent for longer than SILENT_AFTER s, it is
@@ -124,6 +124,61 @@ class StateSender:
             fcntl.fcntl(self._fd, fcntl.F_SETFL, flags)
 
 
+class FrameReader:
+    """Worker → node messages read without ever blocking the node's executor.
+
+    ``Connection.recv`` blocks until a whole frame has arrived, and the worker runs at
+    ``nice`` +10: on a busy machine it can be preempted in the middle of writing a frame, and
+    a ``recv`` that started on its first bytes would hold the node's executor (and the 1 kHz
+    torque path) until the worker runs again. This reads whatever the socket holds now
+    (``O_NONBLOCK`` only around the read, as :class:`StateSender` writes) and returns the
+    complete frames; a partial one waits for the next call.
+    """
+
+    def __init__(self, fd: int):
+        self._fd = fd
+        self._buffer = bytearray()
+
+    def read(self) -> list:
+        """The messages complete now, oldest first.
+
+        :raises EOFError: the worker's end closed (the frames before the end were returned
+            by an earlier call).
+        """
+        flags = fcntl.fcntl(self._fd, fcntl.F_GETFL)
+        fcntl.fcntl(self._fd, fcntl.F_SETFL, flags | os.O_NONBLOCK)
+        closed = False
+        try:
+            while True:
+                try:
+                    chunk = os.read(self._fd, 1 << 16)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    closed = True
+                    break
+                self._buffer += chunk
+        finally:
+            fcntl.fcntl(self._fd, fcntl.F_SETFL, flags)
+        messages = []
+        buffer = self._buffer
+        while len(buffer) >= 4:
+            (size,) = struct.unpack_from("!i", buffer)
+            start = 4
+            if size == -1:
+                if len(buffer) < 12:
+                    break
+                (size,) = struct.unpack_from("!Q", buffer, 4)
+                start = 12
+            if len(buffer) < start + size:
+                break
+            messages.append(pickle.loads(buffer[start:start + size]))
+            del buffer[:start + size]
+        if closed and not messages:
+            raise EOFError("the worker closed its end")
+        return messages
+
+
 class WorkerSupervisor:
     """Starts, watches and restarts the worker process of one node (lives in the node).
 
@@ -178,6 +233,7 @@ class WorkerSupervisor:
         child.close()
         self._connection = Connection(parent.detach())
         self._sender = StateSender(self._connection.fileno())
+        self._reader = FrameReader(self._connection.fileno())
         self._started_at, self.ready, self.stats = time.monotonic(), False, {}
         self._heard_at = self._started_at
         self._sent_token = None
@@ -251,8 +307,7 @@ class WorkerSupervisor:
 
     def _read(self) -> None:
         try:
-            while self._connection.poll():
-                kind, value = self._connection.recv()
+            for kind, value in self._reader.read():
                 self._heard_at = time.monotonic()
                 if kind == "ready":
                     self.ready = True
@@ -355,7 +410,7 @@ class _WorkerNode(Node):
         self.batch = raw_requests.BatchRequestBytes(
             self, self.mirror.server, options.hardware_id,
             topics=raw_requests.BatchTopics(**json.loads(options.topics)),
-            on_receive=self.read_states, on_answered=self.send_stats)
+            on_receive=self.before_request, on_answered=self.send_stats)
         self._sent_stats = None
         self._said_alive_at = 0.0
         self.create_timer(POLL_PERIOD, self.poll)
@@ -386,6 +441,17 @@ class _WorkerNode(Node):
                 self.parent_gone = True
         if os.getppid() != self.parent:
             self.parent_gone = True
+
+    def before_request(self) -> bool:
+        """Apply the node's newest state; False when the node is gone (drop the request).
+
+        A worker that outlived its node for a moment (it notices in its poll or on SIGTERM)
+        must not answer for it: a client of a dead node times out, as without a worker.
+        """
+        self.read_states()
+        if os.getppid() != self.parent:
+            self.parent_gone = True
+        return not self.parent_gone
 
     def read_states(self) -> None:
         """Apply every state the node has sent.

@@ -171,15 +171,16 @@ class BatchRequestBytes:
         node's own); None: created here on ``node`` (the worker process).
     :param topics: the topic names (absolute in the worker).
     :param on_receive: called before a message is handled (the worker applies the node's
-        newest state first); ``on_answered``: after it is handled, before the answer is
-        published (the worker sends its counts first).
+        newest state first); False: the message is dropped unanswered (the worker's node is
+        gone: its answers must not outlive it). ``on_answered``: after it is handled, before
+        the answer is published (the worker sends its counts first).
     """
 
     def __init__(self, node: Node, server: DynamicsServer, hardware_id: str,
                  publishers: tuple[Publisher, Publisher, Publisher] | None = None,
                  topics: BatchTopics = BatchTopics(),
                  clock: Callable[[], float] = time.monotonic,
-                 on_receive: Callable[[], None] = lambda: None,
+                 on_receive: Callable[[], bool | None] = lambda: None,
                  on_answered: Callable[[], None] = lambda: None):
         keep_all = request_qos()
         self.server, self.hardware_id, self._clock = server, hardware_id, clock
@@ -197,7 +198,8 @@ class BatchRequestBytes:
 
     def on_request(self, data: bytes) -> None:
         """Answer one serialized forward-dynamics request (response, and error if refused)."""
-        self._on_receive()
+        if self._on_receive() is False:
+            return
         answer = forward_dynamics_answer(self.server, data, self._clock())
         self._on_answered()
         if answer.response is not None:
@@ -208,7 +210,8 @@ class BatchRequestBytes:
 
     def on_trajectory(self, data: bytes) -> None:
         """Publish one serialized ``~/trajectory`` with its efforts, unless refused."""
-        self._on_receive()
+        if self._on_receive() is False:
+            return
         answer = trajectory_answer(self.server, data, self._clock())
         self._on_answered()
         if answer is not None:

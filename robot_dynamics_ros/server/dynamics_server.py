@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 import math
+import os
 
 import numpy as np
 
@@ -68,6 +69,33 @@ ORDERING_RESET_AFTER_MESSAGES = 3
 STAMP_REJECTIONS = frozenset({"stamp_backwards", "too_old", "future_stamp"})
 #: A stall is a gap between two stale-check ticks longer than stale_timeout (this when it is 0).
 STALL_THRESHOLD_WITHOUT_TIMEOUT = 0.5
+
+
+def batch_threads(configured: int) -> int:
+    """Threads of a batch: ``forward_dynamics.threads``, or for 0 the usable CPUs less one.
+
+    On the 2-core benchmark machine 0 means 1: under a 1 kHz torque stream a 2-thread batch
+    is no faster (113 000 vs 109 000 points/s) and takes the stream's core (issue 12).
+    """
+    if configured > 0:
+        return configured
+    return max(1, len(os.sched_getaffinity(0)) - 1)
+
+
+def stale_check_period(stale_timeout: float) -> float:
+    """How often the node calls :meth:`DynamicsServer.tick`, s.
+
+    ``stale_timeout`` / 10 within [0.02, 0.1] (0.1 when disabled). Staleness is then detected
+    at most 10 % of the timeout late (20 ms for timeouts under 0.2 s), and the watchdog costs
+    what it must: each tick is an executor wake-up of ~0.1 ms CPU on the benchmark machine,
+    5 % of the 1 kHz torque path's CPU at 50 Hz (issue 12). Example: the default 0.5 s gives
+    0.05 s.
+    """
+    if stale_timeout <= 0.0:
+        return 0.1
+    return min(0.1, max(0.02, stale_timeout / 10.0))
+
+
 #: Parameter names, longest first: the one a refusal's text starts with is the one it is about.
 _NAMES_LONGEST_FIRST = sorted(SPEC_BY_NAME, key=len, reverse=True)
 
@@ -488,7 +516,7 @@ class DynamicsServer:
             lane = self._lane = self._steady_lane(serving, names, columns)
         if lane[3] is None:
             return None
-        _, _, _, gather, gathered, has_velocity, has_effort, unknown = lane
+        _, _, _, gather, gathered, has_velocity, has_effort, unknown, gravity_only = lane
         np.take(values, gather, out=gathered)
         if not serving.merger.update_all(
                 gathered, has_velocity, has_effort, stamp_ns, now, clock_ns,
@@ -500,22 +528,70 @@ class DynamicsServer:
             lane[7] = ()  # warned: once is enough
         self._backwards_run = None
         self._last_joint_state_time = now
+        if gravity_only:
+            outputs = self._gravity_only_outputs(serving, now, listening, has_effort)
+            if outputs is not None:
+                return outputs
         return self._merged_outputs(serving, has_effort, stamp_ns, now, listening)
+
+    def _gravity_only_outputs(self, serving: ServingModel, now: float,
+                              listening: Callable[[str], bool], has_effort: bool
+                              ) -> Outputs | None:
+        """:meth:`_merged_outputs` when only ``~/gravity`` (and its command) is due, or None.
+
+        The lane's common case in a few lines instead of the general tail's checks: the
+        settings allow nothing else (``_steady_lane`` checked them), no reference or base
+        motion is in force, nobody listens to the other outputs, the output gain is 1, every
+        position is within its limits and every torque finite within its limit. None, with
+        nothing changed, when any of that does not hold: the general tail then computes the
+        same outputs (``test/test_steady_lane.py`` compares the two).
+        """
+        if (self._gravity_vector is not None or serving.ramp is not None
+                or (self._reference is not None
+                    and serving.settings.feedforward_state == "measured"
+                    and self._active_reference(now) is not None) or listening("coriolis")
+                or listening("mass_matrix") or (has_effort and listening("residual"))):
+            return None
+        activated_at = self._activated_at
+        if activated_at is not None and self._ramp > 0.0 and now - activated_at < self._ramp:
+            return None  # ramping up: the gain is below 1
+        timeout = self._settings.stale_timeout
+        merger = serving.merger
+        if timeout:
+            merger.age_out(now, timeout)
+        q = merger.positions
+        for position, (low, high) in zip(q.tolist(), self._limits(serving)[5], strict=True):
+            if position < low or position > high:
+                return None
+        gravity = serving.dynamics.holding_torques(q)
+        for torque, bound in zip(gravity.tolist(), serving.effort_bounds, strict=True):
+            if not -bound <= torque <= bound:
+                return None
+        outputs = Outputs(serving.joint_names, gravity)
+        if serving.command_index is not None:
+            outputs.gravity_command = gravity[serving.command_index]
+        self._output_rate.tick()
+        return outputs
 
     @staticmethod
     def _steady_lane(serving: ServingModel, names: tuple[str, ...], columns) -> list:
         """The lane of one name tuple and layout, a list (``unknown`` is emptied once warned).
 
-        ``[serving, names, columns, gather, gathered, has_velocity, has_effort, unknown]``;
-        ``gather`` None: messages with these names never take the steady lane.
+        ``[serving, names, columns, gather, gathered, has_velocity, has_effort, unknown,
+        gravity_only]``; ``gather`` None: messages with these names never take the steady
+        lane; ``gravity_only``: the settings allow :meth:`_gravity_only_outputs`.
         """
         gather = serving.merger.gather_index(names, columns)
         if gather is None:
-            return [serving, names, columns, None, None, False, False, ()]
+            return [serving, names, columns, None, None, False, False, (), False]
         unknown = tuple(name for name in names if name not in serving.merger.index_of
                         and name not in serving.merger.ignored_names)
+        settings = serving.settings
+        gravity_only = not (settings.base_motion_imu_frame or settings.publish_coriolis
+                            or settings.publish_residual or settings.publish_mass_matrix
+                            or serving.command_groups is not None)
         return [serving, names, columns, gather, np.empty(gather.shape),
-                columns[1] is not None, columns[2] is not None, unknown]
+                columns[1] is not None, columns[2] is not None, unknown, gravity_only]
 
     def _merged_outputs(self, serving: ServingModel, has_efforts: bool, stamp_ns: int,
                         now: float, listening: Callable[[str], bool]) -> Outputs | Rejection:
@@ -548,8 +624,12 @@ class DynamicsServer:
         self._backwards_run = None
         return merger.update(names, positions, velocities, efforts, stamp_ns, now)
 
-    def _check_position_limits(self, serving: ServingModel, now: float) -> None:
-        """Count (and warn, 1 line/s) positions outside the URDF limits; they are still served."""
+    def _limits(self, serving: ServingModel) -> list:
+        """``[loaded, lower, upper, counts, last_warned, bounds]`` of the served model.
+
+        ``bounds``: ``(lower, upper)`` per joint as Python floats (rad / m), for the 1 kHz
+        check; ``counts``: messages with the joint outside them.
+        """
         state = self._limits_state
         if state is None or state[0] is not serving.loaded:
             limits = serving.dynamics.joint_limits
@@ -558,6 +638,11 @@ class DynamicsServer:
                      tuple(zip(limits.position_lower.tolist(),
                                limits.position_upper.tolist(), strict=True))]
             self._limits_state = state
+        return state
+
+    def _check_position_limits(self, serving: ServingModel, now: float) -> None:
+        """Count (and warn, 1 line/s) positions outside the URDF limits; they are still served."""
+        state = self._limits(serving)
         _, lower, upper, counts, last_warned, bounds = state
         q = serving.merger.positions
         # Python floats: cheaper than four numpy calls for the answer "all inside" at 1 kHz.
@@ -918,7 +1003,8 @@ class DynamicsServer:
         serving.advance_payload_ramp(now)
         try:
             accelerations = serving.dynamics.forward_dynamics_batch(
-                positions, velocities, efforts, serving.settings.forward_dynamics_threads)
+                positions, velocities, efforts,
+                batch_threads(serving.settings.forward_dynamics_threads))
         except DynamicsError as error:
             return Rejection("dynamics", str(error))
         if not np.isfinite(accelerations).all():
@@ -944,11 +1030,12 @@ class DynamicsServer:
         settings = serving.settings
         try:
             torques = serving.dynamics.inverse_dynamics_batch(
-                positions, velocities, accelerations, settings.forward_dynamics_threads)
+                positions, velocities, accelerations,
+                batch_threads(settings.forward_dynamics_threads))
             if settings.subtract_gravity:  # ID(q, 0, 0) = s ⊙ g(q) + o: friction(0) = 0
                 rest = np.zeros_like(positions)
                 at_rest = serving.dynamics.inverse_dynamics_batch(
-                    positions, rest, rest, settings.forward_dynamics_threads)
+                    positions, rest, rest, batch_threads(settings.forward_dynamics_threads))
                 torques = torques - serving.dynamics.joint_torques_of_efforts(at_rest)
         except DynamicsError as error:
             return self.reject("bad_trajectory", f"~/trajectory: {error}", now)
@@ -962,8 +1049,8 @@ class DynamicsServer:
         """Stale detection at ``now``: on going stale, zeros once (``on_stale: zero``) or None.
 
         Only while active (an inactive node publishes nothing, not even zeros). Called
-        periodically (the node: every 20 ms); a gap between two calls longer than
-        ``stale_timeout`` is a stall of this node (counted, warned, in diagnostics).
+        periodically (the node: every :func:`stale_check_period`); a gap between two calls
+        longer than ``stale_timeout`` is a stall of this node (counted, warned, in diagnostics).
         """
         timeout = self._settings.stale_timeout
         previous, self._last_tick = self._last_tick, now

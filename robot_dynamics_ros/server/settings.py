@@ -231,7 +231,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "Clamp torque outputs to the URDF effort limits; saturations are counted."),
     ParamSpec("stale_timeout", 0.5, T.DOUBLE,
               "joint_states older than this make the node stale: torque outputs stop, "
-              "diagnostics report ERROR, s (0 = disabled).", float_range=(0.0, 60.0)),
+              "diagnostics report ERROR, s (0 = disabled). Checked every tenth of it "
+              "(20-100 ms).", float_range=(0.0, 60.0)),
     ParamSpec("on_stale", "stop", T.STRING,
               "What torque outputs do when stale: 'stop' publishing, or publish 'zero' once.",
               choices=("stop", "zero")),
@@ -246,10 +247,12 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "Serve ~/forward_dynamics/request and ~/trajectory from a supervised worker "
               "process (raw CDR, restarted when it exits), so that a big batch never stalls "
               "the torque outputs; false: in this process.", read_only=True),
-    ParamSpec("forward_dynamics.threads", 2, T.INTEGER,
+    ParamSpec("forward_dynamics.threads", 0, T.INTEGER,
               "Threads of the batch forward/inverse dynamics (Pinocchio abaInParallel over a "
-              "ModelPool); a 10 000-point batch takes ~25 ms on 1 thread, ~13 ms on 2.",
-              int_range=(1, 64)),
+              "ModelPool); a 10 000-point batch takes ~25 ms on 1 thread, ~13 ms on 2. "
+              "0: one less than the CPUs this process may use (at least 1), so that a batch "
+              "leaves a core to the 1 kHz torque stream.",
+              int_range=(0, 64)),
     ParamSpec("qos.depth", 10, T.INTEGER,
               "Queue depth of subscriptions and publishers.", read_only=True,
               int_range=(1, 10000)),
