@@ -17,7 +17,7 @@ pickled tuples):
 * node → worker: ``("state", ServingState)``
   (:class:`~robot_dynamics_ros.server.mirror.ServingState`: parameter values, the URDF text
   of the served model, the lifecycle gate) at start and after every change (settings, model
-  swap from parameters or ``robot_description``, activate/deactivate, checked every 20 ms);
+  swap from parameters or ``robot_description``, activate/deactivate, checked every 0.1 s);
   the worker's :class:`~robot_dynamics_ros.server.mirror.ServerMirror` follows it. A request
   that arrives before a change reached the worker is answered with the model of before, as
   in process a request is answered with the model of the moment.
@@ -60,8 +60,11 @@ from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
-#: How often each side looks at the other (pipe, process, state), s.
+#: How often the worker looks at the node (states, the node still there), s.
 POLL_PERIOD = 0.02
+#: How often the node looks at its worker (exit, messages, a state still to send), s. Each
+#: look is an executor wake-up of the node (~0.14 ms CPU here: 7 % of the 1 kHz path at 50 Hz).
+SUPERVISOR_POLL_PERIOD = 0.1
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
 #: The worker says it is alive this often, s; silent for longer than SILENT_AFTER s, it is
@@ -208,7 +211,7 @@ class WorkerSupervisor:
         self._previous: dict = {}
         self._closed = False
         self._start()
-        self._timer = node.create_timer(POLL_PERIOD, self.poll)
+        self._timer = node.create_timer(SUPERVISOR_POLL_PERIOD, self.poll)
 
     @property
     def pid(self) -> int | None:
@@ -429,12 +432,17 @@ class _WorkerNode(Node):
             logger.info(text)
 
     def poll(self) -> None:
-        """Timer: apply new states, send changed counts, notice that the node is gone."""
+        """Timer: apply new states, notice that the node is gone, say alive (and counts).
+
+        The counts are sent with each answer (``on_answered``) and with the heartbeat: they
+        only change while requests are served, and building them (the server's diagnostics)
+        at every poll was most of this idle worker's CPU (~20 ms/s).
+        """
         self.read_states()
-        self.send_stats()
         now = time.monotonic()
         if now - self._said_alive_at >= HEARTBEAT_PERIOD:
             self._said_alive_at = now
+            self.send_stats()
             try:
                 self.connection.send(("alive", None))
             except OSError:
