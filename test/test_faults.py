@@ -123,9 +123,12 @@ def test_joint_state_publisher_killed_and_restarted_output_resumes(
         publisher = Process(publisher_command, ros_env, tmp_path / "publisher1.log")
         assert observer.spin_until(lambda: len(gravity) >= 20, 30.0), node.log()
         np.testing.assert_allclose(gravity[-1].effort, expected, rtol=0, atol=1e-9)
-        assert observer.spin_until(lambda: statuses and statuses[-1][1]["stale"] == "False",
-                                   10.0)
-        assert statuses[-1][0] == DiagnosticStatus.OK[0], sorted(statuses[-1][1].items())
+        # OK once fresh. Not at the first fresh status: on a loaded machine a message can reach
+        # the node more than stale_timeout after its stamp, and is then rightly refused as
+        # too_old (WARN for a while; CI saw it).
+        assert observer.spin_until(lambda: statuses and statuses[-1][1]["stale"] == "False"
+                                   and statuses[-1][0] == DiagnosticStatus.OK[0], 20.0), (
+            statuses[-1:])
         publisher.kill()
         killed_at = observer.node.get_clock().now().nanoseconds
         # The node notices the silence: /diagnostics says stale (ERROR) and gravity stops.
@@ -148,7 +151,8 @@ def test_joint_state_publisher_killed_and_restarted_output_resumes(
         seen = len(statuses)
         assert observer.spin_until(lambda: any(
             values["stale"] == "False" for _, values in statuses[seen:]), 10.0)
-        assert statuses[-1][0] == DiagnosticStatus.OK[0], sorted(statuses[-1][1].items())
+        assert observer.spin_until(  # fresh again: OK (as above, after any too_old refusal)
+            lambda: statuses[-1][0] == DiagnosticStatus.OK[0], 20.0), statuses[-1:]
         assert node.popen.poll() is None  # the node never died
     finally:
         if publisher is not None:

@@ -113,6 +113,34 @@ def test_raw_input_reports_malformed_bytes_and_keeps_receiving(rig):
     assert subscription.decoder.cache_misses == 1
 
 
+@pytest.mark.parametrize("steady_says", [True, False, None])
+def test_a_message_the_steady_hook_did_not_take_goes_to_the_callback(rig, steady_says):
+    """The raw lane's hook sees each message laid out as the previous one; only True takes it.
+
+    False (not taken) and None (a guard that caught an exception in the lane) send the
+    message on to the decoder and the callback: a bug in the fast path never drops data.
+    """
+    received, offered = [], []
+
+    def steady(names, values, columns, sec, nanosec):
+        offered.append((names, values[columns[0]:columns[0] + len(names)].tolist(), sec))
+        return steady_says
+
+    JointStateInput(rig.node, "joint_states", received.append, RELIABLE, raw=True,
+                    steady=steady)
+    publisher = rig.peer.create_publisher(JointState, "joint_states", RELIABLE)
+    assert rig.spin_until(lambda: publisher.get_subscription_count() > 0)
+    message = sample_states()[0]
+    for sec in (1, 2, 3):
+        message.header.stamp.sec = sec
+        publisher.publish(message)
+    expected_received = 1 if steady_says is True else 3  # the first one is always decoded
+    assert rig.spin_until(lambda: len(received) == expected_received and len(offered) == 2)
+    assert offered == [(("joint_a", "j_bb", "jointccc"), [0.1, -0.2, 0.3], sec)
+                       for sec in (2, 3)]
+    assert [got.sec for got in received] == ([1] if steady_says is True else [1, 2, 3])
+
+
 @pytest.mark.parametrize("raw", [True, False])
 def test_torque_output_reaches_a_typed_subscriber_as_the_same_message(rig, raw):
     received = []

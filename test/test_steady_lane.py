@@ -30,6 +30,7 @@ from server_harness import make_server
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.ros import cdr
 from robot_dynamics_ros.server.dynamics_server import Outputs, Rejection
+from robot_dynamics_ros.server.settings import settings_from_values
 
 ARM = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGERS = ("panda_finger_joint1", "panda_finger_joint2")  # locked, and its mimic follower
@@ -248,3 +249,42 @@ def test_the_lane_takes_the_steady_stream_and_gives_it_back_after_a_change_of_na
                                    server.serving.dynamics.gravity_torques(model_q),
                                    rtol=0, atol=1e-12)  # the same core twice: roundings only
     assert taken == [False] + [True] * 49 + [False] + [True] * 49
+
+
+@pytest.mark.parametrize("new_timeout", [10.0, 0.0])
+def test_a_stale_node_whose_stale_timeout_changes_is_made_fresh_by_the_full_path(new_timeout):
+    """A stale node is made fresh by the full path, also after stale_timeout changed.
+
+    Stale, then ``stale_timeout`` raised (or disabled) at runtime: the next messages are
+    within the new timeout, so no gap sends them to the full path; the lane must still leave
+    them to it while stale, which makes the node fresh again (found by review: the lane kept
+    the node stale for good, diagnostics ERROR while torques were published).
+    """
+    feeds = Feeds({})
+    names, now, stamp_ns = ARM + FINGERS, 1.0, 1_000_000_000
+    q = np.zeros(len(names))
+    q[3], q[5] = -1.5, 1.5  # within the Panda's limits
+
+    def send():
+        data = cdr.encode_joint_state(stamp_ns // 10**9, stamp_ns % 10**9, "", names, q,
+                                      np.zeros(len(names)))
+        expected, result = feeds.joint_state(data, now, stamp_ns, lambda output: False)
+        assert_same_result(expected, result, feeds.messages)
+
+    for _ in range(3):
+        now, stamp_ns = now + 0.001, stamp_ns + 1_000_000
+        send()
+    now, stamp_ns = now + 4 * STALE_TIMEOUT, stamp_ns + int(4 * STALE_TIMEOUT * 1e9)
+    feeds.both("tick", now)
+    assert feeds.full.stale and feeds.laned.stale
+    values = {name.replace("__", "."): value for name, value in PANDA.items()}
+    values["stale_timeout"] = new_timeout
+    for server in (feeds.full, feeds.laned):
+        assert server.apply(settings_from_values(values), {"stale_timeout"}, now) is None
+    for _ in range(5):
+        now, stamp_ns = now + 0.001, stamp_ns + 1_000_000
+        send()
+    assert not feeds.full.stale and not feeds.laned.stale
+    assert feeds.taken >= 6  # before the stale period, and after the first fresh message
+    want, got = feeds.full.diagnostics(now), feeds.laned.diagnostics(now)
+    assert (got.level, got.message) == (want.level, want.message)

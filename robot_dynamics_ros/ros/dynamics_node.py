@@ -347,8 +347,8 @@ class DynamicsTransport:
     def steady_joint_state_callback(self, names, values, columns, sec: int, nanosec: int):
         """The raw lane: a message laid out as the last one, straight from its bytes.
 
-        :return: False when the server did not take it (then it is decoded and goes to
-            :meth:`joint_state_message_callback`); see
+        :return: True when the server took it; False when not (then it is decoded and goes
+            to :meth:`joint_state_message_callback`, as after an exception here); see
             :meth:`~robot_dynamics_ros.server.dynamics_server.DynamicsServer.on_steady_joint_state`.
         """
         started = time.perf_counter()

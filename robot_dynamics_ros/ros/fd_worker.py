@@ -175,8 +175,9 @@ class FrameReader:
                 start = 12
             if len(buffer) < start + size:
                 break
-            messages.append(pickle.loads(buffer[start:start + size]))
-            del buffer[:start + size]
+            payload = bytes(buffer[start:start + size])
+            del buffer[:start + size]  # a frame that does not unpickle is not read again
+            messages.append(pickle.loads(payload))
         if closed and not messages:
             raise EOFError("the worker closed its end")
         return messages
@@ -318,6 +319,9 @@ class WorkerSupervisor:
                     self.stats = value
         except (EOFError, OSError):
             pass  # it exited; the process poll says how
+        except pickle.UnpicklingError as error:  # never from our worker; never into the executor
+            self._logger.error(f"forward-dynamics worker sent a frame that is not a message: "
+                               f"{error}")
 
     def _exited(self, code: int, now: float) -> None:
         how = f"killed by signal {-code}" if code < 0 else f"exit status {code}"

@@ -86,8 +86,9 @@ class JointStateInput:
         for a message laid out as the last decoded one (see
         :meth:`~robot_dynamics_ros.ros.cdr.JointStateDecoder.view_same_layout`: ``values`` is
         one float64 view, ``columns`` where position, velocity and effort start in it); it
-        returns False when it did not take the message, which then is decoded and goes to
-        ``callback`` as usual.
+        returns True when it took the message; anything else (False, or None from a guard
+        that caught an exception) and the message is decoded and goes to ``callback`` as
+        usual.
     :param options: passed on to ``create_subscription`` (e.g. ``qos_overriding_options``).
     """
 
@@ -115,7 +116,7 @@ class JointStateInput:
         if steady is not None:
             view = self._decoder.view_same_layout(data)
             if view is not None and steady(view[0], view[1], self._decoder.layout_columns,
-                                           view[2], view[3]) is not False:
+                                           view[2], view[3]) is True:
                 return
         try:
             message = self._decoder.decode(data)

@@ -503,14 +503,12 @@ class DynamicsServer:
             message. Otherwise what :meth:`on_joint_state` would have returned.
         """
         serving = self._serving
-        if serving is None or not self._active:
-            return None
+        if serving is None or not self._active or self._stale:
+            return None  # stale: on_joint_state makes it fresh again (and says so)
         timeout = self._settings.stale_timeout
         last = self._last_joint_state_time
         if timeout and (last is None or now - last > timeout):
-            # The first message, or after a gap: on_joint_state judges it (goes stale, or
-            # fresh again: stale means no message accepted for longer than the timeout).
-            return None
+            return None  # the first message, or after a gap: on_joint_state judges it
         lane = self._lane
         if lane is None or lane[0] is not serving or lane[1] is not names or lane[2] != columns:
             lane = self._lane = self._steady_lane(serving, names, columns)
