@@ -250,6 +250,10 @@ class JointStateMerger:
             self._newest_stamp_ns = max(self._newest_stamp_ns, stamp_ns)
         return accepted
 
+    def unknown_names(self, names) -> tuple[str, ...]:
+        """The names of ``names`` that are neither the model's joints nor known and ignored."""
+        return self._indices(tuple(names))[2]
+
     def gather_index(self, names, columns) -> np.ndarray | None:
         """Where :meth:`update_all` finds each joint's values in a flat array, or None.
 

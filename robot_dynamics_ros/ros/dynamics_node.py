@@ -338,7 +338,7 @@ class DynamicsTransport:
         outputs = self.server.on_joint_state(
             message.names, message.position.tolist(), message.velocity.tolist(),
             message.effort.tolist(), message.stamp_ns, time.monotonic(), self._listening,
-            self._clock_ns() if self.server.settings.stamp_check else 0)
+            self._stamp_check_clock_ns())
         if type(outputs) is Outputs:
             self._outputs.publish(outputs, message.sec, message.nanosec)
             self.server.record_compute_latency(time.perf_counter() - started)
@@ -354,13 +354,17 @@ class DynamicsTransport:
         started = time.perf_counter()
         outputs = self.server.on_steady_joint_state(
             names, values, columns, sec * 1_000_000_000 + nanosec, time.monotonic(),
-            self._listening, self._clock_ns() if self.server.settings.stamp_check else 0)
+            self._listening, self._stamp_check_clock_ns())
         if outputs is None:
             return False
         if type(outputs) is Outputs:
             self._outputs.publish(outputs, sec, nanosec)
             self.server.record_compute_latency(time.perf_counter() - started)
         return True
+
+    def _stamp_check_clock_ns(self) -> int:
+        """The clock the server judges header stamps by (ns), or 0 with ``stamp_check`` off."""
+        return self._clock_ns() if self.server.settings.stamp_check else 0
 
     def _clock_ns(self) -> int:
         """The node's ROS clock, ns: the system time unless sim time drives it.

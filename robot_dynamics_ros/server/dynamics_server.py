@@ -82,6 +82,20 @@ def batch_threads(configured: int) -> int:
     return max(1, len(os.sched_getaffinity(0)) - 1)
 
 
+def all_within(values: np.ndarray, bounds) -> bool:
+    """Whether every value lies in its ``(low, high)`` bound (NaN lies in none).
+
+    Python floats: for a handful of joints one ``tolist()`` and a loop cost less than the
+    four numpy calls of a vectorised check, when a callback runs once per millisecond with
+    cold caches (issue 12). Example: ``all_within(np.array([0.5, 2.0]), ((0, 1), (0, 1)))``
+    is False.
+    """
+    for value, (low, high) in zip(values.tolist(), bounds, strict=True):
+        if not low <= value <= high:
+            return False
+    return True
+
+
 def stale_check_period(stale_timeout: float) -> float:
     """How often the node calls :meth:`DynamicsServer.tick`, s.
 
@@ -558,13 +572,11 @@ class DynamicsServer:
         if timeout:
             merger.age_out(now, timeout)
         q = merger.positions
-        for position, (low, high) in zip(q.tolist(), self._limits(serving)[5], strict=True):
-            if position < low or position > high:
-                return None
+        if not all_within(q, self._limits(serving)[5]):
+            return None
         gravity = serving.dynamics.holding_torques(q)
-        for torque, bound in zip(gravity.tolist(), serving.effort_bounds, strict=True):
-            if not -bound <= torque <= bound:
-                return None
+        if not all_within(gravity, serving.effort_bounds):
+            return None
         outputs = Outputs(serving.joint_names, gravity)
         if serving.command_index is not None:
             outputs.gravity_command = gravity[serving.command_index]
@@ -582,8 +594,7 @@ class DynamicsServer:
         gather = serving.merger.gather_index(names, columns)
         if gather is None:
             return [serving, names, columns, None, None, False, False, (), False]
-        unknown = tuple(name for name in names if name not in serving.merger.index_of
-                        and name not in serving.merger.ignored_names)
+        unknown = serving.merger.unknown_names(names)
         settings = serving.settings
         gravity_only = not (settings.base_motion_imu_frame or settings.publish_coriolis
                             or settings.publish_residual or settings.publish_mass_matrix
@@ -643,11 +654,7 @@ class DynamicsServer:
         state = self._limits(serving)
         _, lower, upper, counts, last_warned, bounds = state
         q = serving.merger.positions
-        # Python floats: cheaper than four numpy calls for the answer "all inside" at 1 kHz.
-        for position, (low, high) in zip(q.tolist(), bounds, strict=True):
-            if position < low or position > high:
-                break
-        else:
+        if all_within(q, bounds):  # the 1 kHz answer, without numpy
             return
         outside = (q < lower) | (q > upper)
         if not outside.any():
@@ -708,16 +715,14 @@ class DynamicsServer:
         gain = self.output_gain(now)
         if gain != 1.0:
             torques = torques * gain
-        # One numpy call while every torque is finite and within its limit (the 1 kHz case):
-        # Python floats against effort_bounds. Otherwise the largest |τ_i| − limit_i is NaN
-        # or +inf exactly when some τ_i is (an unlimited joint gives −inf, never +inf), and
-        # > 0 exactly when some joint saturates.
-        for torque, bound in zip(torques.tolist(), serving.effort_bounds, strict=True):
-            if not -bound <= torque <= bound:
-                excess = float(np.subtract(np.abs(torques), serving.effort_limits).max())
-                break
-        else:
+        # No numpy reduction while every torque is finite and within its limit (the 1 kHz
+        # case, see all_within). Otherwise the largest |τ_i| − limit_i is NaN or +inf exactly
+        # when some τ_i is (an unlimited joint gives −inf, never +inf), and > 0 exactly when
+        # some joint saturates.
+        if all_within(torques, serving.effort_bounds):
             excess = -math.inf
+        else:
+            excess = float(np.subtract(np.abs(torques), serving.effort_limits).max())
         if excess != excess or excess == math.inf:
             self.reject("non_finite_output", f"{name.replace('_', ' ')} torques were not "
                         "finite; not published", now)

@@ -76,11 +76,11 @@ class ServingModel:
     imu_mount: ImuMount | None = None
 
     def __post_init__(self):
-        """The effort limits as Python floats, inf as the largest float (see ``effort_bounds``)."""
-        #: ``|τ_i| <= effort_bounds[i]`` holds for a finite τ_i within its limit and fails for
-        #: NaN, ±inf and a τ_i beyond it: the torque check of the 1 kHz path without numpy.
-        self.effort_bounds = tuple(min(limit, sys.float_info.max)
-                                   for limit in self.effort_limits.tolist())
+        """The effort limits as ``(−limit, limit)`` Python floats, inf as the largest float."""
+        #: ``all_within(τ, effort_bounds)`` holds for finite torques within their limits and
+        #: fails for NaN, ±inf and a τ_i beyond its limit: the 1 kHz torque check, no numpy.
+        self.effort_bounds = tuple((-bound, bound) for bound in (
+            min(limit, sys.float_info.max) for limit in self.effort_limits.tolist()))
 
     @property
     def joint_names(self) -> tuple[str, ...]:
