@@ -62,6 +62,8 @@ FD_POINTS = 1000
 BIG_POINTS = 100_000
 #: joint_states rate of every stream, Hz (``--rate``; the issue's targets are at 1 kHz).
 RATE = [1000.0]
+#: ``--only``: the group keys to run (empty: all of the part's groups).
+ONLY: list[str] = []
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -206,6 +208,11 @@ class Group:
         return [server.stop() for server in self.servers]
 
 
+def selected(groups: dict[str, Group]) -> dict[str, Group]:
+    """``groups`` without those ``--only`` leaves out."""
+    return {key: group for key, group in groups.items() if not ONLY or key in ONLY}
+
+
 def build_groups(bench, kind: str) -> dict[str, Group]:
     """The server groups of part A (``kind="cost"``) or part B (``kind="isolation"``)."""
     Server = bench.Server
@@ -335,7 +342,9 @@ class ProcessFdLoad:
     took each ~200 kB response and published the next request in the thread that timestamps
     the torque stream, delaying those timestamps by milliseconds: the loaded p99 measured the
     driver. In its own process it loads the node and the machine as a client would, and the
-    driver only times the stream.
+    driver only times the stream. It runs in a session of its own, as a client started from
+    another terminal or launch file would: with the kernel's autogroups, a process of the
+    driver's session shares the driver's CPU share and delays its timestamps.
     """
 
     def __init__(self, namespace: str, request: bytes, points: int, big_points: int = 0):
@@ -346,7 +355,8 @@ class ProcessFdLoad:
         self._process = subprocess.Popen(
             [sys.executable, str(BENCH_DIR / "fd_load_process.py"), namespace,
              "--points", str(points), "--big", str(big_points)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+            start_new_session=True)
         self._status: dict = {"responses": 0, "outstanding": False, "matched": False,
                               "last_bytes": 0, "latencies_s": []}
         self.running = False
@@ -433,7 +443,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
     """Part A (or N with ``kind="node"``): the servers of ``kind`` in alternating rounds."""
     from sensor_msgs.msg import JointState
 
-    groups = build_groups(bench, kind)
+    groups = selected(build_groups(bench, kind))
     try:
         for group in groups.values():
             group.start(log_dir)
@@ -468,7 +478,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
     """
     from sensor_msgs.msg import JointState
 
-    groups = build_groups(bench, kind)
+    groups = selected(build_groups(bench, kind))
     request, big_request = fd_request(FD_POINTS), fd_request(BIG_POINTS) if big else None
     result = {key: {"label": group.label} for key, group in groups.items()}
     try:
@@ -865,6 +875,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--target1", action="store_true",
                         help="only part B on the node itself, forward_dynamics.worker true "
                         "vs false, with target 1's PASS/FAIL")
+    parser.add_argument("--only", nargs="*", default=[], metavar="GROUP",
+                        help="run only these server groups of each part (e.g. node-worker)")
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
     if options.target1:
@@ -872,6 +884,7 @@ def main(argv: list[str] | None = None) -> int:
     import run_bench as bench
 
     RATE[0] = options.rate
+    ONLY[:] = options.only
 
     rounds = options.rounds or (2 if options.quick else 4)
     per_round = options.per_round or (1500 if options.quick else 3000)

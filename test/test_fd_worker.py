@@ -330,6 +330,38 @@ def test_ctrl_c_to_the_process_group_stops_node_and_worker_quietly(
         ros_test_utils.kill_process_group(node)
 
 
+def _autogroup(pid: int) -> tuple[str, int] | None:
+    """``pid``'s autogroup (name, nice value), or None where the kernel has no autogroups."""
+    try:
+        enabled = Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+        name, _, nice = Path(f"/proc/{pid}/autogroup").read_text().split()  # "/autogroup-7 nice 0"
+    except (OSError, ValueError):
+        return None
+    return (name, int(nice)) if enabled else None
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux scheduling knobs")
+def test_the_worker_yields_the_cpu_to_every_other_process(ros_context, ros_rig):
+    """The worker's batch must never outrank the torque path, in its session or outside it.
+
+    It runs in a session of its own, and with autogroups (on by default here) a process nice
+    value only orders the processes of one session: the worker's +10 had no effect against
+    the node's session (on the 2-core machine its batch then cost the 1 kHz stream a loaded
+    p99 of up to 9.6 ms, 3.3-3.8 ms with the autogroup at +10 too). Its policy is
+    SCHED_BATCH, which also drops a real-time policy inherited from a node run with ``chrt``.
+    """
+    rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    pid = int(rig.diagnostics()["forward_dynamics_worker_pid"])
+    assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, os.getpriority(os.PRIO_PROCESS, 0)
+                                                       + 10)
+    assert os.sched_getscheduler(pid) == os.SCHED_BATCH
+    worker_group, node_group = _autogroup(pid), _autogroup(os.getpid())
+    if worker_group is None:
+        pytest.skip("no autogroups on this kernel: the process nice value is all there is")
+    assert worker_group[0] != node_group[0], "the worker has a session and autogroup of its own"
+    assert worker_group[1] == 10, worker_group
+
+
 def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig, ur5):
     """Stopped worker (SIGSTOP: as a hung one, or one in a long batch that holds its GIL).
 

@@ -4,7 +4,7 @@ First of all the worker ignores SIGINT: its lifetime is the node's (SIGTERM from
 the parent's death, the end of the socket). Before anything heavy is imported (rclpy,
 Pinocchio: a second or more of CPU), the process asks the kernel for SIGTERM when its parent
 dies (``prctl(PR_SET_PDEATHSIG)``, Linux) and lowers its priority by :data:`WORKER_NICE`, so
-that even its start-up yields the CPU to the node's torque path. Then
+that even its start-up yields the CPU to the node's torque path (:func:`lower_priority`). Then
 :func:`robot_dynamics_ros.ros.fd_worker.main` runs it.
 """
 
@@ -27,11 +27,43 @@ def die_with_parent() -> None:
         pass
 
 
+def lower_priority(increment: int = WORKER_NICE) -> None:
+    """``nice`` +``increment`` for this process, the same for its autogroup, ``SCHED_BATCH``.
+
+    ``SCHED_BATCH`` (Linux) marks the worker as a CPU-bound batch job: its wake-ups do not
+    preempt the node. It also replaces a real-time policy (``SCHED_FIFO``/``SCHED_RR``) that
+    the worker would otherwise inherit from a node started with one (``chrt``): a batch at
+    real-time priority would take a core from the torque path instead of yielding it.
+
+    The worker runs in a session of its own (see ``WorkerSupervisor._start``). Where the
+    kernel groups processes by session (``/proc/sys/kernel/sched_autogroup_enabled``, on by
+    default in desktop and many server kernels), a nice value only orders the processes of
+    one session: against the node's session the worker's group competed at full weight, as
+    if it had no nice value at all. Its autogroup's nice (``/proc/self/autogroup``, a group
+    of this process alone) is set to the same increment, so that the worker yields to every
+    other process of the machine. Measured on the 2-core bench machine (issue 12 target 1,
+    alternating rounds): the 1 kHz stream's loaded p99 3.3-3.8 ms per round with it, against
+    3.8-9.6 ms with the process nice alone. Without autogroups (or not on Linux) the file is
+    absent or has no effect, and the process nice value is all there is.
+    """
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        except OSError:  # not allowed here (a container's seccomp profile): nice still applies
+            pass
+    os.nice(increment)
+    try:
+        with open("/proc/self/autogroup", "w") as autogroup:
+            autogroup.write(str(increment))
+    except OSError:  # no autogroups here: the process nice value applies machine-wide
+        pass
+
+
 def main() -> int:
     """Set up the process, then run the worker."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
-    os.nice(WORKER_NICE)
+    lower_priority()
     from robot_dynamics_ros.ros.fd_worker import main as worker_main
 
     return worker_main(sys.argv[1:])
