@@ -198,6 +198,38 @@ def ros_namespace() -> str:
 # ======================================================================================
 
 
+# ============================ machine load (issues 11, 12) ============================
+#: Held around the tests marked ``saturates_machine`` (exclusive) and ``needs_spare_cpu``
+#: (shared), by every run of this machine (the same directory as the domain locks).
+_LOAD_LOCK = _LOCK_DIRECTORY / 'machine-load.lock'
+
+
+@pytest.fixture(autouse=True)
+def _machine_load_lock(request):
+    """Keep a test that saturates both cores away from a test that needs a spare one.
+
+    A ``saturates_machine`` test (a 200 MB request through DDS, a 16 MB joint_states) takes
+    both cores of the CI machine for seconds; a ``needs_spare_cpu`` test asserts what share
+    of a stream a node answers. On the other xdist worker, the second was starved by the
+    first: the hostile-peer stream test lost 25 good messages in a row (the node took nothing
+    for 0.38 s) while the 10⁶-point tests ran, and passed alone. A ``flock`` on
+    :data:`_LOAD_LOCK`: exclusive for the first kind, shared for the second; other tests run
+    beside either. Taken before the test's own fixtures start any node (autouse).
+    """
+    exclusive = request.node.get_closest_marker('saturates_machine') is not None
+    if not exclusive and request.node.get_closest_marker('needs_spare_cpu') is None:
+        yield
+        return
+    _LOCK_DIRECTORY.mkdir(parents=True, exist_ok=True)
+    with open(_LOAD_LOCK, 'a') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+# ======================================================================================
+
+
 @pytest.fixture
 def ros_env() -> dict[str, str]:
     """Environment for subprocesses: a copy of os.environ with the ROS network pinned.

@@ -108,6 +108,7 @@ def node_statuses(observer: Observer) -> list[tuple[int, dict[str, str]]]:
     return statuses
 
 
+@pytest.mark.needs_spare_cpu
 def test_joint_state_publisher_killed_and_restarted_output_resumes(
         observer, ros_env, venv_bin, tmp_path, ros_namespace):
     expected = ur5_reference().gravity_torques(np.array(UR5_Q))

@@ -174,6 +174,7 @@ class HostilePeer:
                                         self.stamp(now_ns, offset_ns)))
 
 
+@pytest.mark.needs_spare_cpu
 def test_hostile_peer_while_a_good_200_hz_stream_runs(ros_env, ros_rig, tmp_path):
     core = RobotDynamics(load_model(robot="panda", locked_joints={"panda_finger_joint1": 0.02}))
     command = [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node", "--ros-args",

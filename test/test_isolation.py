@@ -8,6 +8,7 @@ domain (the Makefile's ``ROS_DOMAIN_ID``, where a robot or a demo would run) whi
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 from pathlib import Path
@@ -102,3 +103,27 @@ def test_outside_publisher_on_the_callers_domain_does_not_reach_the_run(
     finally:
         ros_test_utils.shutdown(executor, node, peer)
         ros_test_utils.kill_process_group(outside)
+
+
+def _can_lock(mode: int) -> bool:
+    """Whether a new open file of the machine-load lock gets ``mode`` without waiting."""
+    with open(conftest._LOAD_LOCK, "a") as other:
+        try:
+            fcntl.flock(other, mode | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        fcntl.flock(other, fcntl.LOCK_UN)
+        return True
+
+
+@pytest.mark.needs_spare_cpu
+def test_a_test_that_needs_a_spare_cpu_holds_the_load_lock_shared():
+    """No ``saturates_machine`` test (exclusive) can start while this one runs; its peers can."""
+    assert not _can_lock(fcntl.LOCK_EX)
+    assert _can_lock(fcntl.LOCK_SH)
+
+
+@pytest.mark.saturates_machine
+def test_a_test_that_saturates_the_machine_holds_the_load_lock_alone():
+    assert not _can_lock(fcntl.LOCK_SH)
+    assert not _can_lock(fcntl.LOCK_EX)

@@ -377,6 +377,7 @@ def test_huge_joint_state_builder_matches_the_codec():
                                                                     "n0000002"])
 
 
+@pytest.mark.saturates_machine
 def test_a_million_names_under_reliable_qos_are_refused_by_count_while_100_hz_is_answered(
         ros_rig, ros_context, ros_namespace, ros_env):
     """The 16 MB message is refused from its names count; the good stream keeps its answers.

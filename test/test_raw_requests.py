@@ -330,6 +330,7 @@ def _bytes_of_a_million_points(names) -> tuple[int, int]:
     return size(2) + (10**6 - 2) * per_point, per_point
 
 
+@pytest.mark.saturates_machine
 @pytest.mark.parametrize("worker", [False, True], ids=["in_process", "worker"])
 def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
         ros_context, ros_rig, ros_namespace, ros_env, panda_core, worker):
