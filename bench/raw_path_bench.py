@@ -248,11 +248,11 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                 bench.node_server("/t1_worker", "panda", "events",
                                   ["-p", "forward_dynamics.worker:=true",
                                    "-p", "stamp_check:=false"])]),
-            "node-worker-1t": Group(
-                "node, forward_dynamics.worker: true, forward_dynamics.threads: 1",
-                "/t1_worker1", [bench.node_server("/t1_worker1", "panda", "events",
+            "node-worker-2t": Group(
+                "node, forward_dynamics.worker: true, forward_dynamics.threads: 2",
+                "/t1_worker2", [bench.node_server("/t1_worker2", "panda", "events",
                                                   ["-p", "forward_dynamics.worker:=true",
-                                                   "-p", "forward_dynamics.threads:=1",
+                                                   "-p", "forward_dynamics.threads:=2",
                                                    "-p", "stamp_check:=false"])]),
             "node-inproc": Group("node, forward_dynamics.worker: false (raw in process)",
                                  "/t1_inproc", [

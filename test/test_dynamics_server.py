@@ -740,24 +740,20 @@ def test_negative_torque_beyond_the_limit_is_clamped_to_minus_the_limit():
 
 @pytest.mark.parametrize("cpus, expected", [({0}, 1), (None, None)])
 def test_forward_dynamics_threads_zero_leaves_a_cpu_to_the_stream(cpus, expected):
-    """``forward_dynamics.threads: 0`` (the default) in the node uses the CPUs less one (≥ 1).
+    """``forward_dynamics.threads: 0`` (the default) uses the usable CPUs less one, at least 1.
 
     Run in a child process whose CPU affinity is set first: on one CPU it is 1 (not 0); with
     every CPU of this machine it is one less than their number (1 on the 2-core CI machine).
-    In the worker (``yields_cpu``, a process below the node's priority) it is every usable
-    CPU. A positive value is used as it is, in both.
+    A positive value is used as it is.
     """
     script = ("import os, sys\n"
               f"cpus = {cpus!r}\n"
               "if cpus is not None: os.sched_setaffinity(0, cpus)\n"
               "from robot_dynamics_ros.server.dynamics_server import batch_threads\n"
-              "print(batch_threads(0), batch_threads(3), batch_threads(0, yields_cpu=True),\n"
-              "      batch_threads(3, yields_cpu=True), len(os.sched_getaffinity(0)))\n")
+              "print(batch_threads(0), batch_threads(3), len(os.sched_getaffinity(0)))\n")
     output = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                             check=True, timeout=60).stdout.split()
-    automatic, explicit, in_worker, explicit_in_worker, usable = (
-        int(value) for value in output[-5:])
-    assert explicit == explicit_in_worker == 3
+    automatic, explicit, usable = (int(value) for value in output[-3:])
+    assert explicit == 3
     assert automatic == (expected if expected is not None else max(1, usable - 1))
     assert 1 <= automatic < max(usable, 2)
-    assert in_worker == usable

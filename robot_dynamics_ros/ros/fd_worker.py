@@ -414,8 +414,6 @@ class _WorkerNode(Node):
         self.parent_gone = False
         log = self._log
         self.mirror = ServerMirror(first, log)
-        # This process runs below the node's priority (fd_worker_process.lower_priority).
-        self.mirror.server.batch_yields_cpu = True
         self.batch = raw_requests.BatchRequestBytes(
             self, self.mirror.server, options.hardware_id,
             topics=raw_requests.BatchTopics(**json.loads(options.topics)),

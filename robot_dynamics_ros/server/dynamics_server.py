@@ -71,22 +71,15 @@ STAMP_REJECTIONS = frozenset({"stamp_backwards", "too_old", "future_stamp"})
 STALL_THRESHOLD_WITHOUT_TIMEOUT = 0.5
 
 
-def batch_threads(configured: int, yields_cpu: bool = False) -> int:
-    """Threads of a batch: ``forward_dynamics.threads``, or for 0 what the process can use.
+def batch_threads(configured: int) -> int:
+    """Threads of a batch: ``forward_dynamics.threads``, or for 0 the usable CPUs less one.
 
-    0 in the forward-dynamics worker (``yields_cpu``: a process at a lower priority than the
-    node, machine-wide) means every usable CPU: its threads take only the time the torque
-    path leaves. Measured on the 2-core benchmark machine under a 1 kHz stream (issue 12,
-    target 1, two runs): 2 threads against 1, loaded p99 of the stream 3.2 / 3.8 ms against
-    4.4 / 4.4 ms, loaded batch 105 000 / 100 000 against 98 000 / 99 000 points/s, alone
-    155 000-166 000 against 127 000-130 000. In the node's own process (worker off) the
-    batch's threads run at the stream's priority, and 0 means the usable CPUs less one
-    (at least 1): there a 2-thread batch took the stream's core.
+    On the 2-core benchmark machine 0 means 1: under a 1 kHz torque stream a 2-thread batch
+    is no faster (113 000 vs 109 000 points/s) and takes the stream's core (issue 12).
     """
     if configured > 0:
         return configured
-    usable = len(os.sched_getaffinity(0))
-    return usable if yields_cpu else max(1, usable - 1)
+    return max(1, len(os.sched_getaffinity(0)) - 1)
 
 
 def all_within(values: np.ndarray, bounds) -> bool:
@@ -216,9 +209,6 @@ class DynamicsServer:
         self._settings = settings
         self._log = log
         self._serving: ServingModel | None = None
-        #: True in the forward-dynamics worker, a process below the node's priority: batches
-        #: with ``forward_dynamics.threads`` 0 use every usable CPU (:func:`batch_threads`).
-        self.batch_yields_cpu = False
         self._pending: tuple[Settings, ServingModel | None] | None = None
         #: Why there is no model (or why the last description was refused); "" when serving.
         self.model_error = ""
@@ -1017,7 +1007,7 @@ class DynamicsServer:
         try:
             accelerations = serving.dynamics.forward_dynamics_batch(
                 positions, velocities, efforts,
-                batch_threads(serving.settings.forward_dynamics_threads, self.batch_yields_cpu))
+                batch_threads(serving.settings.forward_dynamics_threads))
         except DynamicsError as error:
             return Rejection("dynamics", str(error))
         if not np.isfinite(accelerations).all():
@@ -1041,13 +1031,14 @@ class DynamicsServer:
         """
         serving.advance_payload_ramp(now)
         settings = serving.settings
-        threads = batch_threads(settings.forward_dynamics_threads, self.batch_yields_cpu)
         try:
             torques = serving.dynamics.inverse_dynamics_batch(
-                positions, velocities, accelerations, threads)
+                positions, velocities, accelerations,
+                batch_threads(settings.forward_dynamics_threads))
             if settings.subtract_gravity:  # ID(q, 0, 0) = s ⊙ g(q) + o: friction(0) = 0
                 rest = np.zeros_like(positions)
-                at_rest = serving.dynamics.inverse_dynamics_batch(positions, rest, rest, threads)
+                at_rest = serving.dynamics.inverse_dynamics_batch(
+                    positions, rest, rest, batch_threads(settings.forward_dynamics_threads))
                 torques = torques - serving.dynamics.joint_torques_of_efforts(at_rest)
         except DynamicsError as error:
             return self.reject("bad_trajectory", f"~/trajectory: {error}", now)

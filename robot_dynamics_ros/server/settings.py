@@ -250,10 +250,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("forward_dynamics.threads", 0, T.INTEGER,
               "Threads of the batch forward/inverse dynamics (Pinocchio abaInParallel over a "
               "ModelPool); a 10 000-point batch takes ~25 ms on 1 thread, ~13 ms on 2. "
-              "0: with forward_dynamics.worker, every CPU the process may use (the worker "
-              "runs below the node's priority and takes only the time the torque path "
-              "leaves); without it, one less (at least 1), so that a batch leaves a core to "
-              "the 1 kHz torque stream.",
+              "0: one less than the CPUs this process may use (at least 1), so that a batch "
+              "leaves a core to the 1 kHz torque stream.",
               int_range=(0, 64)),
     ParamSpec("qos.depth", 10, T.INTEGER,
               "Queue depth of subscriptions and publishers.", read_only=True,
