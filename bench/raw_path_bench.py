@@ -189,8 +189,10 @@ def server_command(gravity: str, fd: str = "none", name: str = "robot_dynamics",
 class Group:
     """One configuration: the processes serving one namespace (CPU is summed over them)."""
 
-    def __init__(self, label: str, namespace: str, servers):
+    def __init__(self, label: str, namespace: str, servers, fd_namespace: str = ""):
         self.label, self.namespace, self.servers = label, namespace, servers
+        #: Where part B's forward-dynamics load goes (default: the stream's namespace).
+        self.fd_namespace = fd_namespace or namespace
 
     def start(self, log_dir: Path) -> None:
         """Spawn every process of the group."""
@@ -254,6 +256,15 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                                                   ["-p", "forward_dynamics.worker:=true",
                                                    "-p", "forward_dynamics.threads:=2",
                                                    "-p", "stamp_check:=false"])]),
+            # The floor: the typed echo serves the stream (no validation, no dynamics) while
+            # a node of its own serves the same FD load from its worker: what any Python
+            # server's stream gets on this machine while that batch and its client run.
+            "echo-beside-worker": Group(
+                "typed echo serving the stream, FD on a separate node's worker", "/t1_echo", [
+                    bench.echo_server("/t1_echo", "events", 1),
+                    bench.node_server("/t1_echo_fd", "panda", "events",
+                                      ["-p", "forward_dynamics.worker:=true"])],
+                fd_namespace="/t1_echo_fd"),
             "node-inproc": Group("node, forward_dynamics.worker: false (raw in process)",
                                  "/t1_inproc", [
                 bench.node_server("/t1_inproc", "panda", "events",
@@ -484,7 +495,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
     try:
         for group in groups.values():
             group.start(log_dir)
-        loads = {key: ProcessFdLoad(group.namespace, request, FD_POINTS,
+        loads = {key: ProcessFdLoad(group.fd_namespace, request, FD_POINTS,
                                     BIG_POINTS if big else 0)
                  for key, group in groups.items()}
         for key, group in groups.items():
