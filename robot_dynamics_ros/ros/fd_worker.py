@@ -33,7 +33,9 @@ the kernel for SIGTERM when the node's process dies (``prctl(PR_SET_PDEATHSIG)``
 the thread that started it ends: the node starts it from its executor's thread). It inherits
 the node's environment with ``ROS_DOMAIN_ID`` set to the node's domain, so
 ``ROS_AUTOMATIC_DISCOVERY_RANGE`` and the domain are the node's, and it lowers its own priority
-(``nice`` +10): the torque path should win when the two compete for a core.
+(``nice`` +10 for the process and for its session's autogroup, ``SCHED_BATCH``:
+``fd_worker_process.lower_priority``): the torque path should win when the two compete for a
+core.
 """
 
 from __future__ import annotations
