@@ -192,7 +192,7 @@ def until_answered(rig: WorkerRig, prefix: str, names, q, v, tau, accepted,
                    timeout: float = 10.0):
     """Ask again (ids ``prefix-0``, ``prefix-1``, ...) until ``accepted(response, error)``.
 
-    A change reaches the worker within its 20 ms poll; a request that arrives before that is
+    A change reaches the worker within its 0.1 s poll; a request that arrives before that is
     answered with the state of before, as in process a request is answered with the model
     of the moment. Returns the accepted (response, error).
     """

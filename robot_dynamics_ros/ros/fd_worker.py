@@ -28,7 +28,7 @@ pickled tuples):
 doubling to 10 s, reset after 30 s of running) when it exits, logs each exit and reports the
 worker in ``/diagnostics`` (WARN while it is down after an exit; its first start is part of
 the node's). The worker never outlives the node: it exits when the socket
-closes (checked every 20 ms while idle; the node also sends SIGTERM when it stops) and it asks
+closes (checked every 0.1 s while idle; the node also sends SIGTERM when it stops) and it asks
 the kernel for SIGTERM when the node's process dies (``prctl(PR_SET_PDEATHSIG)``; strictly, when
 the thread that started it ends: the node starts it from its executor's thread). It inherits
 the node's environment with ``ROS_DOMAIN_ID`` set to the node's domain, so
@@ -62,8 +62,11 @@ from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
-#: How often the worker looks at the node (states, the node still there), s.
-POLL_PERIOD = 0.02
+#: How often the worker looks at the node (states, the node still there), s. A state that
+#: matters to a request is read before the request is served (``before_request``), so this
+#: only bounds how soon an idle worker sees a change or its node's end. At 50 Hz the looks
+#: were two thirds of the idle worker's CPU (15 against 5 ms/s at 10 Hz, Panda).
+POLL_PERIOD = 0.1
 #: How often the node looks at its worker (exit, messages, a state still to send), s. Each
 #: look is an executor wake-up of the node (~0.14 ms CPU here: 7 % of the 1 kHz path at 50 Hz).
 SUPERVISOR_POLL_PERIOD = 0.1
