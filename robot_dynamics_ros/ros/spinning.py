@@ -14,10 +14,9 @@ Two executors, chosen by measurement (``bench/run_bench.py``, README "Performanc
 
 Both run the same way: rclpy is initialised WITHOUT its signal handlers, SIGINT/SIGTERM only
 set a flag (a Python handler, run by the main thread between two bytecodes), the main thread
-spins in 0.1 s slices (``spin_once`` for the SingleThreadedExecutor; every callback within the
-slice for the EventsExecutor, :func:`_events_slice`) and checks the flag, and the executor,
-node and context are torn down from that same thread, in order. With rclpy's own handlers (the
-former ``single`` path) the context is shut down from rclpy's signal thread at any moment: a signal
+spins in ``spin_once(timeout_sec=0.1)`` slices and checks the flag, and the executor, node and
+context are torn down from that same thread, in order. With rclpy's own handlers (the former
+``single`` path) the context is shut down from rclpy's signal thread at any moment: a signal
 that arrived while the node was being built made the executor's construction fail
 ("the given context is not valid", exit 1; test/test_shutdown.py reproduced it for
 lifecycle_dynamics_node and sim_node), and a shutdown racing the node's own teardown is the
@@ -41,7 +40,6 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 #: Executor names accepted by :func:`run_node` (the first is the default).
@@ -92,12 +90,11 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         spinner = spinner_type()
         spinner.add_node(node)
         freeze_startup_heap()
-        spin_slice = _events_slice if executor == "events" else _single_slice
         while not stop.is_set() and rclpy.ok() and not (done is not None and done(node)):
-            spin_slice(spinner, SPIN_SLICE)
+            spinner.spin_once(timeout_sec=SPIN_SLICE)
         deadline = time.monotonic() + linger
         while not stop.is_set() and rclpy.ok() and time.monotonic() < deadline:
-            spin_slice(spinner, 0.05)
+            spinner.spin_once(timeout_sec=0.05)
     except (*STARTUP_ERRORS, *setup_errors) as error:
         reason = " ".join(str(error).split())  # one line, whatever the exception's text
         rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
@@ -115,24 +112,6 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
-
-
-def _events_slice(spinner, seconds: float) -> None:
-    """Run the EventsExecutor's callbacks for ``seconds`` without coming back to Python.
-
-    ``spin_once`` returns after every callback: at 1 kHz the return, the loop's checks and the
-    re-entry cost ~10-20 µs of the executor thread per message (a 1 kHz raw subscription
-    here: 52-63 against 39-44 µs per message, two alternating runs of 8000). The
-    EventsExecutor of rclpy 7.1 has no ``spin(timeout_sec)``; ``spin_until_future_complete``
-    with a timeout is that (``run_for`` on its event loop). It adds a done-callback to the
-    future at every call, so each slice gets a fresh future, which never completes.
-    """
-    spinner.spin_until_future_complete(Future(), seconds)
-
-
-def _single_slice(spinner, seconds: float) -> None:
-    """One ``spin_once`` of the SingleThreadedExecutor (waits up to ``seconds``)."""
-    spinner.spin_once(timeout_sec=seconds)
 
 
 def freeze_startup_heap() -> int:
