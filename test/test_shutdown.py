@@ -13,6 +13,7 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -142,3 +143,70 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
             assert status == 0, f"run {run}: ros2 launch exit {status}\n{text}"
             assert text.count("process has finished cleanly") == len(names), text
             assert "process has died" not in text, text
+
+
+FLOOD_S = 20.0  # s: the flood's length, well beyond STOP_BOUND
+
+
+@pytest.mark.saturates_machine  # a publisher thread at ~100 kHz and the node, for seconds
+def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, ros_env,
+                                                           tmp_path, ros_namespace):
+    """joint_states faster than the node can serve them: SIGTERM still stops it at once.
+
+    The node's loop checks its stop flag between executor slices. A slice that ran the
+    EventsExecutor until a deadline (``spin_until_future_complete`` with a timeout) never
+    returned while events kept coming: rclpy 7.1's event queue looks at the deadline only when
+    it is empty, so under a backlog the flag was never read and the node stopped only when the
+    flood did (found by review). A publisher thread here sends the same 6-joint message as fast
+    as it can (tens of kHz; the node serves a few kHz) for :data:`FLOOD_S` s.
+    """
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from robot_dynamics_ros.core.dynamics import RobotDynamics
+    from robot_dynamics_ros.core.model_loading import load_model
+
+    names = list(RobotDynamics(load_model(robot="ur5")).joint_names)
+    command = [str(Path(sys.executable).parent / "dynamics_node"), "--ros-args",
+               "-p", "robot:=ur5", "-p", "stamp_check:=false", "-r", f"__ns:={ros_namespace}"]
+    log = tmp_path / "node.log"
+    process = ros_test_utils.start_in_session(command, ros_env, log)
+    flooder = rclpy.create_node("joint_states_flood", context=ros_context)
+    best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    publisher = flooder.create_publisher(JointState, f"{ros_namespace}/joint_states",
+                                         best_effort)
+    data = serialize_message(JointState(name=names, position=[0.1] * len(names)))
+    sent = [0]
+    stop_flood = threading.Event()
+
+    def flood() -> None:
+        end = time.monotonic() + FLOOD_S
+        while not stop_flood.is_set() and time.monotonic() < end:
+            for _ in range(100):
+                publisher.publish(data)
+            sent[0] += 100
+
+    thread = threading.Thread(target=flood, daemon=True)
+    try:
+        graph(f"{ros_namespace}/robot_dynamics", True, STARTUP,
+              lambda: f"dynamics_node did not come up:\n{log.read_text()}")
+        thread.start()
+        time.sleep(2.0)  # the backlog builds up
+        assert thread.is_alive() and sent[0] > 10_000, sent[0]
+        signalled = time.monotonic()
+        process.send_signal(signal.SIGTERM)
+        try:
+            status = process.wait(timeout=STOP_BOUND)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"ignored SIGTERM for {STOP_BOUND} s under the flood "
+                        f"({sent[0]} messages sent):\n{log.read_text()}")
+        assert status == 0, log.read_text()
+        assert time.monotonic() - signalled < STOP_BOUND
+        assert thread.is_alive(), "the flood ended before the node stopped: nothing was shown"
+    finally:
+        stop_flood.set()
+        thread.join(timeout=FLOOD_S)
+        flooder.destroy_node()
+        ros_test_utils.kill_process_group(process)
