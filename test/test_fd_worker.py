@@ -30,6 +30,7 @@ from urdf_factory import serial_chain
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.example_models import planar_2r_urdf
 from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros import fd_worker_process
 from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer
@@ -360,6 +361,55 @@ def test_the_worker_yields_the_cpu_to_every_other_process(ros_context, ros_rig):
         pytest.skip("no autogroups on this kernel: the process nice value is all there is")
     assert worker_group[0] != node_group[0], "the worker has a session and autogroup of its own"
     assert worker_group[1] == 10, worker_group
+
+
+class _AutogroupFile:
+    """Stands in for ``/proc/self/autogroup``: the first ``refusals`` writes get EAGAIN."""
+
+    def __init__(self, record: dict):
+        self.record = record
+
+    def __enter__(self):
+        return self
+
+    def write(self, text: str) -> None:
+        self.record["written"].append(text)
+
+    def __exit__(self, *exc):
+        if self.record["refusals"] > 0:  # the kernel answers at close (a buffered write)
+            self.record["refusals"] -= 1
+            raise BlockingIOError(11, "Resource temporarily unavailable")
+        return False
+
+
+@pytest.mark.parametrize("refusals, settled", [(3, True), (100, False)])
+def test_the_autogroup_nice_is_written_again_after_eagain(monkeypatch, capfd, refusals,
+                                                          settled):
+    """The kernel lets an unprivileged process change an autogroup's nice once per 0.1 s.
+
+    Several workers starting together (a launch file with several nodes, a restart) got
+    EAGAIN, which was swallowed: the later ones stayed at full weight against the node's
+    session (found by review). Now the write is tried again; after
+    ``AUTOGROUP_ATTEMPTS`` refusals it says so on stderr. The value is the node's autogroup
+    nice + 10 (here 3 + 10). No real priority of this process is changed.
+    """
+    record = {"written": [], "refusals": refusals, "opened": []}
+
+    def fake_open(path, mode="r", *args, **kwargs):
+        record["opened"].append((path, mode))
+        return _AutogroupFile(record)
+
+    monkeypatch.setattr(fd_worker_process, "open", fake_open, raising=False)
+    monkeypatch.setattr(fd_worker_process, "autogroup_nice", lambda pid: 3)
+    monkeypatch.setattr(fd_worker_process.os, "nice", lambda increment: 0)
+    monkeypatch.setattr(fd_worker_process.os, "sched_setscheduler", lambda *a: None)
+    monkeypatch.setattr(fd_worker_process.time, "sleep", lambda seconds: None)
+    fd_worker_process.lower_priority(10)
+    attempts = min(refusals + 1, fd_worker_process.AUTOGROUP_ATTEMPTS)
+    assert record["written"] == ["13"] * attempts
+    assert all(entry == ("/proc/self/autogroup", "w") for entry in record["opened"])
+    warned = "could not be set to 13" in capfd.readouterr().err
+    assert warned is not settled
 
 
 def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig, ur5):

@@ -12,10 +12,13 @@ import ctypes
 import os
 import signal
 import sys
+import time
 
 #: Priority increment of the worker (``os.nice``): the torque path wins a contended core.
 WORKER_NICE = 10
 _PR_SET_PDEATHSIG = 1
+#: Writes of the autogroup's nice value before giving up (0.11 s apart).
+AUTOGROUP_ATTEMPTS = 10
 
 
 def die_with_parent() -> None:
@@ -41,7 +44,11 @@ def lower_priority(increment: int = WORKER_NICE) -> None:
     one session: against the node's session the worker's group competed at full weight, as
     if it had no nice value at all. Its autogroup's nice (``/proc/self/autogroup``, a group
     of this process alone) is set to the same increment, so that the worker yields to every
-    other process of the machine. Measured on the 2-core bench machine (issue 12 target 1,
+    other process of the machine (its node's autogroup nice + the increment, so that it also
+    yields to a node whose session was itself lowered). A caller without ``CAP_SYS_ADMIN`` may
+    change an autogroup's nice once per 0.1 s machine-wide (the kernel answers ``EAGAIN``
+    otherwise: several workers starting together); the write is tried again, up to
+    :data:`AUTOGROUP_ATTEMPTS` times. Measured on the 2-core bench machine (issue 12 target 1,
     alternating rounds): the 1 kHz stream's loaded p99 3.3-3.8 ms per round with it, against
     3.8-9.6 ms with the process nice alone. Without autogroups (or not on Linux) the file is
     absent or has no effect, and the process nice value is all there is.
@@ -52,11 +59,31 @@ def lower_priority(increment: int = WORKER_NICE) -> None:
         except OSError:  # not allowed here (a container's seccomp profile): nice still applies
             pass
     os.nice(increment)
+    group_nice = min(19, autogroup_nice(os.getppid()) + increment)
+    for _ in range(AUTOGROUP_ATTEMPTS):
+        try:
+            with open("/proc/self/autogroup", "w") as autogroup:
+                autogroup.write(str(group_nice))
+            return
+        except BlockingIOError:  # EAGAIN: another autogroup changed in the last 0.1 s
+            time.sleep(0.11)
+        except OSError:  # no autogroups here: the process nice value applies machine-wide
+            return
+    print(f"fd_worker: its autogroup's nice value could not be set to {group_nice} "
+          f"(EAGAIN {AUTOGROUP_ATTEMPTS} times): it competes with the node's session at "
+          "full weight", file=sys.stderr, flush=True)
+
+
+def autogroup_nice(pid: int) -> int:
+    """The nice value of ``pid``'s autogroup (``/proc/<pid>/autogroup``: "/autogroup-7 nice 0").
+
+    0 where there is none (not Linux, autogroups compiled out) or it cannot be read.
+    """
     try:
-        with open("/proc/self/autogroup", "w") as autogroup:
-            autogroup.write(str(increment))
-    except OSError:  # no autogroups here: the process nice value applies machine-wide
-        pass
+        with open(f"/proc/{pid}/autogroup") as autogroup:
+            return int(autogroup.read().split()[-1])
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def main() -> int:
