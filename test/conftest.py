@@ -84,14 +84,19 @@ def domain_ports_in_use(domain: int) -> bool:
     return False
 
 
-def _try_lock(domain: int):
-    """Open and exclusively lock the domain's lock file; the open file, or None if taken."""
+def _ensure_lock_directory() -> None:
+    """Create :data:`_LOCK_DIRECTORY` writable by every user (sticky, like /tmp) if missing."""
     if not _LOCK_DIRECTORY.is_dir():
-        _LOCK_DIRECTORY.mkdir(exist_ok=True)
+        _LOCK_DIRECTORY.mkdir(parents=True, exist_ok=True)
         try:  # shared by every user's runs, like /tmp itself
             _LOCK_DIRECTORY.chmod(0o1777)
         except OSError:
             pass
+
+
+def _try_lock(domain: int):
+    """Open and exclusively lock the domain's lock file; the open file, or None if taken."""
+    _ensure_lock_directory()
     handle = open(_LOCK_DIRECTORY / f'{domain}.lock', 'a+')  # noqa: SIM115 - held for the run
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -220,13 +225,16 @@ def _machine_load_lock(request):
     if not exclusive and request.node.get_closest_marker('needs_spare_cpu') is None:
         yield
         return
-    _LOCK_DIRECTORY.mkdir(parents=True, exist_ok=True)
-    with open(_LOAD_LOCK, 'a') as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    _ensure_lock_directory()
+    # Read-only is enough for flock, and works on a file another user created.
+    descriptor = os.open(_LOAD_LOCK, os.O_RDONLY | os.O_CREAT, 0o666)
+    try:
+        if os.fstat(descriptor).st_uid == os.getuid():
+            os.fchmod(descriptor, 0o666)  # whatever the umask: other users' runs open it too
+        fcntl.flock(descriptor, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        os.close(descriptor)  # releases the lock
 # ======================================================================================
 
 

@@ -107,18 +107,22 @@ def test_outside_publisher_on_the_callers_domain_does_not_reach_the_run(
 
 def _can_lock(mode: int) -> bool:
     """Whether a new open file of the machine-load lock gets ``mode`` without waiting."""
-    with open(conftest._LOAD_LOCK, "a") as other:
-        try:
-            fcntl.flock(other, mode | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return False
-        fcntl.flock(other, fcntl.LOCK_UN)
-        return True
+    other = os.open(conftest._LOAD_LOCK, os.O_RDONLY)
+    try:
+        fcntl.flock(other, mode | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(other)
+    return True
 
 
 @pytest.mark.needs_spare_cpu
 def test_a_test_that_needs_a_spare_cpu_holds_the_load_lock_shared():
-    """No ``saturates_machine`` test (exclusive) can start while this one runs; its peers can."""
+    """No ``saturates_machine`` test (exclusive) can start while this one runs; its peers can.
+
+    The second assertion fails if the fixture took this test's lock exclusively.
+    """
     assert not _can_lock(fcntl.LOCK_EX)
     assert _can_lock(fcntl.LOCK_SH)
 
