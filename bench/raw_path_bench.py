@@ -211,8 +211,12 @@ class Group:
 
 
 def selected(groups: dict[str, Group]) -> dict[str, Group]:
-    """``groups`` without those ``--only`` leaves out."""
-    return {key: group for key, group in groups.items() if not ONLY or key in ONLY}
+    """``groups`` without those ``--only`` leaves out (an ``--only`` naming none: an error)."""
+    chosen = {key: group for key, group in groups.items() if not ONLY or key in ONLY}
+    if not chosen:
+        raise SystemExit(f"--only {' '.join(ONLY)}: none of this part's groups "
+                         f"({', '.join(groups)})")
+    return chosen
 
 
 def build_groups(bench, kind: str) -> dict[str, Group]:
