@@ -58,7 +58,7 @@ robot_dynamics:
     on_stale: "stop"                      # or "zero"
     forward_dynamics:
       max_points: 100000
-      threads: 2
+      threads: 0                          # 0: the usable CPUs less one (at least 1)
     qos:
       depth: 10
     raw_transport: true                   # CDR bytes in and out; false: typed
