@@ -203,9 +203,17 @@ def test_hostile_peer_while_a_good_200_hz_stream_runs(ros_env, ros_rig, tmp_path
             30.0, lambda: f"node did not come up:\n{log()}")
         assert node_process.poll() is None, log()
         # Warm-up: the first answer shows the model is served; RSS is measured from here.
-        warm = joint_state(core.joint_names, np.zeros(7), clock.now().to_msg())
-        rig.spin_until_or_fail(lambda: (good.publish(warm), answers)[1], 15.0,
-                               lambda: f"no answer to the warm-up:\n{log()}", step=0.02)
+        # Each attempt carries a fresh stamp: the first few can be lost while the node's
+        # reader is still matching (best effort), and a copy of one stamped message is
+        # refused as too_old once it is older than stale_timeout (0.5 s in panda.yaml). With
+        # one stamp for all attempts, losing the first 0.5 s of them failed the test (seen in
+        # CI and in make test: "rejected too_old ... 14.2 s older" until the 15 s timeout).
+        def warm_up():
+            good.publish(joint_state(core.joint_names, np.zeros(7), clock.now().to_msg()))
+            return answers
+
+        rig.spin_until_or_fail(warm_up, 15.0, lambda: f"no answer to the warm-up:\n{log()}",
+                               step=0.02)
         rss_before = node_rss(node_process.pid)
         rng = np.random.default_rng(11)
         lower, upper = core.joint_limits.position_lower, core.joint_limits.position_upper
