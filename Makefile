@@ -43,7 +43,8 @@ PYTEST_ARGS ?=
 TEST_JOBS ?= 2
 # A failed test is run once more before it fails the run (ROS 2's own CI does the same with
 # colcon's --retest-until-pass): the ROS tests time real processes over DDS on 2 shared cores.
-# Every rerun is listed in the summary ("R" and "rerun"); TEST_RERUNS=0 turns it off.
+# Every rerun is listed in the summary ("R" and "rerun"), with the traceback of the attempt
+# that failed; TEST_RERUNS=0 turns reruns off.
 TEST_RERUNS ?= 1
 MUTATE_ARGS ?=
 BENCH_ARGS ?=
@@ -92,7 +93,7 @@ test: venv
 	@status=0; \
 	$(BIN)/ruff check . || status=1; \
 	$(BIN)/python -m pytest $(if $(filter-out 0 1,$(TEST_JOBS)),-n $(TEST_JOBS) --dist loadfile) \
-	  $(if $(filter-out 0,$(TEST_RERUNS)),--reruns $(TEST_RERUNS) --reruns-delay 2 -raR) \
+	  $(if $(filter-out 0,$(TEST_RERUNS)),--reruns $(TEST_RERUNS) --reruns-delay 2 --rerun-show-tracebacks -raR) \
 	  $(PYTEST_ARGS) || status=$$?; \
 	exit $$status
 
