@@ -165,6 +165,25 @@ def cli(ros2, ros_env, tmp_path):
                 pytest.fail(f"{process.args[-1]} did not end:\n{log.read_text()}")
             return log.read_text()
 
+        def output_after_sending(self, process: subprocess.Popen, command: str,
+                                 tries: int = 4, wait: float = 10.0) -> str:
+            """Run ``command`` (a ``pub --once``) until the background echo ends; its output.
+
+            The answer to a request goes out once, to the readers its sender has matched by
+            then (volatile durability). The forward-dynamics worker, which answers, runs below
+            the node's priority, and on a busy machine it matched a just-started echo only after
+            it had answered: the echo waited for good (CI, "trajectory_with_effort did not
+            end"). A user sends again; so does this.
+            """
+            for _ in range(tries):
+                self.run(command)
+                try:
+                    process.wait(timeout=wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+            return self.output(process)
+
         def logs(self) -> str:
             return "\n".join(f"--- {p.args[-1][:80]}\n{log.read_text()[-1500:]}"
                              for p, log in started)
@@ -235,8 +254,7 @@ def test_documented_node_commands(cli, probe):
 
     trajectory_echo = cli.start(ECHO_TRAJECTORY)
     _wait_for_subscriber(node, executor, "/robot_dynamics/trajectory_with_effort", 1)
-    cli.run(PUB_TRAJECTORY)
-    point = _echoed(cli.output(trajectory_echo))["points"][0]
+    point = _echoed(cli.output_after_sending(trajectory_echo, PUB_TRAJECTORY))["points"][0]
     assert len(point["effort"]) == 6 and point["positions"] == UR5_Q
 
     mass_matrix = _echoed(cli.run(ECHO_MASS_MATRIX))
@@ -249,14 +267,12 @@ def test_documented_node_commands(cli, probe):
     error_echo = cli.start(ECHO_FD_ERROR)
     _wait_for_subscriber(node, executor, "/robot_dynamics/forward_dynamics/response", 1)
     _wait_for_subscriber(node, executor, "/robot_dynamics/forward_dynamics/error", 1)
-    cli.run(PUB_FD_REQUEST)
-    response = _echoed(cli.output(response_echo))
+    response = _echoed(cli.output_after_sending(response_echo, PUB_FD_REQUEST))
     assert response["header"]["frame_id"] == "request-1"
     np.testing.assert_allclose(
         response["points"][0]["accelerations"],
         ur5.forward_dynamics(np.array(UR5_Q), np.zeros(6), np.zeros(6)), rtol=0, atol=1e-6)
-    cli.run(PUB_FD_BAD_REQUEST)
-    error = _echoed(cli.output(error_echo))
+    error = _echoed(cli.output_after_sending(error_echo, PUB_FD_BAD_REQUEST))
     assert error["name"] == "request-2" and "no_such_joint" in error["message"]
 
     diagnostics = _echoed(cli.run(ECHO_DIAGNOSTICS))
