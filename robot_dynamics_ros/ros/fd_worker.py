@@ -456,6 +456,10 @@ class _WorkerNode(Node):
                 self.connection.send(("alive", None))
             except OSError:
                 self.parent_gone = True
+        self._check_parent()
+
+    def _check_parent(self) -> None:
+        """``parent_gone`` once this process is no longer its node's child."""
         if os.getppid() != self.parent:
             self.parent_gone = True
 
@@ -466,8 +470,7 @@ class _WorkerNode(Node):
         must not answer for it: a client of a dead node times out, as without a worker.
         """
         self.read_states()
-        if os.getppid() != self.parent:
-            self.parent_gone = True
+        self._check_parent()
         return not self.parent_gone
 
     def read_states(self) -> None:

@@ -1031,14 +1031,13 @@ class DynamicsServer:
         """
         serving.advance_payload_ramp(now)
         settings = serving.settings
+        threads = batch_threads(settings.forward_dynamics_threads)
         try:
             torques = serving.dynamics.inverse_dynamics_batch(
-                positions, velocities, accelerations,
-                batch_threads(settings.forward_dynamics_threads))
+                positions, velocities, accelerations, threads)
             if settings.subtract_gravity:  # ID(q, 0, 0) = s ⊙ g(q) + o: friction(0) = 0
                 rest = np.zeros_like(positions)
-                at_rest = serving.dynamics.inverse_dynamics_batch(
-                    positions, rest, rest, batch_threads(settings.forward_dynamics_threads))
+                at_rest = serving.dynamics.inverse_dynamics_batch(positions, rest, rest, threads)
                 torques = torques - serving.dynamics.joint_torques_of_efforts(at_rest)
         except DynamicsError as error:
             return self.reject("bad_trajectory", f"~/trajectory: {error}", now)
