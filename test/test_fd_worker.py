@@ -331,14 +331,49 @@ def test_ctrl_c_to_the_process_group_stops_node_and_worker_quietly(
         ros_test_utils.kill_process_group(node)
 
 
+DEFAULT_AUTOGROUP = ("(the default autogroup)", 0)
+
+
+def parse_autogroup(text: str) -> tuple[str, int]:
+    """(name, nice value) from the text of ``/proc/<pid>/autogroup``: "/autogroup-7 nice 0".
+
+    A process whose sessions never called ``setsid`` since boot (PID 1 and the children it
+    starts without one: a CI runner's job) is in the kernel's default autogroup, the root
+    task group, and the file is empty: it competes at nice 0.
+    """
+    if not text.strip():
+        return DEFAULT_AUTOGROUP
+    name, _, nice = text.split()
+    return name, int(nice)
+
+
+@pytest.mark.parametrize("text, nice", [("", 0), ("/autogroup-7 nice 5\n", 5),
+                                        ("/autogroup-9 nice -3\n", -3)])
+def test_a_node_in_the_default_autogroup_reads_as_nice_0(monkeypatch, tmp_path, text, nice):
+    """CI runs its jobs as children of PID 1 without ``setsid``: the default autogroup.
+
+    Its ``/proc/<pid>/autogroup`` is empty. ``test_the_worker_yields_the_cpu_to_...``
+    failed in CI on that (its helper read the empty file as "no autogroups"); the worker
+    itself reads it as nice 0 and sets its own group to +10, which is right: the default
+    group is the root task group, where the node's threads compete at their own weights.
+    """
+    assert parse_autogroup(text) == (DEFAULT_AUTOGROUP if not text else (text.split()[0], nice))
+    fake = tmp_path / "autogroup"
+    fake.write_text(text)
+    real_open = open
+    monkeypatch.setattr(fd_worker_process, "open",
+                        lambda path, *a, **k: real_open(fake, *a, **k), raising=False)
+    assert fd_worker_process.autogroup_nice(1234) == nice
+
+
 def _autogroup(pid: int) -> tuple[str, int] | None:
     """``pid``'s autogroup (name, nice value), or None where the kernel has no autogroups."""
     try:
         enabled = Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
-        name, _, nice = Path(f"/proc/{pid}/autogroup").read_text().split()  # "/autogroup-7 nice 0"
-    except (OSError, ValueError):
+        text = Path(f"/proc/{pid}/autogroup").read_text()
+    except OSError:
         return None
-    return (name, int(nice)) if enabled else None
+    return parse_autogroup(text) if enabled else None
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux scheduling knobs")
