@@ -131,7 +131,7 @@ class WorkerRig(ros_test_utils.RosRig):
         """
         assert self.spin_until(lambda: (
             self.diagnostics().get("forward_dynamics_worker") == "running"
-            and len(self.endpoints() - old) >= (2 if old else 3)
+            and len(self.endpoints() - old) >= 2  # the worker's subscription and publisher
             and self.requests.get_subscription_count() >= 1),
             timeout=WORKER_START), self.diagnostics()
         self.spin_for(0.2)  # the matching on the probe's side
@@ -158,6 +158,27 @@ def worker_node(context, node_type=DynamicsNode, **parameters):
 @pytest.fixture(scope="module")
 def ur5() -> RobotDynamics:
     return RobotDynamics(load_model(robot="ur5"), (0.0, 0.0, -9.81))
+
+
+def test_only_the_worker_publishes_the_answer_topics(ros_context, ros_rig):
+    """With the worker, the node itself must not keep publishers on the answer topics.
+
+    It kept idle ones on ``~/forward_dynamics/response``, ``~/forward_dynamics/error`` and
+    ``~/trajectory_with_effort``: a client that waits for the answer topics' publishers
+    (``ForwardDynamicsClient.server_is_ready``, ``ros2 topic info``) saw them matched before
+    the worker's own publishers were, and its first request could be answered before the
+    answer could reach it. Each topic must have exactly one publisher, the worker's.
+    """
+    rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    node_name = rig.node.get_name()
+    for topic in ("forward_dynamics/response", "forward_dynamics/error",
+                  "trajectory_with_effort"):
+        assert rig.spin_until(lambda topic=topic: len(
+            rig.probe.get_publishers_info_by_topic(f"{rig.base}/{topic}")) >= 1, timeout=10.0)
+        publishers = [info.node_name for info in
+                      rig.probe.get_publishers_info_by_topic(f"{rig.base}/{topic}")]
+        assert node_name not in publishers, (topic, publishers)
+        assert len(publishers) == 1, (topic, publishers)
 
 
 def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):

@@ -106,8 +106,8 @@ class Pair(ros_test_utils.RosRig):
         publishers = [*self._requests.values(), *self._trajectory_inputs.values()]
         assert self.spin_until(lambda: all(p.get_subscription_count() >= 1
                                            for p in publishers), timeout=30.0)
-        # A worker's publishers come on top of its node's own (which stay for direct calls).
-        wanted = {name: 1 + bool(own.get("forward_dynamics.worker")) for name, own in variants}
+        # One publisher per answer topic: the node's, or its worker's.
+        wanted = {name: 1 for name, _ in variants}
         assert self.spin_until(lambda: all(
             self.probe.count_publishers(f"{base}/{topic}") >= wanted[name]
             for name, base in self.base.items()

@@ -207,19 +207,24 @@ class DynamicsTransport:
         groups = tuple(self.server.settings.command_groups)  # fixed: read-only parameters
         self._outputs = OutputTable(node, OUTPUTS, stream_qos(depth), groups, raw)
         self._listening = self._outputs.listening
-        self._trajectory_pub, self._fd_response_pub = (
-            node.create_publisher(JointTrajectory, topic, keep_all)
-            for topic in ("~/trajectory_with_effort", "~/forward_dynamics/response"))
-        self._fd_error_pub = node.create_publisher(DiagnosticStatus, "~/forward_dynamics/error",
-                                                   keep_all)
+        settings = self.server.settings
+        in_process = not settings.forward_dynamics_worker  # else the worker subscribes
+        # The answer topics have one publisher, whoever serves the requests: with the worker
+        # an idle one of the node's own would make a client that waits for the answer
+        # publishers (ForwardDynamicsClient.server_is_ready) send before the worker's matched.
+        self._trajectory_pub = self._fd_response_pub = self._fd_error_pub = None
+        if in_process:
+            self._trajectory_pub, self._fd_response_pub = (
+                node.create_publisher(JointTrajectory, topic, keep_all)
+                for topic in ("~/trajectory_with_effort", "~/forward_dynamics/response"))
+            self._fd_error_pub = node.create_publisher(
+                DiagnosticStatus, "~/forward_dynamics/error", keep_all)
         self._diagnostics_pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._joint_states = JointStateInput(
             node, "joint_states", self.joint_state_message_callback, joint_states_qos(depth),
             raw, self._joint_states_refused, self.server.settings.max_joint_names,
             steady=self.steady_joint_state_callback,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
-        settings = self.server.settings
-        in_process = not settings.forward_dynamics_worker  # else the worker subscribes
         raw_requests = in_process and settings.forward_dynamics_raw_requests
         batch = () if raw_requests or not in_process else (  # typed: the reference path
             (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
