@@ -14,7 +14,9 @@ Two executors, chosen by measurement (``bench/run_bench.py``, README "Performanc
 
 Both run the same way: rclpy is initialised WITHOUT its signal handlers, SIGINT/SIGTERM only
 set a flag (a Python handler, run by the main thread between two bytecodes), the main thread
-spins in ``spin_once(timeout_sec=0.1)`` slices and checks the flag, and the executor, node and
+spins (the EventsExecutor in one ``spin_until_future_complete`` call that a 0.1 s timer
+ends once the flag is set, see :func:`spin_events_until`; the other in
+``spin_once(timeout_sec=0.1)`` slices) and checks the flag, and the executor, node and
 context are torn down from that same thread, in order. With rclpy's own handlers (the former
 ``single`` path) the context is shut down from rclpy's signal thread at any moment: a signal
 that arrived while the node was being built made the executor's construction fail
@@ -36,10 +38,12 @@ import threading
 import time
 
 import rclpy
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 #: Executor names accepted by :func:`run_node` (the first is the default).
@@ -90,8 +94,15 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         spinner = spinner_type()
         spinner.add_node(node)
         freeze_startup_heap()
-        while not stop.is_set() and rclpy.ok() and not (done is not None and done(node)):
-            spinner.spin_once(timeout_sec=SPIN_SLICE)
+
+        def should_stop() -> bool:
+            return stop.is_set() or not rclpy.ok() or (done is not None and done(node))
+
+        if executor == "events":
+            spin_events_until(spinner, node, should_stop)
+        else:
+            while not should_stop():
+                spinner.spin_once(timeout_sec=SPIN_SLICE)
         deadline = time.monotonic() + linger
         while not stop.is_set() and rclpy.ok() and time.monotonic() < deadline:
             spinner.spin_once(timeout_sec=0.05)
@@ -112,6 +123,33 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
+
+
+def spin_events_until(spinner, node: Node, should_stop: Callable[[], bool]) -> None:
+    """Spin an EventsExecutor in one call until ``should_stop()``, checked every SPIN_SLICE.
+
+    ``spin_once`` slices return to Python after every event: at 1 kHz joint_states that loop
+    (its checks, the C++ spin's set-up and tear-down) cost 10-20 us of the main thread per
+    message (A/B, issue 12). Here ``spin_until_future_complete`` runs every event in C++,
+    and a steady-clock timer of the node's (at SPIN_SLICE, independent of sim time) completes
+    the future once ``should_stop()``. A timeout alone does not do it: rclpy 7.1's event
+    queue looks at the deadline only when it is empty, so a joint_states flood never let it
+    expire (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``); the
+    timer's event is queued behind the flood's and runs. The SIGINT/SIGTERM handler only
+    sets the flag: it may run inside any callback, also while the future's lock is held.
+    """
+    stopped = Future()
+
+    def check() -> None:
+        if should_stop() and not stopped.done():
+            stopped.set_result(True)
+
+    watchdog = node.create_timer(SPIN_SLICE, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    try:
+        while not should_stop():
+            spinner.spin_until_future_complete(stopped, timeout_sec=SPIN_SLICE)
+    finally:
+        node.destroy_timer(watchdog)
 
 
 def freeze_startup_heap() -> int:
