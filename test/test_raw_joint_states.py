@@ -446,19 +446,26 @@ def test_a_million_names_under_reliable_qos_are_refused_by_count_while_100_hz_is
 
 
 # ------------------------------------------------------------------ the stamp age check's clock
+@pytest.mark.parametrize("switched_at_runtime", [False, True])
 def test_stamp_age_is_judged_by_sim_time_when_it_drives_the_node_clock(
-        ros_rig, ros_context, ros_namespace):
+        ros_rig, ros_context, ros_namespace, switched_at_runtime):
     """With ``use_sim_time`` the stamp check compares with /clock, not the system time.
 
     /clock says 1000 s: a message stamped 1000.2 s is 0.2 s ahead (within ``stale_timeout``
     0.5 s) and answered; one stamped with the system time (decades ahead) is ``future_stamp``.
     Without sim time the node reads the system time directly (``test_hostile_peer`` stamps
-    with it and is answered).
+    with it and is answered). ``use_sim_time`` set at runtime (``ros2 param set``) counts
+    from then on, and back to false the system time again: the node keeps which clock
+    drives it in an attribute (a ``ros_time_is_active`` read cost ~10 µs per message).
     """
+    from rclpy.parameter import Parameter
     from rosgraph_msgs.msg import Clock
 
-    harness = RawHarness(ros_rig, ros_context, ros_namespace, use_sim_time=True,
-                         stamp_check=True, stale_timeout=0.5)
+    harness = RawHarness(ros_rig, ros_context, ros_namespace,
+                         use_sim_time=not switched_at_runtime, stamp_check=True,
+                         stale_timeout=0.5)
+    if switched_at_runtime:
+        assert harness.node.set_parameters([Parameter("use_sim_time", value=True)])[0].successful
     clock = harness.rig.probe.create_publisher(Clock, "/clock", 10)
     sim_ns = 1000 * 10**9
 
@@ -478,3 +485,10 @@ def test_stamp_age_is_judged_by_sim_time_when_it_drives_the_node_clock(
     harness.rig.spin_until_or_fail(lambda: harness.node.rejection_counts, 10.0, "a refusal")
     assert harness.node.rejection_counts == {"future_stamp": 1}
     assert len(harness.gravity) == 1
+    if switched_at_runtime:
+        assert harness.node.set_parameters([Parameter("use_sim_time", value=False)])[0].successful
+        now.header.stamp.sec, now.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        harness.publisher.publish(now)
+        harness.rig.spin_until_or_fail(lambda: len(harness.gravity) == 2, 10.0,
+                                       lambda: f"no answer: {harness.node.rejection_counts}")
+        assert harness.node.rejection_counts == {"future_stamp": 1}

@@ -566,7 +566,9 @@ class RobotDynamics:
             return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
         q_full, _ = self._state(q)
         gravity_full = pin.computeGeneralizedGravity(self.model, self.data, q_full)
-        return np.array(self.layout.project_forces(gravity_full))
+        gravity = self.layout.project_forces(gravity_full)
+        # data.g itself (no coupling) must not leave; a folded one is a new array already
+        return gravity.copy() if gravity is gravity_full else gravity
 
     def holding_torques(self, q) -> np.ndarray:
         """Efforts (N·m / N) the model predicts hold the robot still at ``q``: ``s ⊙ g(q) + o``.

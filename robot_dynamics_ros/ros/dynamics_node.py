@@ -157,6 +157,10 @@ class DynamicsTransport:
                  extra_specs=()):
         self.node, self._logger = node, node.get_logger()
         self._clock = node.get_clock()
+        #: Whether sim time drives the node's clock: rclpy's TimeSource changes it when
+        #: ``use_sim_time`` is set, before this node's post-set callback reads it again (and
+        #: the stale watchdog reads it each period).
+        self._sim_time = self._clock.ros_time_is_active
         overrides = take_overrides(node)  # see there: the public way to the overrides
         declare_parameters(node, (*PARAMETERS, *extra_specs))
         extra_names = {spec.name for spec in extra_specs}
@@ -312,6 +316,7 @@ class DynamicsTransport:
         """Apply what :meth:`validate_parameters_callback` accepted."""
         names = ", ".join(p.name for p in parameters)
         try:
+            self._sim_time = self._clock.ros_time_is_active
             self.server.commit()
             self._joint_states.decoder.max_names = self.server.settings.max_joint_names
             self._start_stale_timer()
@@ -375,10 +380,11 @@ class DynamicsTransport:
         """The node's ROS clock, ns: the system time unless sim time drives it.
 
         Without sim time, ROS time is the system time (``CLOCK_REALTIME``), which
-        ``time.time_ns()`` reads in 0.2 us; ``Clock.now()`` builds a Time object (~10 us).
+        ``time.time_ns()`` reads in 0.2 us; ``Clock.now()`` builds a Time object (~10 us),
+        and even asking the clock ``ros_time_is_active`` cost ~10 us per 1 kHz message
+        (five cold Python calls and one into rcl), hence :attr:`_sim_time`.
         """
-        clock = self._clock
-        return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
+        return self._clock.now().nanoseconds if self._sim_time else time.time_ns()
 
     def joint_states_callback(self, message: JointState) -> None:
         """Handle a typed sensor_msgs/JointState (what the typed subscription receives)."""
@@ -493,6 +499,9 @@ class DynamicsTransport:
     @guarded
     def stale_check_callback(self) -> None:
         """Stop torque outputs (or publish zeros once) when joint_states stop arriving."""
+        # Also after a parameter set that rclpy's TimeSource took and a later callback refused
+        # (rclpy then switches the clock without a post-set callback): at most one period late.
+        self._sim_time = self._clock.ros_time_is_active
         outputs = self.server.tick(time.monotonic())
         if outputs is not None:
             self.publish(outputs, self._clock_stamp())

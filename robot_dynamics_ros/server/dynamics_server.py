@@ -529,7 +529,7 @@ class DynamicsServer:
         if lane[3] is None:
             return None
         _, _, _, gather, gathered, has_velocity, has_effort, unknown, gravity_only = lane
-        np.take(values, gather, out=gathered)
+        values.take(gather, out=gathered)  # the method: np.take adds 3 Python calls
         if not serving.merger.update_all(
                 gathered, has_velocity, has_effort, stamp_ns, now, clock_ns,
                 int(timeout * 1e9) if self._settings.stamp_check else 0):
