@@ -564,7 +564,7 @@ class RobotDynamics:
             if q.shape != (self.dof,):
                 raise DynamicsError(f"positions must have {self.dof} values, got shape {q.shape}")
             return pin.computeGeneralizedGravity(self.model, self.data, q).copy()
-        q_full, _ = self._state(q)
+        q_full = self.layout.configuration(self.check_joint_vector(q, "positions"))
         gravity_full = pin.computeGeneralizedGravity(self.model, self.data, q_full)
         gravity = self.layout.project_forces(gravity_full)
         # data.g itself (no coupling) must not leave; a folded one is a new array already
@@ -587,7 +587,10 @@ class RobotDynamics:
             >>> dyn.holding_torques([0.0, 0.0]).round(6).tolist()
             [29.43, 10.31]
         """
-        return self.efforts_of_joint_torques(self.gravity_torques(q))
+        gravity = self.gravity_torques(q)
+        if self._has_scales or self._has_offsets:  # the 1 kHz path: no call without them
+            return self.efforts_of_joint_torques(gravity)
+        return gravity
 
     def coriolis_torques(self, q, v) -> np.ndarray:
         """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N).

@@ -270,7 +270,7 @@ class JointStateDecoder:
         if message is None:
             message = self._decode_checked(data)
         layout = self._layout
-        if layout is None or layout[3] is not self._names or not self._same_layout(data):
+        if layout is None or layout[3] is not self._names or self.view_same_layout(data) is None:
             self._remember_layout(data, message)
         return message
 
@@ -293,20 +293,14 @@ class JointStateDecoder:
         :return: None for anything else (another size, names, frame id or length; not
             ``bytes``; no message decoded yet); then :meth:`decode` decodes or refuses it.
         """
-        if not self._same_layout(data):
-            return None
-        layout = self._layout
-        sec, nanosec = _STAMP.unpack_from(data, _HEADER_SIZE)
-        return layout[3], np.frombuffer(data, _F8, layout[2][1], layout[2][0]), sec, nanosec
-
-    def _same_layout(self, data) -> bool:
         layout = self._layout
         if layout is None or type(data) is not bytes or len(data) != layout[0]:
-            return False
+            return None
         for offset, expected in layout[1]:
             if not data.startswith(expected, offset):
-                return False
-        return True
+                return None
+        sec, nanosec = _STAMP.unpack_from(data, _HEADER_SIZE)
+        return layout[3], np.frombuffer(data, _F8, layout[2][1], layout[2][0]), sec, nanosec
 
     def _remember_layout(self, data, message: JointStateMessage) -> None:
         """Record where the values of ``data`` (just decoded as ``message``) lie."""

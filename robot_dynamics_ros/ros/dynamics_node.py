@@ -373,17 +373,16 @@ class DynamicsTransport:
         return True
 
     def _stamp_check_clock_ns(self) -> int:
-        """The clock the server judges header stamps by (ns), or 0 with ``stamp_check`` off."""
-        return self._clock_ns() if self.server.settings.stamp_check else 0
+        """The clock the server judges header stamps by (ns), or 0 with ``stamp_check`` off.
 
-    def _clock_ns(self) -> int:
-        """The node's ROS clock, ns: the system time unless sim time drives it.
-
-        Without sim time, ROS time is the system time (``CLOCK_REALTIME``), which
-        ``time.time_ns()`` reads in 0.2 us; ``Clock.now()`` builds a Time object (~10 us),
-        and even asking the clock ``ros_time_is_active`` cost ~10 us per 1 kHz message
-        (five cold Python calls and one into rcl), hence :attr:`_sim_time`.
+        That is the node's ROS clock: the system time unless sim time drives it. Without sim
+        time, ROS time is the system time (``CLOCK_REALTIME``), which ``time.time_ns()``
+        reads in 0.2 us; ``Clock.now()`` builds a Time object (~10 us), and even asking the
+        clock ``ros_time_is_active`` cost ~10 us per 1 kHz message (five cold Python calls
+        and one into rcl), hence :attr:`_sim_time`.
         """
+        if not self.server.settings.stamp_check:
+            return 0
         return self._clock.now().nanoseconds if self._sim_time else time.time_ns()
 
     def joint_states_callback(self, message: JointState) -> None:
