@@ -143,6 +143,11 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
             assert status == 0, f"run {run}: ros2 launch exit {status}\n{text}"
             assert text.count("process has finished cleanly") == len(names), text
             assert "process has died" not in text, text
+            # The next case's nodes have the same names: "came up" must not be read off the
+            # graph entries of these (a rerun in make test signalled a lifecycle node still
+            # importing Pinocchio, seen up by the demo's /robot_dynamics that had just ended).
+            for name in names:
+                graph(name, False, STOP_BOUND, lambda name=name: f"{name} still in the graph")
 
 
 FLOOD_S = 20.0  # s: the flood's length, well beyond STOP_BOUND

@@ -20,8 +20,8 @@ import math
 
 import numpy as np
 
-#: ``np.add.reduce``: the ufunc method itself, without ``ndarray.sum``'s Python wrapper.
-_sum_all = np.add.reduce
+#: ``np.logical_and.reduce``: the ufunc method itself, without ``ndarray.all``'s wrapper.
+_all_true = np.logical_and.reduce
 
 
 @dataclass
@@ -290,10 +290,9 @@ class JointStateMerger:
         :return: True: merged. False: the state is untouched and :meth:`update` must judge
             the message (a non-finite value, a stamp out of order or too old or new).
         """
-        # One reduction: the sum is finite iff every value is, unless finite values overflow
-        # it (|sum| > 1.8e308), which only sends the message to update(). ~10 us less than
-        # isfinite + all (a temporary and a Python-level ``all``) at 1 kHz, cold.
-        if not math.isfinite(_sum_all(gathered, None)):
+        # Two ufunc calls: ndarray.all() adds a Python-level wrapper, and a sum (one call)
+        # warns when hostile finite values (1e308) overflow it.
+        if not _all_true(np.isfinite(gathered), None):
             return False
         if stamp_ns:
             if clock_ns and max_stamp_age_ns and abs(clock_ns - stamp_ns) > max_stamp_age_ns:
