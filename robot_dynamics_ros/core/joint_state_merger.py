@@ -20,9 +20,6 @@ import math
 
 import numpy as np
 
-#: ``np.logical_and.reduce``: the ufunc method itself, without ``ndarray.all``'s wrapper.
-_all_true = np.logical_and.reduce
-
 
 @dataclass
 class JointStateUpdate:
@@ -290,9 +287,11 @@ class JointStateMerger:
         :return: True: merged. False: the state is untouched and :meth:`update` must judge
             the message (a non-finite value, a stamp out of order or too old or new).
         """
-        # Two ufunc calls: ndarray.all() adds a Python-level wrapper, and a sum (one call)
-        # warns when hostile finite values (1e308) overflow it.
-        if not _all_true(np.isfinite(gathered), None):
+        # A Python float sum: finite iff every value is, unless finite values overflow it
+        # (|sum| > 1.8e308), which only sends the message to update(). No numpy ufunc: at
+        # 1 kHz each costs ~10-25 us cold (isfinite + all measured +25 us per message), and
+        # numpy's sum warns on hostile values (1e308, inf - inf) where Python's does not.
+        if not math.isfinite(sum(gathered.ravel().tolist())):
             return False
         if stamp_ns:
             if clock_ns and max_stamp_age_ns and abs(clock_ns - stamp_ns) > max_stamp_age_ns:
