@@ -20,17 +20,20 @@ class LatencyWindow:
     """
 
     def __init__(self, size: int = 2048):
-        self._values = np.zeros(size)
+        # A list, not an array: recording runs once per 1 kHz message, and a list store is a
+        # few ns where a numpy item assignment (a float converted into the array) is not.
+        self._values = [0.0] * size
         self._count = 0
 
     def record(self, seconds: float) -> None:
         """Add one latency sample, s."""
-        self._values[self._count % self._values.size] = seconds
+        values = self._values
+        values[self._count % len(values)] = seconds
         self._count += 1
 
     def percentile(self, percent: float) -> float:
         """The ``percent``-th percentile of the window, s (NaN when empty)."""
-        filled = min(self._count, self._values.size)
+        filled = min(self._count, len(self._values))
         if filled == 0:
             return float("nan")
         return float(np.percentile(self._values[:filled], percent))
