@@ -92,6 +92,7 @@ def generate_launch_description():
 """
 
 
+@pytest.mark.saturates_machine  # ros2 launch and two or three nodes start at once
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
                          ids=["SIGINT", "SIGTERM"])
 def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
