@@ -217,9 +217,9 @@ def _machine_load_lock(request):
     both cores of the CI machine for seconds; a ``needs_spare_cpu`` test asserts what share
     of a stream a node answers. On the other xdist worker, the second was starved by the
     first: the hostile-peer stream test lost 25 good messages in a row (the node took nothing
-    for 0.38 s) while the 10⁶-point tests ran, and passed alone. The tests that start many
-    Python processes at once (``ros2`` CLI calls, ``ros2 launch`` files) are of the first
-    kind too: the same test lost 25 in a row while ``test_ros2_cli`` ran. A ``flock`` on
+    for 0.38 s) while the 10⁶-point tests ran, and passed alone. Only short tests may be of
+    the first kind: the wait for the lock counts toward the waiting test's timeout (the
+    minutes-long ``ros2`` CLI and launch tests are not marked). A ``flock`` on
     :data:`_LOAD_LOCK`: exclusive for the first kind, shared for the second; other tests run
     beside either. Taken before the test's own fixtures start any node (autouse).
     """

@@ -9,9 +9,11 @@ This process publishes the good stream (every message a new random
 ``q`` inside the URDF limits, stamped with this process's ROS clock: same machine, so the node's
 clock agrees) and, from a second node, a mix of everything a careless or hostile peer sends.
 
-``qos.depth`` is raised to 50 (250 ms at 200 Hz): this machine runs several test suites on
+``qos.depth`` is raised to 100 (500 ms at 200 Hz): this machine runs several test suites on
 two cores and the node was seen descheduled for up to 140 ms, which overflows the default
-depth-10 queue (50 ms) through no fault of the node; on a robot the node has its core.
+depth-10 queue (50 ms) through no fault of the node, and for ~0.4 s (25 good messages lost in
+a row beyond a depth of 50, twice) while ``test_ros2_cli`` started its ``ros2`` processes on
+the other xdist worker; on a robot the node has its core.
 
 Asserted: the node is alive; at least 99 % of the good messages are answered (best effort on
 loopback loses nothing in transit, so a loss means the node refused good data or was busy for
@@ -179,7 +181,7 @@ def test_hostile_peer_while_a_good_200_hz_stream_runs(ros_env, ros_rig, tmp_path
     core = RobotDynamics(load_model(robot="panda", locked_joints={"panda_finger_joint1": 0.02}))
     command = [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node", "--ros-args",
                "--params-file", "config/panda.yaml", "-p", "forward_dynamics.max_points:=100",
-               "-p", "qos.depth:=50"]
+               "-p", "qos.depth:=100"]
     node_process = ros_test_utils.start_in_session(command, ros_env, tmp_path / "node.log",
                                                    cwd=REPO)
 

@@ -20,8 +20,7 @@ import ros_test_utils
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
 
-# Each case starts `ros2 launch` and its nodes at once: see conftest's load lock.
-pytestmark = [pytest.mark.ros, pytest.mark.timeout(400), pytest.mark.saturates_machine]
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(400)]
 
 REPO = ros2_cli.REPO
 STARTUP = 90.0  # s: launch + node start + model load on 2 busy cores

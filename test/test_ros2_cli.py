@@ -26,8 +26,7 @@ import yaml
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import load_model
 
-# ~25 `ros2` starts (a Python process each, 2-8 s of CPU on 2 cores): see conftest's load lock
-pytestmark = [pytest.mark.ros, pytest.mark.saturates_machine]
+pytestmark = pytest.mark.ros
 
 REPO = ros2_cli.REPO
 UR5_JOINTS = ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",

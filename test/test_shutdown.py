@@ -25,6 +25,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(600)]
 REPEATS = int(os.environ.get("SHUTDOWN_REPEATS", "2"))
 STOP_BOUND = 10.0  # s from the signal to the exit (measured: < 1 s when it works)
 STARTUP = 60.0
+GRAPH_LEASE = 30.0  # s: longer than Fast DDS's default participant lease (20 s)
 EXECUTABLES = {
     "dynamics_node": ["-p", "robot:=ur5"],
     "lifecycle_dynamics_node": ["-p", "robot:=ur5"],
@@ -92,7 +93,6 @@ def generate_launch_description():
 """
 
 
-@pytest.mark.saturates_machine  # ros2 launch and two or three nodes start at once
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
                          ids=["SIGINT", "SIGTERM"])
 def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
@@ -147,24 +147,32 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
             # The next case's nodes have the same names: "came up" must not be read off the
             # graph entries of these (a rerun in make test signalled a lifecycle node still
             # importing Pinocchio, seen up by the demo's /robot_dynamics that had just ended).
+            # A participant whose goodbye was lost leaves the graph when its lease ends (Fast
+            # DDS: 20 s); seen once in CI after 10 s.
             for name in names:
-                graph(name, False, STOP_BOUND, lambda name=name: f"{name} still in the graph")
+                graph(name, False, GRAPH_LEASE, lambda name=name: f"{name} still in the graph")
 
 
 FLOOD_S = 20.0  # s: the flood's length, well beyond STOP_BOUND
+PROMPT_STOP = 3.0  # s from SIGTERM to the exit under the flood (< 1 s measured when it works)
 
 
 @pytest.mark.saturates_machine  # a publisher thread at ~100 kHz and the node, for seconds
+@pytest.mark.parametrize("flood_before_signal", [2.0, 8.0])
 def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, ros_env,
-                                                           tmp_path, ros_namespace):
+                                                           tmp_path, ros_namespace,
+                                                           flood_before_signal):
     """joint_states faster than the node can serve them: SIGTERM still stops it at once.
 
     The node's loop checks its stop flag between executor slices. A slice that ran the
     EventsExecutor until a deadline (``spin_until_future_complete`` with a timeout) never
     returned while events kept coming: rclpy 7.1's event queue looks at the deadline only when
     it is empty, so under a backlog the flag was never read and the node stopped only when the
-    flood did (found by review). A publisher thread here sends the same 6-joint message as fast
-    as it can (tens of kHz; the node serves a few kHz) for :data:`FLOOD_S` s.
+    flood did (found by review). A stop that waits its turn in that queue (a timer's event
+    behind the backlog, which only grows while the node is behind) stops later the longer the
+    flood has lasted (found by review): hence the two flood lengths and a bound of
+    :data:`PROMPT_STOP` s. A publisher thread here sends the same 6-joint message as fast as it
+    can (tens of kHz; the node serves a few kHz) for :data:`FLOOD_S` s.
     """
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -199,7 +207,7 @@ def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, 
         graph(f"{ros_namespace}/robot_dynamics", True, STARTUP,
               lambda: f"dynamics_node did not come up:\n{log.read_text()}")
         thread.start()
-        time.sleep(2.0)  # the backlog builds up
+        time.sleep(flood_before_signal)  # the backlog builds up
         assert thread.is_alive() and sent[0] > 10_000, sent[0]
         signalled = time.monotonic()
         process.send_signal(signal.SIGTERM)
@@ -208,8 +216,9 @@ def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, 
         except subprocess.TimeoutExpired:
             pytest.fail(f"ignored SIGTERM for {STOP_BOUND} s under the flood "
                         f"({sent[0]} messages sent):\n{log.read_text()}")
+        stopped_after = time.monotonic() - signalled
         assert status == 0, log.read_text()
-        assert time.monotonic() - signalled < STOP_BOUND
+        assert stopped_after < PROMPT_STOP, f"stopped {stopped_after:.1f} s after SIGTERM"
         assert thread.is_alive(), "the flood ended before the node stopped: nothing was shown"
     finally:
         stop_flood.set()

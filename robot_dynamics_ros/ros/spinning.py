@@ -34,7 +34,6 @@ from collections.abc import Callable
 import gc
 import signal
 import sys
-import threading
 import time
 
 import rclpy
@@ -43,7 +42,6 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 
 #: Executor names accepted by :func:`run_node` (the first is the default).
@@ -80,7 +78,7 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
-    stop = threading.Event()
+    stop = StopRequest()
     if executor == "events":
         from rclpy.experimental import EventsExecutor as spinner_type
     else:
@@ -99,7 +97,7 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
             return stop.is_set() or not rclpy.ok() or (done is not None and done(node))
 
         if executor == "events":
-            spin_events_until(spinner, node, should_stop)
+            spin_events_until(spinner, node, stop, should_stop)
         else:
             while not should_stop():
                 spinner.spin_once(timeout_sec=SPIN_SLICE)
@@ -125,29 +123,77 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     return 0
 
 
-def spin_events_until(spinner, node: Node, should_stop: Callable[[], bool]) -> None:
-    """Spin an EventsExecutor in one call until ``should_stop()``, checked every SPIN_SLICE.
+class StopRequest:
+    """The stop flag, and the future that ends an EventsExecutor's spin: a signal sets both.
 
-    ``spin_once`` slices return to Python after every event: at 1 kHz joint_states that loop
-    (its checks, the C++ spin's set-up and tear-down) cost 10-20 us of the main thread per
-    message (A/B, issue 12). Here ``spin_until_future_complete`` runs every event in C++,
-    and a steady-clock timer of the node's (at SPIN_SLICE, independent of sim time) completes
-    the future once ``should_stop()``. A timeout alone does not do it: rclpy 7.1's event
-    queue looks at the deadline only when it is empty, so a joint_states flood never let it
-    expire (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``); the
-    timer's event is queued behind the flood's and runs. The SIGINT/SIGTERM handler only
-    sets the flag: it may run inside any callback, also while the future's lock is held.
+    The SIGINT/SIGTERM handler runs in the main thread between two bytecodes of whatever runs
+    there, usually a callback inside the executor's spin. It marks the request and calls the
+    done callbacks that ``spin_until_future_complete`` registered (rclpy's: stop the event
+    queue), so the spin ends after the callback that was running, however long the queue of
+    events behind it is (a node that has fallen behind a stream: the queue only grows).
+    Neither ``threading.Event`` nor rclpy's ``Future`` may be used from such a handler: both
+    take a non-reentrant lock, which the interrupted code (the same thread) may hold.
+    :meth:`set` calls every registered callback each time (stopping a stopped queue is
+    harmless), so that the watchdog of :func:`spin_events_until` also covers a callback that
+    was registered while a handler ran.
     """
-    stopped = Future()
 
+    def __init__(self):
+        self._requested = False
+        self._callbacks: list = []
+
+    def set(self) -> None:
+        """Request the stop; end the spin that waits on this request (idempotent)."""
+        self._requested = True
+        for callback in tuple(self._callbacks):
+            callback(self)
+
+    def is_set(self) -> bool:
+        """Whether a stop was requested."""
+        return self._requested
+
+    # What spin_until_future_complete uses of a future:
+    def done(self) -> bool:
+        """Like a future's: the request is its result."""
+        return self._requested
+
+    def add_done_callback(self, callback) -> None:
+        """Call ``callback(self)`` on :meth:`set`, or now if it was set already."""
+        self._callbacks.append(callback)
+        if self._requested:
+            callback(self)
+
+    def remove_done_callback(self, callback) -> bool:
+        """Forget ``callback``; False if it was not registered."""
+        try:
+            self._callbacks.remove(callback)
+        except ValueError:
+            return False
+        return True
+
+
+def spin_events_until(spinner, node: Node, stop: StopRequest,
+                      should_stop: Callable[[], bool]) -> None:
+    """Spin an EventsExecutor in one call until ``stop`` is set or ``should_stop()`` holds.
+
+    ``spin_once`` slices returned to Python after every event: at 1 kHz joint_states that loop
+    (its checks, the C++ spin's set-up and tear-down) cost ~7 us of the process per message
+    (A/B, issue 12). Here ``spin_until_future_complete(stop)`` runs every event in C++. A
+    signal ends it at once (:class:`StopRequest`); the other reasons to stop (an external
+    shutdown, ``done(node)``) are checked by a steady-clock timer of the node at SPIN_SLICE,
+    independent of sim time, which then sets ``stop``. A timeout alone would not do for them:
+    rclpy 7.1's event queue looks at the deadline only when it is empty
+    (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``). Once ``stop``
+    is set the loop ends, whatever ``should_stop()`` says later.
+    """
     def check() -> None:
-        if should_stop() and not stopped.done():
-            stopped.set_result(True)
+        if should_stop():
+            stop.set()
 
     watchdog = node.create_timer(SPIN_SLICE, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        while not should_stop():
-            spinner.spin_until_future_complete(stopped, timeout_sec=SPIN_SLICE)
+        while not stop.is_set() and not should_stop():
+            spinner.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE)
     finally:
         node.destroy_timer(watchdog)
 
