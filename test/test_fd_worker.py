@@ -416,7 +416,7 @@ def test_the_worker_yields_the_cpu_to_every_other_process(ros_context, ros_rig):
     if worker_group is None:
         pytest.skip("no autogroups on this kernel: the process nice value is all there is")
     assert worker_group[0] != node_group[0], "the worker has a session and autogroup of its own"
-    assert worker_group[1] == 10, worker_group
+    assert worker_group[1] == min(19, node_group[1] + 10), (worker_group, node_group)
 
 
 class _AutogroupFile:
