@@ -14,8 +14,8 @@ Two executors, chosen by measurement (``bench/run_bench.py``, README "Performanc
 
 Both run the same way: rclpy is initialised WITHOUT its signal handlers, SIGINT/SIGTERM only
 set a flag (a Python handler, run by the main thread between two bytecodes), the main thread
-spins (the EventsExecutor in one ``spin_until_future_complete`` call that a 0.1 s timer
-ends once the flag is set, see :func:`spin_events_until`; the other in
+spins (the EventsExecutor in one ``spin_until_future_complete`` call that the signal
+ends at once, see :class:`StopRequest` and :func:`spin_events_until`; the other in
 ``spin_once(timeout_sec=0.1)`` slices) and checks the flag, and the executor, node and
 context are torn down from that same thread, in order. With rclpy's own handlers (the former
 ``single`` path) the context is shut down from rclpy's signal thread at any moment: a signal
