@@ -138,23 +138,22 @@ class _CountedPublisher:
     """
 
     def _create_publisher(self, node: Node, message_type, topic: str, qos: QoSProfile):
-        #: Subscribers as of the last matched event; None: this RMW has no such events.
-        self.subscribers: int | None = 0
+        self._subscribers: int | None = 0
         try:
             return node.create_publisher(message_type, topic, qos, event_callbacks=(
                 PublisherEventCallbacks(matched=self._matched)))
         except UnsupportedEventTypeError:
-            self.subscribers = None
+            self._subscribers = None
             return node.create_publisher(message_type, topic, qos)
 
     def _matched(self, status) -> None:
-        self.subscribers = status.current_count
+        self._subscribers = status.current_count
 
     def get_subscription_count(self) -> int:
         """Subscribers matched to the topic (as of the last matched event)."""
-        if self.subscribers is None:
+        if self._subscribers is None:
             return self.publisher.get_subscription_count()
-        return self.subscribers
+        return self._subscribers
 
 
 class TorqueOutput(_CountedPublisher):
@@ -290,14 +289,8 @@ class OutputTable:
         self._named_for: tuple[str, ...] | None = None
 
     def listening(self, field: str) -> bool:
-        """Whether the topic of ``field`` (not a per-group one) has a subscriber.
-
-        Asked per message for each optional output: the count is read here, one Python call
-        instead of two (``get_subscription_count``'s).
-        """
-        output = self._by_field[field]
-        count = output.subscribers
-        return (output.publisher.get_subscription_count() if count is None else count) > 0
+        """Whether the topic of ``field`` (not a per-group one) has a subscriber."""
+        return self._by_field[field].get_subscription_count() > 0
 
     def publish(self, outputs, sec: int, nanosec: int) -> None:
         """Publish every field of ``outputs`` that is not None, stamped ``(sec, nanosec)``."""

@@ -534,7 +534,7 @@ class DynamicsServer:
                 gathered, has_velocity, has_effort, stamp_ns, now, clock_ns,
                 int(timeout * 1e9) if self._settings.stamp_check else 0):
             return None
-        self._input_rate.total += 1  # RateMeter.tick inline: the 1 kHz lane
+        self._input_rate.tick()
         if unknown:
             self._warn_unknown(unknown)
             lane[7] = ()  # warned: once is enough
@@ -580,7 +580,7 @@ class DynamicsServer:
         outputs = Outputs(serving.joint_names, gravity)
         if serving.command_index is not None:
             outputs.gravity_command = gravity[serving.command_index]
-        self._output_rate.total += 1  # RateMeter.tick inline: the 1 kHz lane
+        self._output_rate.tick()
         return outputs
 
     @staticmethod
