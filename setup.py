@@ -30,10 +30,13 @@ setup(
     },
     entry_points={
         'console_scripts': [
-            'robot-dynamics = robot_dynamics_ros.tools.cli:main',
-            'dynamics_node = robot_dynamics_ros.ros.dynamics_node:main',
-            'sim_node = robot_dynamics_ros.ros.sim_node:main',
-            'lifecycle_dynamics_node = robot_dynamics_ros.ros.lifecycle_dynamics_node:main',
+            # Through tools/entry_points.py, which imports nothing heavy: a signal while
+            # the libraries of a node load stops it quietly.
+            'robot-dynamics = robot_dynamics_ros.tools.entry_points:robot_dynamics',
+            'dynamics_node = robot_dynamics_ros.tools.entry_points:dynamics_node',
+            'sim_node = robot_dynamics_ros.tools.entry_points:sim_node',
+            'lifecycle_dynamics_node = '
+            'robot_dynamics_ros.tools.entry_points:lifecycle_dynamics_node',
         ],
     },
 )

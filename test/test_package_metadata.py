@@ -29,10 +29,10 @@ EXPECTED_EXEC_DEPENDS = {
     'example-robot-data',
 }
 EXPECTED_CONSOLE_SCRIPTS = {
-    'robot-dynamics': 'robot_dynamics_ros.tools.cli:main',
-    'dynamics_node': 'robot_dynamics_ros.ros.dynamics_node:main',
-    'sim_node': 'robot_dynamics_ros.ros.sim_node:main',
-    'lifecycle_dynamics_node': 'robot_dynamics_ros.ros.lifecycle_dynamics_node:main',
+    'robot-dynamics': 'robot_dynamics_ros.tools.entry_points:robot_dynamics',
+    'dynamics_node': 'robot_dynamics_ros.tools.entry_points:dynamics_node',
+    'sim_node': 'robot_dynamics_ros.tools.entry_points:sim_node',
+    'lifecycle_dynamics_node': 'robot_dynamics_ros.tools.entry_points:lifecycle_dynamics_node',
 }
 
 

@@ -81,6 +81,77 @@ def test_executable_stops_on_signal(executable, signal_number, graph, ros_env, t
         graph(NODE_NAMES[executable], False, 30.0, "the stopped node stayed on the graph")
 
 
+#: Libraries a process maps while the console script imports its module (not before: the
+#: interpreter's start-up and the rclpy wheels' re-exec load neither), earliest first.
+IMPORT_STAGES = ("_multiarray_umath", "libpinocchio")
+
+
+def wait_until_mapped(process: subprocess.Popen, library: str, timeout: float = STARTUP) -> None:
+    """Return once ``process`` has ``library`` mapped (it is importing the package by then)."""
+    deadline = time.monotonic() + timeout
+    maps = Path(f"/proc/{process.pid}/maps")
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            if library in maps.read_text():
+                return
+        except (FileNotFoundError, ProcessLookupError):
+            break
+        time.sleep(0.002)
+    pytest.fail(f"{library} never mapped (exit {process.poll()})")
+
+
+@pytest.mark.parametrize("stage", IMPORT_STAGES)
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
+                         ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("executable", sorted(EXECUTABLES))
+def test_a_signal_during_the_imports_stops_the_executable_quietly(executable, signal_number,
+                                                                   stage, ros_env, tmp_path):
+    """Ctrl-C (or SIGTERM) while the node's libraries load: exit 0, no traceback.
+
+    The console script imports rclpy, numpy and Pinocchio before a line of the node runs
+    (~0.5 s). A Ctrl-C then printed a 15-40 line ``KeyboardInterrupt`` traceback and the
+    process died by the signal (-2); a SIGTERM killed it (-15), which ``ros2 launch`` reports
+    as a crash. The signal goes out as soon as ``stage`` is mapped, so it lands inside the
+    imports, not in the spin loop the test above covers.
+    """
+    command = [str(Path(sys.executable).parent / executable), "--ros-args",
+               *EXECUTABLES[executable]]
+    log = tmp_path / f"{executable}.log"
+    process = ros_test_utils.start_in_session(command, ros_env, log)
+    try:
+        wait_until_mapped(process, stage)
+        process.send_signal(signal_number)
+        try:
+            status = process.wait(timeout=STOP_BOUND)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{executable} ignored {signal_number.name} during its imports:\n"
+                        f"{log.read_text()}")
+    finally:
+        ros_test_utils.kill_process_group(process)
+    output = log.read_text()
+    assert "Traceback" not in output, output
+    assert status == 0, f"exit {status}\n{output}"
+
+
+@pytest.mark.parametrize("stage", IMPORT_STAGES)
+def test_ctrl_c_during_the_cli_imports_exits_130_without_a_traceback(stage, tmp_path):
+    """``robot-dynamics``: Ctrl-C at any moment is one line on stderr and status 130."""
+    # excite takes ~4 s after its imports: the signal lands in them or in the work.
+    command = [str(Path(sys.executable).parent / "robot-dynamics"), "excite", "ur5",
+               "-o", str(tmp_path / "excitation")]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True, start_new_session=True)
+    try:
+        wait_until_mapped(process, stage)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=STOP_BOUND)
+    finally:
+        ros_test_utils.kill_process_group(process)
+    assert "Traceback" not in err, err
+    assert process.returncode == 130, (process.returncode, out, err)
+    assert err.strip() == "robot-dynamics: interrupted", err
+
+
 LIFECYCLE_LAUNCH = """
 from launch import LaunchDescription
 from launch_ros.actions import Node
