@@ -1,6 +1,6 @@
 """A hostile peer on the graph while a good 200 Hz Panda stream runs (issue 11, "Done when").
 
-The node runs as users run it (``python -m robot_dynamics_ros.ros.dynamics_node --ros-args
+The node runs as users run it (the ``dynamics_node`` console script, ``--ros-args
 --params-file config/panda.yaml``; only ``forward_dynamics.max_points`` is lowered to 100 so
 that "too many points" costs a 101-point request: a request is deserialized in full before it
 is refused, and 1001 points already hold the single-threaded executor for ~85 ms here, more
@@ -179,7 +179,7 @@ class HostilePeer:
 @pytest.mark.needs_spare_cpu
 def test_hostile_peer_while_a_good_200_hz_stream_runs(ros_env, ros_rig, tmp_path):
     core = RobotDynamics(load_model(robot="panda", locked_joints={"panda_finger_joint1": 0.02}))
-    command = [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node", "--ros-args",
+    command = [str(Path(sys.executable).parent / "dynamics_node"), "--ros-args",
                "--params-file", "config/panda.yaml", "-p", "forward_dynamics.max_points:=100",
                "-p", "qos.depth:=100"]
     node_process = ros_test_utils.start_in_session(command, ros_env, tmp_path / "node.log",

@@ -131,14 +131,27 @@ def test_a_signal_during_the_imports_stops_the_executable_quietly(executable, si
     output = log.read_text()
     assert "Traceback" not in output, output
     assert status == 0, f"exit {status}\n{output}"
+    assert "[INFO]" not in output, f"the signal came after the start-up:\n{output}"
 
 
+#: The two ways the package's programs start: the console script, and the module that the
+#: package's own launchers (``tools/node_processes``) run with ``python -m``.
+STARTS = {"console script": lambda name: [str(Path(sys.executable).parent / name)],
+          "python -m": lambda name: [sys.executable, "-m",
+                                     "robot_dynamics_ros.tools.entry_points", name]}
+
+
+@pytest.mark.parametrize("start", sorted(STARTS))
 @pytest.mark.parametrize("stage", IMPORT_STAGES)
-def test_ctrl_c_during_the_cli_imports_exits_130_without_a_traceback(stage, tmp_path):
-    """``robot-dynamics``: Ctrl-C at any moment is one line on stderr and status 130."""
+def test_ctrl_c_stops_the_cli_with_one_line_and_dies_by_sigint(stage, start, tmp_path):
+    """``robot-dynamics``: Ctrl-C in its imports or its work is one line on stderr, no traceback.
+
+    It then dies by SIGINT (a shell sees 130), as Python does on its own: a shell loop that
+    runs it for several robots stops too (an exit status of 130 would let bash go on).
+    """
     # excite takes ~4 s after its imports: the signal lands in them or in the work.
-    command = [str(Path(sys.executable).parent / "robot-dynamics"), "excite", "ur5",
-               "-o", str(tmp_path / "excitation")]
+    command = STARTS[start]("robot-dynamics") + ["excite", "ur5",
+                                                 "-o", str(tmp_path / "excitation")]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True, start_new_session=True)
     try:
@@ -148,9 +161,39 @@ def test_ctrl_c_during_the_cli_imports_exits_130_without_a_traceback(stage, tmp_
     finally:
         ros_test_utils.kill_process_group(process)
     assert "Traceback" not in err, err
-    assert process.returncode == 130, (process.returncode, out, err)
-    assert err.strip() == "robot-dynamics: interrupted", err
+    assert process.returncode == -signal.SIGINT, (process.returncode, out, err)
+    assert err.strip().splitlines()[-1] == "robot-dynamics: interrupted", err
 
+
+def test_the_entry_points_module_names_what_it_runs():
+    process = subprocess.run([sys.executable, "-m", "robot_dynamics_ros.tools.entry_points",
+                              "no_such_node"], capture_output=True, text=True, timeout=60)
+    assert process.returncode == 2
+    assert "dynamics_node" in process.stderr and "robot-dynamics" in process.stderr
+
+
+def test_a_node_started_with_sigint_ignored_keeps_ignoring_it(graph, ros_env, tmp_path):
+    """A bring-up script's background job inherits an ignored SIGINT: a Ctrl-C is not for it.
+
+    ``run_node`` used to install its stop handler for SIGINT whatever the parent had set, so
+    the Ctrl-C that stopped the foreground tool also stopped the gravity-compensation node.
+    SIGTERM still stops it with status 0.
+    """
+    command = [str(Path(sys.executable).parent / "dynamics_node"), "--ros-args",
+               *EXECUTABLES["dynamics_node"]]
+    log = tmp_path / "node.log"
+    process = ros_test_utils.start_in_session(
+        command, ros_env, log, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        graph(NODE_NAMES["dynamics_node"], True, STARTUP,
+              lambda: f"dynamics_node did not come up:\n{log.read_text()}")
+        process.send_signal(signal.SIGINT)
+        time.sleep(2.0)  # a stop takes < 1 s (test_executable_stops_on_signal)
+        assert process.poll() is None, f"stopped on an ignored SIGINT:\n{log.read_text()}"
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=STOP_BOUND) == 0, log.read_text()
+    finally:
+        ros_test_utils.kill_process_group(process)
 
 LIFECYCLE_LAUNCH = """
 from launch import LaunchDescription

@@ -412,9 +412,8 @@ class _WorkerNode(Node):
 
     def __init__(self, options, connection: Connection, first: ServingState):
         super().__init__(options.name, namespace=options.namespace)
-        # run_node has just installed its stop-flag handler for SIGINT too: the worker keeps
-        # ignoring it (see fd_worker_process); SIGTERM still stops it cleanly.
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        # SIGINT stays ignored (fd_worker_process; run_node keeps an ignored signal ignored);
+        # SIGTERM stops it cleanly.
         self.connection, self.parent = connection, options.parent
         self.parent_gone = False
         log = self._log

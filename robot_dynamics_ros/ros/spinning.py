@@ -83,8 +83,11 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         from rclpy.experimental import EventsExecutor as spinner_type
     else:
         spinner_type = SingleThreadedExecutor
+    # A signal the parent ignores stays ignored: a bring-up script's background job (the
+    # shell ignores SIGINT there) must not stop on a Ctrl-C meant for the foreground.
     previous = {number: signal.signal(number, lambda *_: stop.set())
-                for number in (signal.SIGINT, signal.SIGTERM)}
+                for number in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(number) is not signal.SIG_IGN}
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = spinner = None
     try:

@@ -147,7 +147,7 @@ def record(robot: str, directory: Path, noise: float, period: float, seed: int,
     params = directory / "sim_params.yaml"
     params.write_text(yaml.safe_dump({"robot_sim": {"ros__parameters": sim}},
                                      default_flow_style=None))
-    process = start_node("robot_dynamics_ros.ros.sim_node", params, directory / "sim.log", env)
+    process = start_node("sim_node", params, directory / "sim.log", env)
     context = rclpy.Context()
     started = time.monotonic()
     try:
@@ -226,7 +226,8 @@ def run(robot: str, directory: Path, noise: float, period: float, seed: int,
     directory.mkdir(parents=True, exist_ok=True)
     info = record(robot, directory, noise, period, seed, env, publish_rate)
     output = directory / "calibration"
-    command = [sys.executable, "-m", "robot_dynamics_ros.tools.cli", "identify", robot,
+    command = [sys.executable, "-m", "robot_dynamics_ros.tools.entry_points", "robot-dynamics",
+               "identify", robot,
                info["bag"], "--model", "full", "-o", str(output)]
     for joint, value in info["locks"].items():
         command += ["--lock", f"{joint}={value}"]

@@ -270,9 +270,8 @@ def run(robot: str = "panda", scale: float = 1.0, plot_path: Path | None = None,
             controller = DemoController(context, setup, scale)
             executor = SingleThreadedExecutor(context=context)
             executor.add_node(controller.node)
-            for module, log in (("robot_dynamics_ros.ros.sim_node", "sim.log"),
-                                ("robot_dynamics_ros.ros.dynamics_node", "dynamics.log")):
-                processes.append(start_node(module, params, directory / log, env))
+            for executable, log in (("sim_node", "sim.log"), ("dynamics_node", "dynamics.log")):
+                processes.append(start_node(executable, params, directory / log, env))
             deadline = time.monotonic() + STARTUP_TIMEOUT
             while controller.phase == "startup":
                 executor.spin_once(timeout_sec=0.05)

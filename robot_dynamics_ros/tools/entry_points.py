@@ -8,26 +8,40 @@ traceback and the process died by the signal (status -2), and a SIGTERM killed i
 These entry points import nothing heavy: they make SIGTERM raise ``KeyboardInterrupt`` like
 SIGINT, import the node's module, and call its ``main``, which replaces both handlers with its
 stop flag (:func:`robot_dynamics_ros.ros.spinning.run_node`) before it starts anything, so a
-``KeyboardInterrupt`` that reaches this module means that nothing is running yet (or any
-more): exit 0, as after a stop of the running node. ``robot-dynamics`` exits 130 on Ctrl-C
-with one line, like other command-line tools.
+``KeyboardInterrupt`` that reaches this module means that nothing is running yet: exit 0, as
+after a stop of the running node. Once ``main`` has returned, both signals are ignored for
+the moment the interpreter needs to exit (``ros2 launch`` sends SIGTERM 5 s after SIGINT, and
+one arriving then raised in atexit: a traceback). A signal the parent ignored stays ignored,
+here and in ``run_node`` (a bring-up script's background job, which a Ctrl-C meant for the
+foreground must not stop). ``robot-dynamics`` prints one line on Ctrl-C and then dies by
+SIGINT (status 130 in a shell), so that a shell loop around it stops too.
 
 The interpreter's own start-up (``site``, the rclpy wheels' re-exec, the first ~0.1 s) runs
-before any code of this package; a signal that early is handled by Python.
+before any code of this package; a signal that early is handled by Python. The nodes' and the
+CLI's ``python -m <module>`` import their module before any of this can run: programs of the
+package start them as ``python -m robot_dynamics_ros.tools.entry_points <executable> ...``,
+which runs the same entry points.
 """
 
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
 
-#: ``robot-dynamics``'s status after Ctrl-C (128 + SIGINT, the shell's convention).
-INTERRUPTED_EXIT = 130
+#: Signals that stop a node.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _raise_interrupt(signal_number, frame) -> None:
     raise KeyboardInterrupt
+
+
+def _ignore_stop_signals() -> None:
+    """The program has ended: the interpreter exits without a signal interrupting that."""
+    for number in STOP_SIGNALS:
+        signal.signal(number, signal.SIG_IGN)
 
 
 def _run_node(module: str) -> int:
@@ -38,6 +52,8 @@ def _run_node(module: str) -> int:
         return importlib.import_module(module).main()
     except KeyboardInterrupt:
         return 0
+    finally:
+        _ignore_stop_signals()
 
 
 def dynamics_node() -> int:
@@ -56,9 +72,30 @@ def sim_node() -> int:
 
 
 def robot_dynamics() -> int:
-    """``robot-dynamics``: :func:`robot_dynamics_ros.tools.cli.main`; 130 after Ctrl-C."""
+    """``robot-dynamics``: :func:`robot_dynamics_ros.tools.cli.main`; Ctrl-C: one line, SIGINT."""
     try:
         return importlib.import_module("robot_dynamics_ros.tools.cli").main()
     except KeyboardInterrupt:
-        print("robot-dynamics: interrupted", file=sys.stderr)
-        return INTERRUPTED_EXIT
+        print("robot-dynamics: interrupted", file=sys.stderr, flush=True)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGINT)  # die by it, as Python would (the shell sees 130)
+        raise  # not reached
+
+
+#: Executable name -> entry point (the console scripts of setup.py).
+ENTRY_POINTS = {"dynamics_node": dynamics_node, "lifecycle_dynamics_node": lifecycle_dynamics_node,
+                "sim_node": sim_node, "robot-dynamics": robot_dynamics}
+
+
+def main() -> int:
+    """``python -m robot_dynamics_ros.tools.entry_points EXECUTABLE [ARGS...]``: run it."""
+    if len(sys.argv) < 2 or sys.argv[1] not in ENTRY_POINTS:
+        print(f"usage: python -m {__spec__.name} {{{','.join(ENTRY_POINTS)}}} [ARGS...]",
+              file=sys.stderr)
+        return 2
+    sys.argv[0:2] = [sys.argv[1]]  # what the executable would see: its name, its arguments
+    return ENTRY_POINTS[sys.argv[0]]()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

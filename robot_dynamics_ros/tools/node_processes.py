@@ -31,11 +31,16 @@ def local_ros_environment() -> dict:
     return env
 
 
-def start_node(module: str, params: Path, log_path: Path, env: dict) -> subprocess.Popen:
-    """``python -m module --ros-args --params-file params``, output to ``log_path``."""
+def start_node(executable: str, params: Path, log_path: Path, env: dict) -> subprocess.Popen:
+    """Run the package's ``executable`` (e.g. ``sim_node``) with ``--params-file params``.
+
+    Through :mod:`robot_dynamics_ros.tools.entry_points`, as its console script does (a stop
+    during its imports is quiet), with this interpreter; output to ``log_path``.
+    """
     log = open(log_path, "wb")  # noqa: SIM115 - closed by stop_node through the process
     return subprocess.Popen(
-        [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
+        [sys.executable, "-m", "robot_dynamics_ros.tools.entry_points", executable,
+         "--ros-args", "--params-file", str(params)],
         env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         start_new_session=True, cwd=str(REPO))
 
