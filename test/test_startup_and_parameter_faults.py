@@ -46,6 +46,33 @@ def test_invalid_start_up_configuration_exits_1_with_one_fatal_line(ros_env, ros
     assert 'cannot load the robot model' not in out or parameter in ('robot', 'urdf_path'), out
 
 
+
+@pytest.mark.parametrize('executable', ['dynamics_node', 'lifecycle_dynamics_node', 'sim_node'])
+@pytest.mark.parametrize('ros_args, quoted', [
+    (['--params-file', '/nonexistent/params.yaml'], "'--params-file /nonexistent/params.yaml'"),
+    (['--params-file', '{bad_yaml}'], "'--params-file {bad_yaml}'"),
+    (['-p', 'robot'], "'-p robot'"),
+], ids=['missing params file', 'params file not YAML', 'malformed -p'])
+def test_a_ros_argument_rcl_refuses_is_one_fatal_line(ros_env, tmp_path, executable, ros_args,
+                                                     quoted):
+    """A params file that is not there (or not YAML) or a malformed ``-p``: rcl refuses it.
+
+    ``remove_ros_args`` raised ``RCLInvalidROSArgsError`` before ``run_node`` could log it: a
+    traceback that ended in rcl's C source locations (``, at /project/src/parser.c:271``).
+    """
+    bad_yaml = tmp_path / 'bad.yaml'
+    bad_yaml.write_text('robot_dynamics:\n  ros__parameters:\n    robot: [unclosed\n')
+    ros_args = [arg.format(bad_yaml=bad_yaml) for arg in ros_args]
+    process, out, _ = ros_test_utils.communicate_in_session(
+        [str(Path(sys.executable).parent / executable), '--ros-args', *ros_args], ros_env,
+        timeout=60, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert process.returncode == 1, out
+    assert 'Traceback' not in out, out
+    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1, out
+    assert 'cannot start:' in fatal[0] and quoted.format(bad_yaml=bad_yaml) in fatal[0], out
+    assert not re.search(r'\.c:\d+', fatal[0]), out
+
 _JOINTS = ('(one per joint: shoulder_pan_joint, shoulder_lift_joint, elbow_joint, '
            'wrist_1_joint, wrist_2_joint, wrist_3_joint) or none, got 2')
 

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 import gc
+import re
 import signal
 import sys
 import time
@@ -40,6 +41,7 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
@@ -56,7 +58,22 @@ class StartupError(RuntimeError):
 
 #: Always "cannot start" (exit 1, one FATAL line): ours, and rclpy's refusal of a start-up
 #: parameter override (out of range, wrong type) while the node declares it.
-STARTUP_ERRORS = (StartupError, ParameterException)
+#: rcl's refusal of the command line's ROS arguments: a params file that cannot be opened or
+#: parsed, a malformed ``-p`` or ``-r`` (raised by ``rclpy.init`` and ``remove_ros_args``).
+InvalidRosArguments = rclpy_implementation.RCLInvalidROSArgsError
+STARTUP_ERRORS = (StartupError, ParameterException, InvalidRosArguments)
+
+
+def cannot_start(logger_name: str, error: BaseException) -> int:
+    """Log why the program cannot start as one FATAL line; return its exit status, 1.
+
+    rcl's texts end in the C source locations that raised them (``, at /project/src/...:271``):
+    they are left out, the reason stays (``Couldn't parse params file: '--params-file x.yaml'.
+    Error: Error opening YAML file``).
+    """
+    reason = re.sub(r", at \S+:\d+", "", " ".join(str(error).split()))
+    rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
+    return 1
 
 
 def run_node(make_node: Callable[[], Node], executor: str = "events",
@@ -88,9 +105,9 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     previous = {number: signal.signal(number, lambda *_: stop.set())
                 for number in (signal.SIGINT, signal.SIGTERM)
                 if signal.getsignal(number) is not signal.SIG_IGN}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = spinner = None
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         node = make_node()
         spinner = spinner_type()
         spinner.add_node(node)
@@ -108,9 +125,7 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         while not stop.is_set() and rclpy.ok() and time.monotonic() < deadline:
             spinner.spin_once(timeout_sec=0.05)
     except (*STARTUP_ERRORS, *setup_errors) as error:
-        reason = " ".join(str(error).split())  # one line, whatever the exception's text
-        rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
-        return 1
+        return cannot_start(logger_name, error)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -224,7 +239,10 @@ def main_with_executor(make_node: Callable[[], Node], prog: str, args: list[str]
     :param default: the executor used without ``--executor``.
     :param options: passed on to :func:`run_node` (``done``, ``linger``, ``setup_errors``).
     """
-    argv = remove_ros_args(sys.argv if args is None else args)[1:]
+    try:
+        argv = remove_ros_args(sys.argv if args is None else args)[1:]
+    except InvalidRosArguments as error:  # e.g. --params-file of a file that is not there
+        return cannot_start(prog, error)
     parser = argparse.ArgumentParser(prog=prog)
     parser.add_argument("--executor", choices=EXECUTORS, default=default,
                         help="rclpy executor (default: %(default)s)")
