@@ -59,3 +59,14 @@ def test_make_demo_and_bench_write_only_ignored_files():
     assert '--output out/bench' in dry_run('bench')
     assert '--plot docs/demo.png' in dry_run('demo-docs')
     assert '--output bench/results' in dry_run('bench-record')
+
+
+def test_an_unknown_robot_is_one_line_and_status_2():
+    """``make demo ROBOT=ur55``: the loader's one line (it lists the robots), no traceback."""
+    process = subprocess.run([sys.executable, "-m", "robot_dynamics_ros.tools.demo", "ur55"],
+                             capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert process.returncode == 2, process.stderr
+    assert "Traceback" not in process.stderr, process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown robot name 'ur55'" in lines[0], process.stderr
+    assert "panda" in lines[0]  # the names it would take

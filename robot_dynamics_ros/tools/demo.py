@@ -37,7 +37,7 @@ from rclpy.executors import SingleThreadedExecutor
 import yaml
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
-from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.core.model_loading import ModelLoadError, load_model
 from robot_dynamics_ros.ros.demo_controller import (  # noqa: F401 - quintic, pd_gains re-exported
     STATE_PERIOD,
     DemoController,
@@ -317,8 +317,12 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: run, print the summary, write the plot; 0 if every phase passed."""
     args = build_parser().parse_args(argv)
     started = time.monotonic()
-    results, latencies = run(args.robot, args.duration_scale, None if args.no_plot else args.plot,
-                  args.integrator)
+    try:
+        results, latencies = run(args.robot, args.duration_scale,
+                                 None if args.no_plot else args.plot, args.integrator)
+    except ModelLoadError as error:  # an unknown robot name: the loader's text lists them
+        print(f"robot_dynamics demo: error: {error}", file=sys.stderr)
+        return 2
     print(f"robot_dynamics demo: {args.robot}, simulator {args.integrator} at 1 kHz, "
           "joint_states at 250 Hz")
     for result in results:
