@@ -19,7 +19,8 @@
 # ROS_DOMAIN_ID is the domain of demo, soak and your own tools. `make test` needs it set (the
 # suite refuses to run otherwise) but does NOT run on it: test/conftest.py locks a free id of
 # its own per run (ROS_TEST_DOMAIN_POOL, default 30-101, never this one), so concurrent runs
-# and anything publishing on this domain cannot meet the tests. ROS_TEST_DOMAIN_ID=<n> pins it.
+# and anything publishing on this domain cannot meet the tests. ROS_TEST_DOMAIN_ID=<n> pins it
+# (then TEST_JOBS defaults to 1: one domain, one worker).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= 77
 export PYTHONUNBUFFERED := 1
@@ -40,7 +41,8 @@ EXECUTABLES := robot-dynamics dynamics_node sim_node lifecycle_dynamics_node
 PYTEST_ARGS ?=
 # pytest-xdist workers for make test (each locks a ROS domain id of its own; test files are
 # kept whole on one worker). TEST_JOBS=1 runs serially, in one process.
-TEST_JOBS ?= 2
+# A domain pinned with ROS_TEST_DOMAIN_ID is one domain for the run: one worker.
+TEST_JOBS ?= $(if $(ROS_TEST_DOMAIN_ID),1,2)
 # A failed test is run once more before it fails the run (ROS 2's own CI does the same with
 # colcon's --retest-until-pass): the ROS tests time real processes over DDS on 2 shared cores.
 # Every rerun is listed in the summary ("R" and "rerun"), with the traceback of the attempt

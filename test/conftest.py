@@ -11,7 +11,9 @@ The first block (between the ``run isolation`` rulers) keeps every test run to i
   ``flock`` on ``/tmp/ros-test-domains/<id>.lock`` for its whole life, and skipping ids whose
   DDS ports are bound by a process outside the protocol. ``os.environ['ROS_DOMAIN_ID']`` is
   replaced before any test module is imported, so in-process contexts and every subprocess
-  use it. ``ROS_TEST_DOMAIN_ID=<n>`` pins the id instead (e.g. to watch a run with ``ros2``).
+  use it. ``ROS_TEST_DOMAIN_ID=<n>`` pins the id instead (e.g. to watch a run with ``ros2``);
+  a pinned run is one process (no ``-n``: xdist workers would share the domain) and the only
+  one on that id, else it refuses to start (status 2).
 * ``ROS_HOME`` and ``ROS_LOG_DIR`` point into a temporary directory (removed after a passing
   run, kept and named in the summary otherwise): no ``~/.ros/log``, no writable home needed.
 * :func:`ros_namespace` gives a test a namespace of its own for its nodes and topics.
@@ -166,6 +168,20 @@ def pytest_configure(config):
             'ROS_DOMAIN_ID=<n>.',
             returncode=2,
         )
+    if RUN and RUN['pinned'] and getattr(config.option, 'numprocesses', None) \
+            and not os.environ.get('PYTEST_XDIST_WORKER'):
+        pytest.exit(f"refusing to run: ROS_TEST_DOMAIN_ID={RUN['pinned']} pins one domain, "
+                    'which pytest-xdist workers would share: run without -n (TEST_JOBS=1, '
+                    'which `make test` then chooses by itself)', returncode=2)
+    if RUN and RUN['pinned'] and _DOMAIN_LOCK is None:
+        # Two runs (or two xdist workers of one) on one domain see each other's nodes: a
+        # lifecycle test then talks to the other worker's node. Refuse instead of failing.
+        pytest.exit(
+            f"refusing to run: ROS_TEST_DOMAIN_ID={RUN['pinned']} is in use by another test "
+            'process (another run, or another worker of this one: a pinned domain takes '
+            'TEST_JOBS=1, which `make test` then chooses by itself)',
+            returncode=2,
+        )
 
 
 def pytest_report_header(config):
@@ -173,7 +189,7 @@ def pytest_report_header(config):
     if not RUN:
         return None
     if RUN['pinned']:
-        how = 'pinned by ROS_TEST_DOMAIN_ID' + ('' if _DOMAIN_LOCK else ', locked by another run!')
+        how = 'pinned by ROS_TEST_DOMAIN_ID'
     else:
         how = f"locked for this run; the caller's {RUN['callers_domain']} is not used"
     return f"ROS_DOMAIN_ID={RUN['domain']} ({how}), ROS_HOME={RUN['ros_home']}"

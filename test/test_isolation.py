@@ -64,6 +64,9 @@ def test_ros_logs_go_to_the_runs_temporary_directory(ros_context):
 def test_outside_publisher_on_the_callers_domain_does_not_reach_the_run(
         ros_context, ros_env, tmp_path):
     """Panda joint_states at 50 Hz on the caller's domain: the run's node never sees them."""
+    if RUN["domain"] == RUN["callers_domain"]:
+        pytest.skip(f"ROS_TEST_DOMAIN_ID pins the run to the caller's domain {RUN['domain']}: "
+                    "nothing separates them to test")
     outside_q = np.linspace(-1.0, 1.0, 7)
     outside_env = dict(ros_env, ROS_DOMAIN_ID=RUN["callers_domain"])
     spec = {"name": PANDA_ARM + ["panda_finger_joint1", "panda_finger_joint2"],
