@@ -2,14 +2,19 @@
 
 Both subcommand modules import this one and never each other, so the command-line layer has
 no import cycle. It holds the model loading from the command line (robot name or URDF path,
-``--lock JOINT=VALUE``), the URDF position-limit check, the plain-text table and the JSON
-convention for numbers that are not finite.
+``--lock JOINT=VALUE``), the URDF position-limit check, the plain-text table, the JSON
+convention for numbers that are not finite, and how output files are written (whole or not
+at all).
 """
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+import contextlib
 import math
+import os
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -120,3 +125,29 @@ def print_table(headers: list[str], rows: list[list]) -> None:
     print("  ".join("-" * w for w in widths))
     for row in cells:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+
+
+@contextlib.contextmanager
+def atomic_output(path: Path) -> Iterator[Path]:
+    """Write ``path`` whole or not at all: yield a temporary path to write instead.
+
+    The temporary file is in the same directory (``.NAME.PID.tmp.SUFFIX``: the suffix stays,
+    for writers that choose the format by it, e.g. matplotlib's ``savefig``) and replaces
+    ``path`` in one ``os.replace`` once the block ends; after an exception, including a
+    Ctrl-C in the middle of the writing, it is removed and ``path`` is as it was. A reader
+    (a controller loading ``calibration.yaml``, ``ros2 topic pub`` of ``excitation.yaml``)
+    never sees half a file.
+    """
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    try:
+        yield temporary
+        os.replace(temporary, path)
+    finally:
+        temporary.unlink(missing_ok=True)
+
+
+def write_text_atomically(path: Path, text: str) -> None:
+    """``Path(path).write_text(text, encoding="utf-8")`` through :func:`atomic_output`."""
+    with atomic_output(path) as temporary:
+        temporary.write_text(text, encoding="utf-8")

@@ -44,7 +44,7 @@ from robot_dynamics_ros.core.full_identification import (
     node_parameters,
 )
 from robot_dynamics_ros.core.recording import read_recording
-from robot_dynamics_ros.tools.cli_common import load_robot
+from robot_dynamics_ros.tools.cli_common import atomic_output, load_robot, write_text_atomically
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -243,7 +243,8 @@ def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
                             "reversals, not used)")
         figure.tight_layout()
         path = directory / "validation.png"
-        figure.savefig(path, dpi=90)
+        with atomic_output(path) as temporary:
+            figure.savefig(temporary, dpi=90)
         plt.close(figure)
         written.append(path)
         figure, axis = plt.subplots(figsize=(8, 3))
@@ -258,7 +259,8 @@ def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
         axis.legend(fontsize=8)
         figure.tight_layout()
         path = directory / "rms.png"
-        figure.savefig(path, dpi=90)
+        with atomic_output(path) as temporary:
+            figure.savefig(temporary, dpi=90)
         plt.close(figure)
         written.append(path)
     return written
@@ -303,15 +305,15 @@ def run_full_identify(args) -> int:
         directory = Path(args.output)
         directory.mkdir(parents=True, exist_ok=True)
         urdf_path = directory / f"{loaded.name}_calibrated.urdf"
-        urdf_path.write_text(calibrated_model_urdf(dynamics, result), encoding="utf-8")
+        write_text_atomically(urdf_path, calibrated_model_urdf(dynamics, result))
         params_path = directory / "calibration.yaml"
-        params_path.write_text(calibration_yaml(result, urdf_path, recording.source),
-                               encoding="utf-8")
+        write_text_atomically(params_path, calibration_yaml(result, urdf_path,
+                                                            recording.source))
         report_path = directory / "report.md"
-        report_path.write_text(report_markdown(result, dynamics, loaded.name, recording.source),
-                               encoding="utf-8")
+        write_text_atomically(report_path, report_markdown(result, dynamics, loaded.name,
+                                                           recording.source))
         json_path = directory / "identification.json"
-        json_path.write_text(json.dumps(result.summary(), indent=2), encoding="utf-8")
+        write_text_atomically(json_path, json.dumps(result.summary(), indent=2))
         written = [urdf_path, params_path, report_path, json_path,
                    *write_plots(result, directory)]
     if args.json:

@@ -45,7 +45,12 @@ from robot_dynamics_ros.core.identification import (
     identify_payload,
 )
 from robot_dynamics_ros.core.recording import read_recording
-from robot_dynamics_ros.tools.cli_common import add_lock_argument, load_robot, print_table
+from robot_dynamics_ros.tools.cli_common import (
+    add_lock_argument,
+    load_robot,
+    print_table,
+    write_text_atomically,
+)
 from robot_dynamics_ros.tools.full_identification_cli import add_full_arguments, run_full_identify
 
 NOT_IDENTIFIED_EXIT = 3
@@ -203,7 +208,7 @@ def run_identify(args) -> int:
     result = identify_payload(dynamics, args.frame, recording, options)
     written = None
     if result.payload is not None and args.output:
-        Path(args.output).write_text(params_yaml(result, recording.source), encoding="utf-8")
+        write_text_atomically(Path(args.output), params_yaml(result, recording.source))
         written = args.output
     if args.json:
         report = result.to_dict()
