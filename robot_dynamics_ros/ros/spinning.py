@@ -69,9 +69,13 @@ def cannot_start(logger_name: str, error: BaseException) -> int:
 
     rcl's texts end in the C source locations that raised them (``, at /project/src/...:271``):
     they are left out, the reason stays (``Couldn't parse params file: '--params-file x.yaml'.
-    Error: Error opening YAML file``).
+    Error: Error opening YAML file``). An integer given for a double parameter (``-p
+    payload.mass:=5``, a YAML ``mass: 5``) gets the fix appended.
     """
     reason = re.sub(r", at \S+:\d+", "", " ".join(str(error).split()))
+    if re.search(r"of type 'INTEGER(_ARRAY)?', expecting type 'DOUBLE(_ARRAY)?'", reason):
+        reason += ("; write it with a decimal point (5.0, [1.0, 2.0]): ROS 2 parameters do not "
+                   "turn integers into doubles")
     rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
     return 1
 
