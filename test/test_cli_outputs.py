@@ -5,6 +5,7 @@ YAML: a later ``identify`` or a plot would read it as if it were the whole traje
 file is now written to a temporary of the same directory and renamed over the target.
 """
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,30 +13,78 @@ import pytest
 import yaml
 
 from robot_dynamics_ros.tools import cli, excitation_cli
-from robot_dynamics_ros.tools.cli_common import atomic_output, write_text_atomically
+from robot_dynamics_ros.tools.cli_common import OutputSet, write_text_atomically
+
+EXCITE = ["excite", "ur5", "--candidates", "2", "--iterations", "2", "--rate", "20",
+          "--no-plot"]
 
 
-def test_a_finished_write_replaces_the_file_and_leaves_nothing_else(tmp_path):
-    target = tmp_path / "calibration.yaml"
-    target.write_text("old: 1\n")
-    with atomic_output(target) as temporary:
+def test_a_finished_set_replaces_every_file_and_leaves_nothing_else(tmp_path):
+    first, second = tmp_path / "calibration.yaml", tmp_path / "robot.urdf"
+    first.write_text("old: 1\n")
+    with OutputSet() as files:
+        temporary = files.temporary(first)
         assert temporary.parent == tmp_path and temporary.suffix == ".yaml"
         temporary.write_text("new: 2\n")
-        assert target.read_text() == "old: 1\n"  # readers see the old file until the rename
-    assert target.read_text() == "new: 2\n"
-    assert [path.name for path in tmp_path.iterdir()] == ["calibration.yaml"]
+        files.write_text(second, "<robot/>\n")
+        assert first.read_text() == "old: 1\n" and not second.exists()  # not before the end
+    assert first.read_text() == "new: 2\n" and second.read_text() == "<robot/>\n"
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["calibration.yaml", "robot.urdf"]
 
 
 @pytest.mark.parametrize("existed", [True, False], ids=["replacing", "new file"])
-def test_an_interrupted_write_leaves_the_target_as_it_was_and_no_temporary(tmp_path, existed):
-    target = tmp_path / "report.md"
+def test_an_interrupted_set_leaves_every_target_as_it_was_and_no_temporary(tmp_path, existed):
+    target, other = tmp_path / "report.md", tmp_path / "identification.json"
     if existed:
         target.write_text("the previous report\n")
-    with pytest.raises(KeyboardInterrupt), atomic_output(target) as temporary:
-        temporary.write_text("half a rep")
+    with pytest.raises(KeyboardInterrupt), OutputSet() as files:
+        files.write_text(other, "{}")
+        files.temporary(target).write_text("half a rep")
         raise KeyboardInterrupt
     assert (target.read_text() == "the previous report\n") if existed else not target.exists()
-    assert [path.name for path in tmp_path.iterdir()] == (["report.md"] if existed else [])
+    assert sorted(path.name for path in tmp_path.iterdir()) == (["report.md"] if existed else [])
+
+
+def test_a_symbolic_link_stays_a_link_and_the_file_it_names_is_written(tmp_path):
+    real = tmp_path / "configs" / "ur5.yaml"
+    real.parent.mkdir()
+    real.write_text("old: 1\n")
+    link = tmp_path / "calibration.yaml"
+    link.symlink_to(real)
+    write_text_atomically(link, "new: 2\n")
+    assert link.is_symlink() and real.read_text() == "new: 2\n"
+
+
+def test_the_permission_bits_of_the_file_stay(tmp_path):
+    kept = tmp_path / "calibration.yaml"
+    kept.write_text("old: 1\n")
+    kept.chmod(0o640)
+    write_text_atomically(kept, "new: 2\n")
+    assert kept.stat().st_mode & 0o777 == 0o640 and kept.read_text() == "new: 2\n"
+    fresh = tmp_path / "fresh.yaml"
+    write_text_atomically(fresh, "x: 1\n")  # a new file: the umask's mode, not mkstemp's 0600
+    umask = os.umask(0)
+    os.umask(umask)
+    assert fresh.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_a_read_only_file_is_refused_as_a_plain_write_would(tmp_path):
+    frozen = tmp_path / "frozen.yaml"
+    frozen.write_text("keep me\n")
+    frozen.chmod(0o444)
+    if os.access(frozen, os.W_OK):
+        pytest.skip("this user writes read-only files anyway (root)")
+    with pytest.raises(PermissionError):
+        write_text_atomically(frozen, "overwritten\n")
+    assert frozen.read_text() == "keep me\n"
+
+
+def test_a_target_that_is_not_a_regular_file_is_written_in_place(tmp_path):
+    fifo = tmp_path / "pipe.yaml"
+    os.mkfifo(fifo)
+    with OutputSet() as files:
+        assert files.temporary(fifo) == fifo  # no temporary: a FIFO has no "whole file"
+    assert fifo.is_fifo() and [path.name for path in tmp_path.iterdir()] == ["pipe.yaml"]
 
 
 def test_write_text_atomically_writes_utf8(tmp_path):
@@ -43,18 +92,31 @@ def test_write_text_atomically_writes_utf8(tmp_path):
     assert (tmp_path / "q.txt").read_bytes().decode("utf-8") == "q̈ = M⁻¹(τ − h)\n"
 
 
-def test_ctrl_c_while_excite_writes_its_csv_leaves_no_truncated_csv(tmp_path, monkeypatch):
-    """The CSV writer is interrupted half way: no CSV at all, the YAML before it complete."""
+def interrupt_the_csv(monkeypatch) -> None:
     def interrupted_savetxt(path, table, **options):
         Path(path).write_text(options["header"][:40])  # half the header, then the Ctrl-C
         raise KeyboardInterrupt
 
     monkeypatch.setattr(excitation_cli.np, "savetxt", interrupted_savetxt)
-    prefix = tmp_path / "excitation"
+
+
+def test_ctrl_c_while_excite_writes_its_csv_writes_nothing(tmp_path, monkeypatch):
+    """The CSV writer is interrupted half way: no file at all, not even the YAML before it."""
+    interrupt_the_csv(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
-        cli.main(["excite", "ur5", "-o", str(prefix), "--candidates", "2", "--iterations", "2",
-                  "--rate", "20", "--no-plot"])
-    assert not prefix.with_suffix(".csv").exists()
-    message = yaml.safe_load(prefix.with_suffix(".yaml").read_text())
+        cli.main([*EXCITE, "-o", str(tmp_path / "excitation")])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_interrupted_rerun_of_excite_leaves_the_previous_run_whole(tmp_path, monkeypatch):
+    """A new YAML beside the old CSV would look like one run: the set stays the old one."""
+    prefix = tmp_path / "excitation"
+    assert cli.main([*EXCITE, "-o", str(prefix), "--seed", "1"]) == 0
+    before = {path.name: path.read_bytes() for path in tmp_path.iterdir()}
+    assert sorted(before) == ["excitation.csv", "excitation.yaml", "excitation_fourier.yaml"]
+    interrupt_the_csv(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        cli.main([*EXCITE, "-o", str(prefix), "--seed", "2"])
+    assert {path.name: path.read_bytes() for path in tmp_path.iterdir()} == before
+    message = yaml.safe_load(before["excitation.yaml"])
     assert len(message["points"]) > 1 and np.isfinite(message["points"][-1]["positions"]).all()
-    assert sorted(path.name for path in tmp_path.iterdir()) == ["excitation.yaml"]

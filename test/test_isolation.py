@@ -64,7 +64,7 @@ def test_ros_logs_go_to_the_runs_temporary_directory(ros_context):
 def test_outside_publisher_on_the_callers_domain_does_not_reach_the_run(
         ros_context, ros_env, tmp_path):
     """Panda joint_states at 50 Hz on the caller's domain: the run's node never sees them."""
-    if RUN["domain"] == RUN["callers_domain"]:
+    if int(RUN["domain"]) == int(RUN["callers_domain"]):
         pytest.skip(f"ROS_TEST_DOMAIN_ID pins the run to the caller's domain {RUN['domain']}: "
                     "nothing separates them to test")
     outside_q = np.linspace(-1.0, 1.0, 7)

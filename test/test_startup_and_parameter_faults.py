@@ -74,8 +74,11 @@ def test_a_ros_argument_rcl_refuses_is_one_fatal_line(ros_env, tmp_path, executa
     assert not re.search(r'\.c:\d+', fatal[0]), out
 
 
-@pytest.mark.parametrize('override', ['payload.mass:=5', 'friction.viscous:=[1, 2, 3, 4, 5, 6]'])
-def test_an_integer_for_a_double_parameter_says_how_to_write_it(ros_env, override):
+@pytest.mark.parametrize('override, hinted', [
+    ('payload.mass:=5', True), ('friction.viscous:=[1, 2, 3, 4, 5, 6]', True),
+    ('friction.viscous:=5', False),  # a scalar for an array: 5.0 would be refused again
+])
+def test_an_integer_for_a_double_parameter_says_how_to_write_it(ros_env, override, hinted):
     """``-p payload.mass:=5`` is refused by rclpy (INTEGER for DOUBLE): the line says the fix."""
     process, out, _ = ros_test_utils.communicate_in_session(
         [str(Path(sys.executable).parent / 'dynamics_node'), '--ros-args', '-p', 'robot:=ur5',
@@ -84,7 +87,7 @@ def test_an_integer_for_a_double_parameter_says_how_to_write_it(ros_env, overrid
     assert process.returncode == 1, out
     fatal = [line for line in out.splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and override.split(':=')[0] in fatal[0], out
-    assert 'write it with a decimal point' in fatal[0], out
+    assert ('write it with a decimal point' in fatal[0]) == hinted, out
 
 _JOINTS = ('(one per joint: shoulder_pan_joint, shoulder_lift_joint, elbow_joint, '
            'wrist_1_joint, wrist_2_joint, wrist_3_joint) or none, got 2')

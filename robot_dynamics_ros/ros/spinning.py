@@ -72,8 +72,11 @@ def cannot_start(logger_name: str, error: BaseException) -> int:
     Error: Error opening YAML file``). An integer given for a double parameter (``-p
     payload.mass:=5``, a YAML ``mass: 5``) gets the fix appended.
     """
-    reason = re.sub(r", at \S+:\d+", "", " ".join(str(error).split()))
-    if re.search(r"of type 'INTEGER(_ARRAY)?', expecting type 'DOUBLE(_ARRAY)?'", reason):
+    reason = " ".join(str(error).split())
+    if isinstance(error, InvalidRosArguments):
+        reason = re.sub(r", at \S+:\d+", "", reason)
+    if re.search(r"'INTEGER', expecting type 'DOUBLE'|'INTEGER_ARRAY', expecting type "
+                 r"'DOUBLE_ARRAY'", reason):
         reason += ("; write it with a decimal point (5.0, [1.0, 2.0]): ROS 2 parameters do not "
                    "turn integers into doubles")
     rclpy.logging.get_logger(logger_name).fatal(f"cannot start: {reason}")
@@ -110,8 +113,10 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
                 for number in (signal.SIGINT, signal.SIGTERM)
                 if signal.getsignal(number) is not signal.SIG_IGN}
     node = spinner = None
+    initialised = False  # a failed init must not shut down a context it did not make
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        initialised = True
         node = make_node()
         spinner = spinner_type()
         spinner.add_node(node)
@@ -139,7 +144,8 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
             node.destroy_node()
         if spinner is not None:
             spinner.shutdown()
-        rclpy.try_shutdown()
+        if initialised:
+            rclpy.try_shutdown()
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0

@@ -10,12 +10,13 @@ at all).
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
-import contextlib
+import errno
 import math
 import os
 from pathlib import Path
+import shutil
 import sys
+import tempfile
 
 import numpy as np
 
@@ -127,27 +128,78 @@ def print_table(headers: list[str], rows: list[list]) -> None:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
 
 
-@contextlib.contextmanager
-def atomic_output(path: Path) -> Iterator[Path]:
-    """Write ``path`` whole or not at all: yield a temporary path to write instead.
+class OutputSet:
+    """The output files of one run, written as a set: every one appears whole, or none changes.
 
-    The temporary file is in the same directory (``.NAME.PID.tmp.SUFFIX``: the suffix stays,
-    for writers that choose the format by it, e.g. matplotlib's ``savefig``) and replaces
-    ``path`` in one ``os.replace`` once the block ends; after an exception, including a
-    Ctrl-C in the middle of the writing, it is removed and ``path`` is as it was. A reader
-    (a controller loading ``calibration.yaml``, ``ros2 topic pub`` of ``excitation.yaml``)
-    never sees half a file.
+    ``temporary(path)`` names the file to write instead of ``path``: a new one next to it
+    (``.NAME.XXXXXX.tmp.SUFFIX``; the suffix stays, for writers that choose the format by it,
+    e.g. matplotlib's ``savefig``). Leaving the ``with`` block normally flushes every temporary
+    to disk and renames each over its target, the whole set in microseconds; leaving it by an
+    exception, a Ctrl-C included, removes them and leaves every target as it was. So a reader
+    (a controller loading ``calibration.yaml``, ``ros2 topic pub`` of ``excitation.yaml``) never
+    sees half a file, and an interrupted rerun never leaves a new URDF beside the previous
+    run's ``calibration.yaml``.
+
+    What the target was is kept: a symbolic link stays a link (the file it points to is
+    replaced), an existing file keeps its permission bits, a read-only one is refused
+    (PermissionError) as a plain write would, and a target that is not a regular file
+    (``/dev/stdout``, a FIFO) or cannot be renamed over (a file bind-mounted into a container)
+    is written in place.
     """
-    path = Path(path)
-    temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
-    try:
-        yield temporary
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
+
+    def __init__(self):
+        self._pending: list[tuple[Path, Path]] = []  # (temporary, target)
+
+    def __enter__(self) -> OutputSet:
+        """The set, to ask for temporaries."""
+        return self
+
+    def __exit__(self, kind, value, traceback) -> None:
+        """Rename every temporary over its target (normal exit); remove what is left."""
+        try:
+            if kind is None:
+                self._commit()
+        finally:
+            for temporary, _ in self._pending:
+                temporary.unlink(missing_ok=True)
+            self._pending = []
+
+    def temporary(self, path: Path) -> Path:
+        """The path to write ``path``'s content to (``path`` itself if it is not a file)."""
+        target = Path(os.path.realpath(path))
+        if target.exists() and not target.is_file():
+            return target  # /dev/stdout, a FIFO: there is no "whole file" to keep
+        if target.exists() and not os.access(target, os.W_OK):
+            raise PermissionError(f"{path}: the file is not writable")
+        handle, name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.stem}.",
+                                        suffix=f".tmp{target.suffix}")
+        os.close(handle)
+        self._pending.append((Path(name), target))
+        return Path(name)
+
+    def write_text(self, path: Path, text: str) -> Path:
+        """Write ``text`` (UTF-8) as ``path``'s new content; return ``path``."""
+        self.temporary(path).write_text(text, encoding="utf-8")
+        return path
+
+    def _commit(self) -> None:
+        umask = os.umask(0)
+        os.umask(umask)
+        for temporary, target in self._pending:
+            mode = target.stat().st_mode & 0o7777 if target.exists() else 0o666 & ~umask
+            os.chmod(temporary, mode)
+            with open(temporary, "rb") as written:
+                os.fsync(written.fileno())
+        for temporary, target in self._pending:
+            try:
+                os.replace(temporary, target)
+            except OSError as error:
+                if error.errno not in (errno.EBUSY, errno.EXDEV):
+                    raise
+                shutil.copyfile(temporary, target)  # a bind-mounted file: in place
 
 
 def write_text_atomically(path: Path, text: str) -> None:
-    """``Path(path).write_text(text, encoding="utf-8")`` through :func:`atomic_output`."""
-    with atomic_output(path) as temporary:
-        temporary.write_text(text, encoding="utf-8")
+    """``Path(path).write_text(text, encoding="utf-8")``, whole or not at all (OutputSet)."""
+    with OutputSet() as outputs:
+        outputs.write_text(path, text)

@@ -43,12 +43,7 @@ from robot_dynamics_ros.core.excitation import (
     design_excitation,
     sample_trajectory,
 )
-from robot_dynamics_ros.tools.cli_common import (
-    add_lock_argument,
-    atomic_output,
-    load_robot,
-    write_text_atomically,
-)
+from robot_dynamics_ros.tools.cli_common import OutputSet, add_lock_argument, load_robot
 
 
 def add_excite_parser(commands) -> None:
@@ -172,16 +167,15 @@ def run_excite(args) -> int:
                "csv": prefix.with_name(prefix.name + ".csv"),
                "fourier": prefix.with_name(prefix.name + "_fourier.yaml")}
     message = joint_trajectory_message(excitation, args.rate, args.cycles, args.lead_in)
-    write_text_atomically(outputs["trajectory"], yaml.safe_dump(
-        message, sort_keys=False, default_flow_style=None))
-    with atomic_output(outputs["csv"]) as temporary:
-        write_csv(temporary, excitation, args.rate, args.cycles)
-    write_text_atomically(outputs["fourier"], yaml.safe_dump(excitation.trajectory.to_dict(),
-                                                             sort_keys=False))
-    if not args.no_plot:
-        outputs["preview"] = prefix.with_name(prefix.name + ".png")
-        with atomic_output(outputs["preview"]) as temporary:
-            write_preview(temporary, excitation)
+    with OutputSet() as files:  # all of them or none: see OutputSet
+        files.write_text(outputs["trajectory"], yaml.safe_dump(
+            message, sort_keys=False, default_flow_style=None))
+        write_csv(files.temporary(outputs["csv"]), excitation, args.rate, args.cycles)
+        files.write_text(outputs["fourier"], yaml.safe_dump(excitation.trajectory.to_dict(),
+                                                            sort_keys=False))
+        if not args.no_plot:
+            outputs["preview"] = prefix.with_name(prefix.name + ".png")
+            write_preview(files.temporary(outputs["preview"]), excitation)
     summary = {"robot": loaded.name, "joint_names": list(dynamics.joint_names),
                "period": options.period, "cycles": args.cycles, "lead_in": args.lead_in,
                "duration": args.lead_in + args.cycles * options.period,

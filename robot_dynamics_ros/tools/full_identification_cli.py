@@ -44,7 +44,7 @@ from robot_dynamics_ros.core.full_identification import (
     node_parameters,
 )
 from robot_dynamics_ros.core.recording import read_recording
-from robot_dynamics_ros.tools.cli_common import atomic_output, load_robot, write_text_atomically
+from robot_dynamics_ros.tools.cli_common import OutputSet, load_robot
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -209,8 +209,11 @@ def report_markdown(result: ArmIdentification, dynamics: RobotDynamics, robot: s
     return "\n".join(lines) + "\n"
 
 
-def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
-    """validation.png (measured vs predicted per joint) and rms.png; needs matplotlib."""
+def write_plots(result: ArmIdentification, directory: Path, files: OutputSet) -> list[Path]:
+    """validation.png (measured vs predicted per joint) and rms.png, as part of ``files``.
+
+    Needs matplotlib. Returns the paths the plots will have once ``files`` is done.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -243,8 +246,7 @@ def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
                             "reversals, not used)")
         figure.tight_layout()
         path = directory / "validation.png"
-        with atomic_output(path) as temporary:
-            figure.savefig(temporary, dpi=90)
+        figure.savefig(files.temporary(path), dpi=90)
         plt.close(figure)
         written.append(path)
         figure, axis = plt.subplots(figsize=(8, 3))
@@ -259,8 +261,7 @@ def write_plots(result: ArmIdentification, directory: Path) -> list[Path]:
         axis.legend(fontsize=8)
         figure.tight_layout()
         path = directory / "rms.png"
-        with atomic_output(path) as temporary:
-            figure.savefig(temporary, dpi=90)
+        figure.savefig(files.temporary(path), dpi=90)
         plt.close(figure)
         written.append(path)
     return written
@@ -305,17 +306,18 @@ def run_full_identify(args) -> int:
         directory = Path(args.output)
         directory.mkdir(parents=True, exist_ok=True)
         urdf_path = directory / f"{loaded.name}_calibrated.urdf"
-        write_text_atomically(urdf_path, calibrated_model_urdf(dynamics, result))
         params_path = directory / "calibration.yaml"
-        write_text_atomically(params_path, calibration_yaml(result, urdf_path,
-                                                            recording.source))
         report_path = directory / "report.md"
-        write_text_atomically(report_path, report_markdown(result, dynamics, loaded.name,
-                                                           recording.source))
         json_path = directory / "identification.json"
-        write_text_atomically(json_path, json.dumps(result.summary(), indent=2))
-        written = [urdf_path, params_path, report_path, json_path,
-                   *write_plots(result, directory)]
+        # One set: an interrupted rerun must not leave a new URDF beside the old calibration.
+        with OutputSet() as files:
+            files.write_text(urdf_path, calibrated_model_urdf(dynamics, result))
+            files.write_text(params_path, calibration_yaml(result, urdf_path, recording.source))
+            files.write_text(report_path, report_markdown(result, dynamics, loaded.name,
+                                                          recording.source))
+            files.write_text(json_path, json.dumps(result.summary(), indent=2))
+            written = [urdf_path, params_path, report_path, json_path,
+                       *write_plots(result, directory, files)]
     if args.json:
         report = result.summary()
         report.update(robot=loaded.name, recording=recording.source,
