@@ -168,20 +168,19 @@ def pytest_configure(config):
             'ROS_DOMAIN_ID=<n>.',
             returncode=2,
         )
-    if RUN and RUN['pinned'] and getattr(config.option, 'numprocesses', None) \
-            and not os.environ.get('PYTEST_XDIST_WORKER'):
-        pytest.exit(f"refusing to run: ROS_TEST_DOMAIN_ID={RUN['pinned']} pins one domain, "
-                    'which pytest-xdist workers would share: run without -n (TEST_JOBS=1, '
-                    'which `make test` then chooses by itself)', returncode=2)
-    if RUN and RUN['pinned'] and _DOMAIN_LOCK is None:
+    if RUN and RUN['pinned']:
         # Two runs (or two xdist workers of one) on one domain see each other's nodes: a
         # lifecycle test then talks to the other worker's node. Refuse instead of failing.
-        pytest.exit(
-            f"refusing to run: ROS_TEST_DOMAIN_ID={RUN['pinned']} is in use by another test "
-            'process (another run, or another worker of this one: a pinned domain takes '
-            'TEST_JOBS=1, which `make test` then chooses by itself)',
-            returncode=2,
-        )
+        single = 'TEST_JOBS=1, which `make test` then chooses by itself'
+        pinned = f"refusing to run: ROS_TEST_DOMAIN_ID={RUN['pinned']}"
+        if getattr(config.option, 'numprocesses', None) \
+                and not os.environ.get('PYTEST_XDIST_WORKER'):
+            pytest.exit(f'{pinned} pins one domain, which pytest-xdist workers would share: '
+                        f'run without -n ({single})', returncode=2)
+        if _DOMAIN_LOCK is None:
+            pytest.exit(f'{pinned} is in use by another test process (another run, or '
+                        f'another worker of this one: a pinned domain takes {single})',
+                        returncode=2)
 
 
 def pytest_report_header(config):

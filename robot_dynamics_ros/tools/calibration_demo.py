@@ -49,6 +49,7 @@ from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.excitation import ExcitationOptions, design_excitation
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.recording import write_rosbag
+from robot_dynamics_ros.tools import entry_points
 from robot_dynamics_ros.tools.full_identification_cli import flat_parameters
 from robot_dynamics_ros.tools.node_processes import local_ros_environment, start_node, stop_node
 from robot_dynamics_ros.tools.true_robot import perturbed_urdf
@@ -226,9 +227,8 @@ def run(robot: str, directory: Path, noise: float, period: float, seed: int,
     directory.mkdir(parents=True, exist_ok=True)
     info = record(robot, directory, noise, period, seed, env, publish_rate)
     output = directory / "calibration"
-    command = [sys.executable, "-m", "robot_dynamics_ros.tools.entry_points", "robot-dynamics",
-               "identify", robot,
-               info["bag"], "--model", "full", "-o", str(output)]
+    command = [*entry_points.command("robot-dynamics"), "identify", robot, info["bag"],
+               "--model", "full", "-o", str(output)]
     for joint, value in info["locks"].items():
         command += ["--lock", f"{joint}={value}"]
     identify = subprocess.run(command, env=env, capture_output=True, text=True, timeout=600,

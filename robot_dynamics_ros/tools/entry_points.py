@@ -82,6 +82,15 @@ def robot_dynamics() -> int:
         raise  # not reached
 
 
+def command(executable: str) -> list[str]:
+    """The command line that runs the package's ``executable`` with this interpreter.
+
+    ``python -m robot_dynamics_ros.tools.entry_points EXECUTABLE``: what the package's own
+    launchers start (no console script needed on PATH); append the program's arguments.
+    """
+    return [sys.executable, "-m", __spec__.name, executable]
+
+
 #: Executable name -> entry point (the console scripts of setup.py).
 ENTRY_POINTS = {"dynamics_node": dynamics_node, "lifecycle_dynamics_node": lifecycle_dynamics_node,
                 "sim_node": sim_node, "robot-dynamics": robot_dynamics}

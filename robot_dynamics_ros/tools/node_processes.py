@@ -10,7 +10,8 @@ import os
 from pathlib import Path
 import signal
 import subprocess
-import sys
+
+from robot_dynamics_ros.tools import entry_points
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -39,8 +40,7 @@ def start_node(executable: str, params: Path, log_path: Path, env: dict) -> subp
     """
     log = open(log_path, "wb")  # noqa: SIM115 - closed by stop_node through the process
     return subprocess.Popen(
-        [sys.executable, "-m", "robot_dynamics_ros.tools.entry_points", executable,
-         "--ros-args", "--params-file", str(params)],
+        [*entry_points.command(executable), "--ros-args", "--params-file", str(params)],
         env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
         start_new_session=True, cwd=str(REPO))
 
