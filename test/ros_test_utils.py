@@ -54,6 +54,36 @@ def spin_until_or_fail(executor, predicate: Callable[[], object], timeout: float
         executor.spin_once(timeout_sec=step)
 
 
+def wait_until_node_is_up(name: str, timeout: float, message: str | Callable[[], str]) -> None:
+    """Wait until a node ``name`` (fully qualified) is on the graph, asking a new participant.
+
+    The participant (a context and a probe node of its own) is made for this call and shut
+    down after it. A probe that lives across process runs can keep a stopped process's node
+    in its graph cache for good (a "ghost": seen in make test as ``/robot_sim`` and
+    ``/robot_dynamics`` still listed 30 s after their processes had ended cleanly, longer than
+    Fast DDS's 20 s participant lease; ros2/ros2#514 is the same class). The next run's node
+    has the same name, so such a probe would call it up while it is still importing, and a
+    signal sent then would hit the interpreter's start-up. A new participant only learns of
+    participants that are alive. Raises ``AssertionError(message)`` after ``timeout`` s.
+    """
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("up_probe", context=context)
+        executor = executor_with(context, node)
+        try:
+            spin_until_or_fail(executor, lambda: name in {
+                f"{namespace.rstrip('/')}/{node_name}"
+                for node_name, namespace in node.get_node_names_and_namespaces()},
+                timeout, message)
+        finally:
+            shutdown(executor, node)
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
 def collect(node, message_type, topic: str, qos) -> list:
     """Subscribe ``node`` to ``topic``; return the list every received message is appended to."""
     received: list = []

@@ -48,39 +48,22 @@ def _blocks(language) -> list:
                 ros2_cli.fenced_blocks(page, (language,)))]
 
 
-def _wait_on_graph(executor, node, name: str, timeout: float, why):
-    def present():
-        return name in {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
-    ros_test_utils.spin_until_or_fail(executor, present, timeout, why)
+def _start_node(command: list[str], env, log: Path) -> subprocess.Popen:
+    """Start a node executable of a block; return once its node is on the graph.
 
-
-@pytest.fixture
-def graph(ros_context):
-    import rclpy
-
-    node = rclpy.create_node("doc_snippet_probe", context=ros_context)
-    executor = ros_test_utils.executor_with(ros_context, node)
-    yield node, executor
-    ros_test_utils.shutdown(executor, node)
-
-
-def _start_node(command: list[str], env, log: Path, graph) -> subprocess.Popen:
-    node, executor = graph
+    Asked by a new participant (:func:`ros_test_utils.wait_until_node_is_up`): the block's
+    previous node of the same name, just stopped, must not be taken for this one.
+    """
     name = NODES[Path(command[0]).name]
-    # A node of the same name that has just exited (the block's previous one) can still be
-    # in the probe's graph for a moment: it must be gone first, or the wait below would see
-    # it and the new node would get its SIGINT before it has even started.
-    ros_test_utils.spin_until(executor, lambda: name not in {
-        f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}, 30.0)
     process = ros_test_utils.start_in_session(command, env, log, cwd=REPO)
-    _wait_on_graph(executor, node, name, 90.0,
-                   lambda: f"{command} did not come up:\n{log.read_text()}")
+    ros_test_utils.wait_until_node_is_up(
+        name, 90.0, lambda: f"{command} did not come up:\n{log.read_text()}")
     return process
 
 
 @pytest.mark.ros
 @pytest.mark.parametrize("page, text, directive", _blocks("python"))
-def test_python_block_runs(page, text, directive, ros_env, tmp_path, graph):
+def test_python_block_runs(page, text, directive, ros_env, tmp_path):
     env = dict(ros_env, PYTHONPATH=str(REPO))
     server = None
     needs = re.fullmatch(r"<!-- snippet-needs: (.+) -->", directive)
@@ -88,7 +71,7 @@ def test_python_block_runs(page, text, directive, ros_env, tmp_path, graph):
         executable, *arguments = needs.group(1).split()
         command = [str(Path(sys.executable).parent / executable), "--ros-args",
                    *[item for argument in arguments for item in ("-p", argument)]]
-        server = _start_node(command, env, tmp_path / "server.log", graph)
+        server = _start_node(command, env, tmp_path / "server.log")
     try:
         process, out, _ = ros_test_utils.communicate_in_session(
             [sys.executable, "-c", text], env, 120, cwd=REPO, stdout=subprocess.PIPE,
@@ -102,7 +85,7 @@ def test_python_block_runs(page, text, directive, ros_env, tmp_path, graph):
 
 
 @pytest.mark.parametrize("page, text, directive", _blocks("bash"))
-def test_shell_block_runs(page, text, directive, ros_env, tmp_path, request):
+def test_shell_block_runs(page, text, directive, ros_env, tmp_path):
     covered = re.fullmatch(r"<!-- snippet-covered-by: (\S+) -->", directive)
     if covered:
         assert (REPO / covered.group(1)).is_file(), covered.group(1)
@@ -129,12 +112,11 @@ def test_shell_block_runs(page, text, directive, ros_env, tmp_path, request):
             f"{result.stderr[-3000:]}")
         assert "Traceback" not in result.stderr, result.stderr
     if nodes:
-        graph = request.getfixturevalue("graph")
         for index, command in enumerate(nodes):
             log = tmp_path / f"node{index}.log"
             argv = shlex.split(command)
             argv[0] = str(Path(sys.executable).parent / argv[0])
-            process = _start_node(argv, env, log, graph)
+            process = _start_node(argv, env, log)
             process.send_signal(signal.SIGINT)
             assert process.wait(timeout=15) == 0, log.read_text()
 

@@ -25,7 +25,6 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(600)]
 REPEATS = int(os.environ.get("SHUTDOWN_REPEATS", "2"))
 STOP_BOUND = 10.0  # s from the signal to the exit (measured: < 1 s when it works)
 STARTUP = 60.0
-GRAPH_LEASE = 30.0  # s: longer than Fast DDS's default participant lease (20 s)
 EXECUTABLES = {
     "dynamics_node": ["-p", "robot:=ur5"],
     "lifecycle_dynamics_node": ["-p", "robot:=ur5"],
@@ -38,34 +37,23 @@ NODE_NAMES = {"dynamics_node": "/robot_dynamics", "lifecycle_dynamics_node": "/r
 
 
 @pytest.fixture
-def graph(ros_context):
-    import rclpy
-
-    node = rclpy.create_node("shutdown_probe", context=ros_context)
-    executor = ros_test_utils.executor_with(ros_context, node)
-
-    def wait_for(name: str, present: bool, timeout: float, why) -> None:
-        def check():
-            names = {f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()}
-            return (name in names) == present
-        ros_test_utils.spin_until_or_fail(executor, check, timeout, why)
-
-    yield wait_for
-    ros_test_utils.shutdown(executor, node)
+def came_up():
+    """:func:`ros_test_utils.wait_until_node_is_up` (a new participant per wait)."""
+    return ros_test_utils.wait_until_node_is_up
 
 
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
                          ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("executable", sorted(EXECUTABLES))
-def test_executable_stops_on_signal(executable, signal_number, graph, ros_env, tmp_path):
+def test_executable_stops_on_signal(executable, signal_number, came_up, ros_env, tmp_path):
     command = [str(Path(sys.executable).parent / executable), "--ros-args",
                *EXECUTABLES[executable]]
     for run in range(REPEATS):
         log = tmp_path / f"{executable}-{run}.log"
         process = ros_test_utils.start_in_session(command, ros_env, log)
         try:
-            graph(NODE_NAMES[executable], True, STARTUP,
-                  lambda log=log: f"{executable} did not come up:\n{log.read_text()}")
+            came_up(NODE_NAMES[executable], STARTUP,
+                    lambda log=log: f"{executable} did not come up:\n{log.read_text()}")
             time.sleep(0.5)  # well inside the spin loop, timers running
             sent = time.monotonic()
             process.send_signal(signal_number)  # the process alone, as ros2 launch does
@@ -78,7 +66,6 @@ def test_executable_stops_on_signal(executable, signal_number, graph, ros_env, t
             assert time.monotonic() - sent < STOP_BOUND
         finally:
             ros_test_utils.kill_process_group(process)
-        graph(NODE_NAMES[executable], False, 30.0, "the stopped node stayed on the graph")
 
 
 #: Libraries a process maps while the console script imports its module (not before: the
@@ -172,7 +159,7 @@ def test_the_entry_points_module_names_what_it_runs():
     assert "dynamics_node" in process.stderr and "robot-dynamics" in process.stderr
 
 
-def test_a_node_started_with_sigint_ignored_keeps_ignoring_it(graph, ros_env, tmp_path):
+def test_a_node_started_with_sigint_ignored_keeps_ignoring_it(came_up, ros_env, tmp_path):
     """A bring-up script's background job inherits an ignored SIGINT: a Ctrl-C is not for it.
 
     ``run_node`` used to install its stop handler for SIGINT whatever the parent had set, so
@@ -185,8 +172,8 @@ def test_a_node_started_with_sigint_ignored_keeps_ignoring_it(graph, ros_env, tm
     process = ros_test_utils.start_in_session(
         command, ros_env, log, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
-        graph(NODE_NAMES["dynamics_node"], True, STARTUP,
-              lambda: f"dynamics_node did not come up:\n{log.read_text()}")
+        came_up(NODE_NAMES["dynamics_node"], STARTUP,
+                lambda: f"dynamics_node did not come up:\n{log.read_text()}")
         process.send_signal(signal.SIGINT)
         time.sleep(2.0)  # a stop takes < 1 s (test_executable_stops_on_signal)
         assert process.poll() is None, f"stopped on an ignored SIGINT:\n{log.read_text()}"
@@ -209,7 +196,7 @@ def generate_launch_description():
 
 @pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
                          ids=["SIGINT", "SIGTERM"])
-def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
+def test_nodes_stop_under_ros2_launch(signal_number, came_up, ros_env, tmp_path):
     """demo.launch.py (sim_node + dynamics_node in lockstep) and a lifecycle node, stopped.
 
     SIGINT goes to ``ros2 launch`` (Ctrl-C), which forwards it to its nodes. SIGTERM goes to
@@ -234,8 +221,8 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
                                                       cwd=ros2_cli.REPO)
             try:
                 for name in names:
-                    graph(name, True, STARTUP, lambda log=log, name=name:
-                          f"{name} did not come up:\n{log.read_text()}")
+                    came_up(name, STARTUP, lambda log=log, name=name:
+                            f"{name} did not come up:\n{log.read_text()}")
                 time.sleep(1.0)
                 if signal_number == signal.SIGINT:
                     process.send_signal(signal.SIGINT)
@@ -258,14 +245,10 @@ def test_nodes_stop_under_ros2_launch(signal_number, graph, ros_env, tmp_path):
             assert status == 0, f"run {run}: ros2 launch exit {status}\n{text}"
             assert text.count("process has finished cleanly") == len(names), text
             assert "process has died" not in text, text
-            # The next case's nodes have the same names: "came up" must not be read off the
-            # graph entries of these (a rerun in make test signalled a lifecycle node still
-            # importing Pinocchio, seen up by the demo's /robot_dynamics that had just ended).
-            # A participant whose goodbye was lost leaves the graph when its lease ends (Fast
-            # DDS: 20 s); seen once in CI after 10 s.
-            for name in names:
-                graph(name, False, GRAPH_LEASE, lambda name=name: f"{name} still in the graph")
-
+            # The next case's nodes have the same names: came_up asks a new participant each
+            # time, so "up" is never read off these ones' graph entries (a rerun in make test
+            # once signalled a lifecycle node still importing Pinocchio, seen up by the demo's
+            # /robot_dynamics that had just ended).
 
 FLOOD_S = 20.0  # s: the flood's length, well beyond STOP_BOUND
 PROMPT_STOP = 3.0  # s from SIGTERM to the exit under the flood (< 1 s measured when it works)
@@ -273,7 +256,7 @@ PROMPT_STOP = 3.0  # s from SIGTERM to the exit under the flood (< 1 s measured 
 
 @pytest.mark.saturates_machine  # a publisher thread at ~100 kHz and the node, for seconds
 @pytest.mark.parametrize("flood_before_signal", [2.0, 8.0])
-def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, ros_env,
+def test_a_node_under_a_joint_states_flood_stops_on_sigterm(came_up, ros_context, ros_env,
                                                            tmp_path, ros_namespace,
                                                            flood_before_signal):
     """joint_states faster than the node can serve them: SIGTERM still stops it at once.
@@ -318,8 +301,8 @@ def test_a_node_under_a_joint_states_flood_stops_on_sigterm(graph, ros_context, 
 
     thread = threading.Thread(target=flood, daemon=True)
     try:
-        graph(f"{ros_namespace}/robot_dynamics", True, STARTUP,
-              lambda: f"dynamics_node did not come up:\n{log.read_text()}")
+        came_up(f"{ros_namespace}/robot_dynamics", STARTUP,
+                lambda: f"dynamics_node did not come up:\n{log.read_text()}")
         thread.start()
         time.sleep(flood_before_signal)  # the backlog builds up
         assert thread.is_alive() and sent[0] > 10_000, sent[0]
