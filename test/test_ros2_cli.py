@@ -10,6 +10,7 @@ precision, so values agree with the core to rounding (1e-9 N m absolute is gener
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 import os
 from pathlib import Path
 import signal
@@ -156,6 +157,15 @@ def cli(ros2, ros_env, tmp_path):
             assert process.returncode == 0, f"{command} exited {process.returncode}:\n{out}"
             return out
 
+        def run_all(self, *commands: str) -> list[str]:
+            """:meth:`run` the independent ``commands`` side by side; their outputs, in order.
+
+            A CLI start is mostly Python imports and discovery waits: five at once take about
+            what two take one after the other.
+            """
+            with ThreadPoolExecutor(len(commands)) as pool:
+                return list(pool.map(self.run, commands))
+
         def output(self, process: subprocess.Popen, timeout: float = CLI_TIMEOUT) -> str:
             """Wait for a background command (an `echo --once`) to end; its output."""
             log = next(log for p, log in started if p is process)
@@ -232,16 +242,25 @@ def test_documented_node_commands(cli, probe):
         executor, lambda: node.count_publishers("/robot_dynamics/gravity") > 0, CLI_TIMEOUT,
         lambda: f"the node did not come up:\n{cli.logs()}")
     cli.start(PUB_JOINT_STATES)
-    gravity = _echoed(cli.run(ECHO_GRAVITY))
+    # The outputs of the measured state (q from joint_states, q̇ = 0), side by side.
+    gravity, command, mass_matrix, coriolis, diagnostics = (_echoed(text) for text in cli.run_all(
+        ECHO_GRAVITY, ECHO_GRAVITY_COMMAND, ECHO_MASS_MATRIX, ECHO_CORIOLIS, ECHO_DIAGNOSTICS))
     assert gravity["name"] == UR5_JOINTS
     np.testing.assert_allclose(gravity["effort"], ur5.gravity_torques(np.array(UR5_Q)),
                                rtol=0, atol=1e-9)
-    command = _echoed(cli.run(ECHO_GRAVITY_COMMAND))
     np.testing.assert_allclose(command["data"], gravity["effort"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.reshape(mass_matrix["data"], (6, 6)),
+                               ur5.mass_matrix(np.array(UR5_Q)), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(coriolis["effort"], np.zeros(6), atol=1e-12)  # q̇ = 0
+    assert any(status["hardware_id"] == "ur5" for status in diagnostics["status"]), diagnostics
 
-    # Inverse dynamics is published while a reference is fresh (1 s): subscribe first.
-    inverse_echo = cli.start(ECHO_INVERSE)
-    _wait_for_subscriber(node, executor, "/robot_dynamics/inverse_dynamics", 1)
+    # The answers to what the commands below send: their echoes subscribe first.
+    inverse_echo, trajectory_echo, response_echo, error_echo = (cli.start(echo) for echo in (
+        ECHO_INVERSE, ECHO_TRAJECTORY, ECHO_FD_RESPONSE, ECHO_FD_ERROR))
+    for topic in ("inverse_dynamics", "trajectory_with_effort", "forward_dynamics/response",
+                  "forward_dynamics/error"):
+        _wait_for_subscriber(node, executor, f"/robot_dynamics/{topic}", 1)
+    # Inverse dynamics is published while a reference is fresh (1 s).
     cli.run(PUB_REFERENCE)
     inverse = _echoed(cli.output(inverse_echo))
     qdd = np.array([0.0, 1.0, -0.5, 0.0, 0.0, 0.0])
@@ -252,21 +271,8 @@ def test_documented_node_commands(cli, probe):
     np.testing.assert_allclose(inverse["effort"], expected, rtol=0, atol=1e-6)
     cli.run(PUB_TIP_WRENCH)
 
-    trajectory_echo = cli.start(ECHO_TRAJECTORY)
-    _wait_for_subscriber(node, executor, "/robot_dynamics/trajectory_with_effort", 1)
     point = _echoed(cli.output_after_sending(trajectory_echo, PUB_TRAJECTORY))["points"][0]
     assert len(point["effort"]) == 6 and point["positions"] == UR5_Q
-
-    mass_matrix = _echoed(cli.run(ECHO_MASS_MATRIX))
-    np.testing.assert_allclose(np.reshape(mass_matrix["data"], (6, 6)),
-                               ur5.mass_matrix(np.array(UR5_Q)), rtol=0, atol=1e-9)
-    coriolis = _echoed(cli.run(ECHO_CORIOLIS))
-    np.testing.assert_allclose(coriolis["effort"], np.zeros(6), atol=1e-12)  # q̇ = 0
-
-    response_echo = cli.start(ECHO_FD_RESPONSE)
-    error_echo = cli.start(ECHO_FD_ERROR)
-    _wait_for_subscriber(node, executor, "/robot_dynamics/forward_dynamics/response", 1)
-    _wait_for_subscriber(node, executor, "/robot_dynamics/forward_dynamics/error", 1)
     response = _echoed(cli.output_after_sending(response_echo, PUB_FD_REQUEST))
     assert response["header"]["frame_id"] == "request-1"
     np.testing.assert_allclose(
@@ -275,14 +281,11 @@ def test_documented_node_commands(cli, probe):
     error = _echoed(cli.output_after_sending(error_echo, PUB_FD_BAD_REQUEST))
     assert error["name"] == "request-2" and "no_such_joint" in error["message"]
 
-    diagnostics = _echoed(cli.run(ECHO_DIAGNOSTICS))
-    assert any(status["hardware_id"] == "ur5" for status in diagnostics["status"]), diagnostics
-
     refused = cli.run(PARAM_SET_REFUSED)
     assert "Setting parameter failed" in refused, refused
-    described = cli.run(PARAM_DESCRIBE)
+    described, value = cli.run_all(PARAM_DESCRIBE, PARAM_GET)
     assert "Parameter name: payload.mass" in described and "Min value: 0.0" in described
-    assert "Double value is: 0.0" in cli.run(PARAM_GET)  # the refused value is not in force
+    assert "Double value is: 0.0" in value  # the refused value is not in force
 
 
 @pytest.mark.timeout(400)
