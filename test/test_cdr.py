@@ -89,6 +89,34 @@ def test_encode_joint_state_deserializes_to_the_same_message(message):
     assert (back.name, back.header) == (message.name, message.header)
 
 
+@SETTINGS
+@given(joint_states, st.data())
+def test_values_same_layout_gives_rclpys_values_at_the_columns(message, data):
+    """After a decode, a message laid out alike: its stamp and values (floats, bit for bit)."""
+    decoder = cdr.JointStateDecoder()
+    decoder.decode(serialize_message(message))
+    fields = (message.position, message.velocity, message.effort)
+    same = joint_state(data.draw(int32s), data.draw(uint32s), message.header.frame_id,
+                       message.name, *([data.draw(doubles) for _ in field] for field in fields))
+    view = decoder.values_same_layout(serialize_message(same))
+    count = len(message.name)
+    if not count or len(message.position) != count or any(
+            len(field) not in (0, count) for field in fields[1:]):
+        assert view is None  # only a message the merger could take whole has a layout
+        return
+    names, values, sec, nanosec = view
+    assert names == tuple(message.name) and (sec, nanosec) == (
+        same.header.stamp.sec, same.header.stamp.nanosec)
+    assert all(type(value) is float for value in values)
+    sent = (same.position, same.velocity, same.effort)
+    for column, field in zip(decoder.layout_columns, sent, strict=True):
+        assert (column is None) == (len(field) == 0)
+        if column is not None:
+            assert bits(list(values[column:column + count])) == bits(list(field))
+    other = joint_state(0, 0, message.header.frame_id + "x", message.name, *fields)
+    assert decoder.values_same_layout(serialize_message(other)) is None  # another frame id
+
+
 @settings(SETTINGS, max_examples=25)
 @given(st.lists(joint_states, min_size=1, max_size=4), st.data())
 def test_name_cache_gives_what_a_fresh_decoder_gives(messages, data):

@@ -123,7 +123,7 @@ def test_a_message_the_steady_hook_did_not_take_goes_to_the_callback(rig, steady
     received, offered = [], []
 
     def steady(names, values, columns, sec, nanosec):
-        offered.append((names, values[columns[0]:columns[0] + len(names)].tolist(), sec))
+        offered.append((names, list(values[columns[0]:columns[0] + len(names)]), sec))
         return steady_says
 
     JointStateInput(rig.node, "joint_states", received.append, RELIABLE, raw=True,

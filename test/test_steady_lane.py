@@ -1,7 +1,7 @@
 """The raw lane (``on_steady_joint_state``) against the full path, message by message.
 
 The raw node takes a joint_states message laid out as the previous one straight from its bytes
-(:meth:`JointStateDecoder.view_same_layout` → :meth:`DynamicsServer.on_steady_joint_state`)
+(:meth:`JointStateDecoder.values_same_layout` → :meth:`DynamicsServer.on_steady_joint_state`)
 and falls back to the full path (:meth:`JointStateDecoder.decode` →
 :meth:`DynamicsServer.on_joint_state`) for anything the lane does not take. It is only an
 optimisation: for every message it must give what the full path alone gives.
@@ -77,7 +77,7 @@ class Feeds:
         expected = self.full.on_joint_state(
             message.names, message.position.tolist(), message.velocity.tolist(),
             message.effort.tolist(), message.stamp_ns, now, listening, clock_ns)
-        view = self.lane_decoder.view_same_layout(data)
+        view = self.lane_decoder.values_same_layout(data)
         result = None
         if view is not None:
             names, values, sec, nanosec = view
@@ -235,7 +235,7 @@ def test_the_lane_takes_the_steady_stream_and_gives_it_back_after_a_change_of_na
         stamp_ns = (index + 1) * 1_000_000
         data = cdr.encode_joint_state(0, stamp_ns, "", names, q, np.zeros(len(names)))
         now = 1.0 + index * 0.001
-        view = decoder.view_same_layout(data)
+        view = decoder.values_same_layout(data)
         outputs = None if view is None else server.on_steady_joint_state(
             view[0], view[1], decoder.layout_columns, stamp_ns, now)
         taken.append(outputs is not None)

@@ -65,6 +65,7 @@ class JointStateMerger:
         # One block, so that update_all merges a whole message with one copy.
         self._state = np.zeros((3, dof))
         self.positions, self.velocities, self.efforts = self._state  # row views
+        self._state_flat = self._state.reshape(-1)  # a view: positions, velocities, efforts
         self.known = np.zeros(dof, dtype=bool)
         self._complete = False
         #: Newest accepted stamp over all joints (ns): the ordering check of a message that
@@ -255,11 +256,11 @@ class JointStateMerger:
         return self._indices(tuple(names))[2]
 
     def gather_index(self, names, columns) -> np.ndarray | None:
-        """Where :meth:`update_all` finds each joint's values in a flat array, or None.
+        """Where :meth:`update_all` finds each joint's values in a message's flat values, or None.
 
         :param names: the message's joint names (a tuple; the index is cached per tuple).
-        :param columns: where position, velocity and effort start in the flat array
-            (None: the message has none), e.g. ``(0, 9, 18)`` for three fields of 9 names.
+        :param columns: where position, velocity and effort start in the flat values
+            (None: the message has none), e.g. ``(0, 10, 20)`` for three fields of 9 names.
         :return: the (k, dof) flat indices, k = fields present, rows in model order; None
             when the message does not name every joint of the model, names one twice or
             has more than ``max_names`` names (then only :meth:`update` can take it).
@@ -274,15 +275,16 @@ class JointStateMerger:
         order[state_index] = message_index
         return np.stack([order + start for start in columns if start is not None])
 
-    def update_all(self, gathered: np.ndarray, has_velocity: bool, has_effort: bool,
+    def update_all(self, gathered, has_velocity: bool, has_effort: bool,
                    stamp_ns: int = 0, received: float = 0.0, clock_ns: int = 0,
                    max_stamp_age_ns: int = 0) -> bool:
         """Merge a message that names every joint, values already in model order.
 
         The fast form of :meth:`update` for the steady state of a stream (the raw lane):
-        ``gathered`` (k, dof) holds the positions, then the velocities and efforts if the
-        message has them (see :meth:`gather_index`). It merges only a message that
-        :meth:`update` would accept with every value finite, with the same effect;
+        ``gathered`` is a flat sequence of Python floats, the positions, then the velocities
+        and efforts if the message has them, each in model order (the message's values
+        picked by :meth:`gather_index`, row by row). It merges only a message that
+        :meth:`update` would accept with every value finite, with the same effect.
 
         :return: True: merged. False: the state is untouched and :meth:`update` must judge
             the message (a non-finite value, a stamp out of order or too old or new).
@@ -291,7 +293,7 @@ class JointStateMerger:
         # (|sum| > 1.8e308), which only sends the message to update(). No numpy ufunc: at
         # 1 kHz each costs ~10-25 us cold (isfinite + all measured +25 us per message), and
         # numpy's sum warns on hostile values (1e308, inf - inf) where Python's does not.
-        if not math.isfinite(sum(gathered.ravel().tolist())):
+        if not math.isfinite(sum(gathered)):
             return False
         if stamp_ns:
             if clock_ns and max_stamp_age_ns and abs(clock_ns - stamp_ns) > max_stamp_age_ns:
@@ -299,15 +301,12 @@ class JointStateMerger:
             if stamp_ns < self._newest_stamp_ns:
                 return False
             self._newest_stamp_ns = self._full_stamp_ns = stamp_ns
-        state = self._state
-        if has_velocity and has_effort:
-            state[:] = gathered
-        else:
-            state[0] = gathered[0]
-            if has_velocity:
-                state[1] = gathered[1]
-            elif has_effort:
-                state[2] = gathered[1]
+        if has_effort and not has_velocity:  # positions and efforts: rows 0 and 2
+            dof = len(self.joint_names)
+            self.positions[:] = gathered[:dof]
+            self.efforts[:] = gathered[dof:]
+        else:  # rows 0, 0-1 or 0-2: one copy
+            self._state_flat[:len(gathered)] = gathered
         if has_velocity:
             self._all_velocities_at = received
         if has_effort:

@@ -254,10 +254,10 @@ class JointStateDecoder:
         self._names: tuple[str, ...] = ()
         self._frame_id = ""
         self.cache_hits = self.cache_misses = 0
-        #: The byte layout of the last decoded message, see :meth:`view_same_layout`.
+        #: The byte layout of the last decoded message, see :meth:`values_same_layout`.
         self._layout: tuple | None = None
-        #: Where position, velocity and effort start in :meth:`view_same_layout`'s values
-        #: (None: the field is empty); valid while it returns a view.
+        #: Where position, velocity and effort start in :meth:`values_same_layout`'s values
+        #: (None: the field is empty); valid while it returns values.
         self.layout_columns: tuple[int, int | None, int | None] = (0, None, None)
 
     def decode(self, data: bytes) -> JointStateMessage:
@@ -270,25 +270,33 @@ class JointStateDecoder:
         if message is None:
             message = self._decode_checked(data)
         layout = self._layout
-        if layout is None or layout[3] is not self._names or self.view_same_layout(data) is None:
+        if layout is None or layout[3] is not self._names or self.values_same_layout(data) is None:
             self._remember_layout(data, message)
         return message
 
     def forget_layout(self) -> None:
-        """Make :meth:`view_same_layout` answer None until the next :meth:`decode`."""
+        """Make :meth:`values_same_layout` answer None until the next :meth:`decode`."""
         self._layout = None
 
-    def view_same_layout(self, data) -> tuple[tuple[str, ...], np.ndarray, int, int] | None:
+    def values_same_layout(self, data) -> tuple[tuple[str, ...], tuple, int, int] | None:
         """``(names, values, sec, nanosec)`` of a message laid out as the last decoded one.
 
         The steady state of a joint_states stream: the same publisher, frame id, names and
         field lengths, only the stamp and the values change. Then every byte that is not a
         stamp or a value equals the last decoded message's (compared in place, 3-4 compares
-        of a few hundred bytes), and the values are one float64 view into ``data``:
-        ``values[c:c + len(names)]`` is position, velocity and effort for ``c`` in
-        :attr:`layout_columns` (between them lie the next field's count bytes, which are not
-        values). ``names`` is the tuple :meth:`decode` returned, the same object each time.
-        Nothing else is checked: the values may be NaN, the names need not suit the reader.
+        of a few hundred bytes), and the values are read in one ``struct`` call, as Python
+        floats: ``values[c:c + len(names)]`` is position, velocity and effort for ``c`` in
+        :attr:`layout_columns`. Between two fields lies one slot that is not a value (the
+        next field's count and padding, read as a float). No numpy call: at 1 kHz each costs
+        several µs cold (``frombuffer``, ``take``, ``tolist``: ~15 µs per message, measured
+        against this). ``names`` is the tuple :meth:`decode` returned, the same object each
+        time. Nothing else is checked: the values may be NaN, the names need not suit the
+        reader.
+
+        Example: after ``decode`` of a message with names ``("a", "b")``, position
+        ``[1.0, 2.0]`` and velocity ``[3.0, 4.0]``, a message with the same layout gives
+        ``values[0:2] == (1.0, 2.0)`` and ``values[3:5] == (3.0, 4.0)`` (``layout_columns``
+        ``(0, 3, None)``).
 
         :return: None for anything else (another size, names, frame id or length; not
             ``bytes``; no message decoded yet); then :meth:`decode` decodes or refuses it.
@@ -300,7 +308,7 @@ class JointStateDecoder:
             if not data.startswith(expected, offset):
                 return None
         sec, nanosec = _STAMP.unpack_from(data, _HEADER_SIZE)
-        return layout[3], np.frombuffer(data, _F8, layout[2][1], layout[2][0]), sec, nanosec
+        return layout[3], layout[4].unpack_from(data, layout[2]), sec, nanosec
 
     def _remember_layout(self, data, message: JointStateMessage) -> None:
         """Record where the values of ``data`` (just decoded as ``message``) lie."""
@@ -326,8 +334,8 @@ class JointStateDecoder:
         if previous_end < len(data):
             fixed.append((previous_end, data[previous_end:]))
         first = starts[0]
-        self._layout = (len(data), tuple(fixed), (first, (previous_end - first) // 8),
-                        self._names)
+        self._layout = (len(data), tuple(fixed), first, self._names,
+                        struct.Struct(f"<{(previous_end - first) // 8}d"))
         self.layout_columns = tuple(None if start is None else (start - first) // 8
                                     for start in starts)
 

@@ -84,8 +84,8 @@ class JointStateInput:
     :param max_bytes: longer serialized messages are refused (raw path only).
     :param steady: raw path only: tried first with ``(names, values, columns, sec, nanosec)``
         for a message laid out as the last decoded one (see
-        :meth:`~robot_dynamics_ros.ros.cdr.JointStateDecoder.view_same_layout`: ``values`` is
-        one float64 view, ``columns`` where position, velocity and effort start in it); it
+        :meth:`~robot_dynamics_ros.ros.cdr.JointStateDecoder.values_same_layout`: ``values`` is
+        a tuple of floats, ``columns`` where position, velocity and effort start in it); it
         returns True when it took the message; anything else (False, or None from a guard
         that caught an exception) and the message is decoded and goes to ``callback`` as
         usual.
@@ -114,7 +114,7 @@ class JointStateInput:
     def _raw_callback(self, data: bytes) -> None:
         steady = self._steady
         if steady is not None:
-            view = self._decoder.view_same_layout(data)
+            view = self._decoder.values_same_layout(data)
             if view is not None and steady(view[0], view[1], self._decoder.layout_columns,
                                            view[2], view[3]) is True:
                 return

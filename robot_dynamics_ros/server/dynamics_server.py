@@ -28,6 +28,7 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 import math
+from operator import itemgetter
 import os
 
 import numpy as np
@@ -82,18 +83,26 @@ def batch_threads(configured: int) -> int:
     return max(1, len(os.sched_getaffinity(0)) - 1)
 
 
+def floats_within(values, bounds) -> bool:
+    """Whether every value (a sequence of Python floats) lies in its ``(low, high)`` bound.
+
+    NaN lies in none. Example: ``floats_within((0.5, 2.0), ((0, 1), (0, 1)))`` is False.
+    """
+    for value, (low, high) in zip(values, bounds, strict=True):
+        if not low <= value <= high:
+            return False
+    return True
+
+
 def all_within(values: np.ndarray, bounds) -> bool:
-    """Whether every value lies in its ``(low, high)`` bound (NaN lies in none).
+    """Whether every value of an array lies in its ``(low, high)`` bound (NaN lies in none).
 
     Python floats: for a handful of joints one ``tolist()`` and a loop cost less than the
     four numpy calls of a vectorised check, when a callback runs once per millisecond with
     cold caches (issue 12). Example: ``all_within(np.array([0.5, 2.0]), ((0, 1), (0, 1)))``
     is False.
     """
-    for value, (low, high) in zip(values.tolist(), bounds, strict=True):
-        if not low <= value <= high:
-            return False
-    return True
+    return floats_within(values.tolist(), bounds)
 
 
 def stale_check_period(stale_timeout: float) -> float:
@@ -511,8 +520,10 @@ class DynamicsServer:
 
         :param names: the message's joint names; the same tuple object for the same names
             (the raw decoder's), so that the gather index is looked up by identity.
-        :param values: the message's values, flat: position, velocity and effort start at
-            ``columns`` (None: the message has none), each ``len(names)`` long.
+        :param values: the message's values, flat, as Python floats (a tuple, see
+            :meth:`~robot_dynamics_ros.ros.cdr.JointStateDecoder.values_same_layout`):
+            position, velocity and effort start at ``columns`` (None: the message has none),
+            each ``len(names)`` long.
         :return: None: not taken, nothing changed; call :meth:`on_joint_state` with the
             message. Otherwise what :meth:`on_joint_state` would have returned.
         """
@@ -526,14 +537,15 @@ class DynamicsServer:
         lane = self._lane
         if lane is None or lane[0] is not serving or lane[1] is not names or lane[2] != columns:
             lane = self._lane = self._steady_lane(serving, names, columns)
-        if lane[3] is None:
+        gather = lane[3]
+        if gather is None:
             return None
-        _, _, _, gather, gathered, has_velocity, has_effort, unknown, gravity_only = lane
-        values.take(gather, out=gathered)  # the method: np.take adds 3 Python calls
+        gathered = gather(values)  # Python floats in model order: no numpy call
         if not serving.merger.update_all(
-                gathered, has_velocity, has_effort, stamp_ns, now, clock_ns,
+                gathered, lane[5], lane[6], stamp_ns, now, clock_ns,
                 int(timeout * 1e9) if self._settings.stamp_check else 0):
             return None
+        has_effort, unknown, gravity_only = lane[6], lane[7], lane[8]
         self._input_rate.tick()
         if unknown:
             self._warn_unknown(unknown)
@@ -541,14 +553,15 @@ class DynamicsServer:
         self._backwards_run = None
         self._last_joint_state_time = now
         if gravity_only:
-            outputs = self._gravity_only_outputs(serving, now, listening, has_effort)
+            outputs = self._gravity_only_outputs(serving, now, listening, has_effort,
+                                                 gathered[:lane[4]])
             if outputs is not None:
                 return outputs
         return self._merged_outputs(serving, has_effort, stamp_ns, now, listening)
 
     def _gravity_only_outputs(self, serving: ServingModel, now: float,
-                              listening: Callable[[str], bool], has_effort: bool
-                              ) -> Outputs | None:
+                              listening: Callable[[str], bool], has_effort: bool,
+                              positions) -> Outputs | None:
         """:meth:`_merged_outputs` when only ``~/gravity`` (and its command) is due, or None.
 
         The lane's common case in a few lines instead of the general tail's checks: the
@@ -556,7 +569,8 @@ class DynamicsServer:
         motion is in force, nobody listens to the other outputs, the output gain is 1, every
         position is within its limits and every torque finite within its limit. None, with
         nothing changed, when any of that does not hold: the general tail then computes the
-        same outputs (``test/test_steady_lane.py`` compares the two).
+        same outputs (``test/test_steady_lane.py`` compares the two). ``positions``: the
+        positions just merged, as Python floats (what the merger holds, without a numpy call).
         """
         if (self._gravity_vector is not None or serving.ramp is not None
                 or (self._reference is not None
@@ -571,10 +585,9 @@ class DynamicsServer:
         merger = serving.merger
         if timeout:
             merger.age_out(now, timeout)
-        q = merger.positions
-        if not all_within(q, self._limits(serving)[5]):
+        if not floats_within(positions, self._limits(serving)[5]):
             return None
-        gravity = serving.dynamics.holding_torques(q)
+        gravity = serving.dynamics.holding_torques(merger.positions)
         if not all_within(gravity, serving.effort_bounds):
             return None
         outputs = Outputs(serving.joint_names, gravity)
@@ -587,20 +600,26 @@ class DynamicsServer:
     def _steady_lane(serving: ServingModel, names: tuple[str, ...], columns) -> list:
         """The lane of one name tuple and layout, a list (``unknown`` is emptied once warned).
 
-        ``[serving, names, columns, gather, gathered, has_velocity, has_effort, unknown,
-        gravity_only]``; ``gather`` None: messages with these names never take the steady
-        lane; ``gravity_only``: the settings allow :meth:`_gravity_only_outputs`.
+        ``[serving, names, columns, gather, dof, has_velocity, has_effort, unknown,
+        gravity_only]``; ``gather(values)`` picks a message's values in model order
+        (positions, then velocities and efforts if present: one ``itemgetter`` call), None:
+        messages with these names never take the steady lane; ``gravity_only``: the
+        settings allow :meth:`_gravity_only_outputs`.
         """
-        gather = serving.merger.gather_index(names, columns)
-        if gather is None:
-            return [serving, names, columns, None, None, False, False, (), False]
+        index = serving.merger.gather_index(names, columns)
+        dof = len(serving.joint_names)
+        if index is None:
+            return [serving, names, columns, None, dof, False, False, (), False]
+        flat = index.ravel().tolist()
+        # itemgetter of one index gives the value itself, of several a tuple
+        gather = itemgetter(*flat) if len(flat) > 1 else (lambda values: (values[flat[0]],))
         unknown = serving.merger.unknown_names(names)
         settings = serving.settings
         gravity_only = not (settings.base_motion_imu_frame or settings.publish_coriolis
                             or settings.publish_residual or settings.publish_mass_matrix
                             or serving.command_groups is not None)
-        return [serving, names, columns, gather, np.empty(gather.shape),
-                columns[1] is not None, columns[2] is not None, unknown, gravity_only]
+        return [serving, names, columns, gather, dof, columns[1] is not None,
+                columns[2] is not None, unknown, gravity_only]
 
     def _merged_outputs(self, serving: ServingModel, has_efforts: bool, stamp_ns: int,
                         now: float, listening: Callable[[str], bool]) -> Outputs | Rejection:
