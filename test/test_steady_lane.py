@@ -49,6 +49,9 @@ CONFIGURATIONS = {
     "reference_mode_beyond_effort_limits": dict(
         feedforward__state="reference", clamp_to_effort_limits=True,
         torque_scales=[1.0, 6.0, 1.0, 6.0, 1.0, 1.5, 1.0], command_joints=list(ARM[1:])),
+    # ~/gravity/command from the lane's floats (no scales: the one-call gravity)
+    "command_joints": dict(command_joints=[ARM[5], ARM[0], ARM[3]]),
+    "one_command_joint": dict(command_joints=[ARM[2]]),
 }
 LAYOUTS = (
     (ARM + FINGERS, True, False),  # what the benchmark sends
@@ -110,6 +113,9 @@ def assert_same_result(expected, result, step: int) -> None:
             assert want.keys() == got.keys(), (step, field.name)
             pairs = [(want[key], got[key]) for key in want]
         elif isinstance(want, np.ndarray):
+            if isinstance(got, (list, tuple)):  # the lane's ~/gravity: Python floats
+                assert all(type(value) is float for value in got), (step, field.name, got)
+                got = np.array(got)
             pairs = [(want, got)]
         else:
             assert got == want, (step, field.name, want, got)

@@ -592,6 +592,28 @@ class RobotDynamics:
             return self.efforts_of_joint_torques(gravity)
         return gravity
 
+    def holding_torque_list(self, q: np.ndarray) -> list[float]:
+        """:meth:`holding_torques` as a list of Python floats, for the 1 kHz torque path.
+
+        :param q: a float64 vector of :attr:`dof` positions (rad / m), :attr:`joint_names`
+            order; not checked (the caller's own, e.g. the merged state's positions).
+
+        With Pinocchio's own coordinates and no torque scales or offsets this is one
+        Pinocchio call and one ``tolist``: the floats are the copy of ``data.g``, so neither
+        ``asarray`` nor ``copy`` runs (about 13 µs of a 1 kHz callback's CPU cold, issue 12).
+        Otherwise it is ``holding_torques(q).tolist()``. The values are those of
+        :meth:`holding_torques`, bit for bit.
+
+        Example (planar 2R straight)::
+
+            >>> dyn = RobotDynamics(load_model(urdf_xml=planar_2r_urdf()))
+            >>> [round(value, 6) for value in dyn.holding_torque_list(np.zeros(2))]
+            [29.43, 9.81]
+        """
+        if self._plain_coordinates and not (self._has_scales or self._has_offsets):
+            return pin.computeGeneralizedGravity(self.model, self.data, q).tolist()
+        return self.holding_torques(q).tolist()
+
     def coriolis_torques(self, q, v) -> np.ndarray:
         """Coriolis and centrifugal torques ``c(q, q̇) = C(q, q̇) q̇`` (N·m / N).
 

@@ -12,9 +12,37 @@ fancy-indexing operations.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from operator import itemgetter
+
 import numpy as np
 
 from robot_dynamics_ros.core.model_loading import LoadedModel
+
+
+def tuple_getter(indices: Sequence[int]) -> Callable[[Sequence], tuple]:
+    """``pick(values)``: the items of ``values`` at ``indices``, as a tuple (one C call).
+
+    ``operator.itemgetter`` without its one exception: of a single index it returns the item
+    itself, this a 1-tuple. For the 1 kHz path, where one ``itemgetter`` call costs far less
+    cold than a numpy ``take``.
+
+    :raises ValueError: ``indices`` is empty.
+
+    Example::
+
+        >>> tuple_getter([2, 0])((10.0, 20.0, 30.0))
+        (30.0, 10.0)
+        >>> tuple_getter([1])((10.0, 20.0))
+        (20.0,)
+    """
+    indices = list(indices)
+    if not indices:
+        raise ValueError("tuple_getter needs at least one index")
+    if len(indices) == 1:
+        only = indices[0]
+        return lambda values: (values[only],)
+    return itemgetter(*indices)
 
 
 class JointLayout:

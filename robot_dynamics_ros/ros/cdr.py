@@ -431,10 +431,11 @@ class JointStateEncoder:
     :param frame_id: ``header.frame_id`` of every message (the node publishes "").
     """
 
-    __slots__ = ("names", "frame_id", "_middle")
+    __slots__ = ("names", "frame_id", "_middle", "_pack")
 
     def __init__(self, names, frame_id: str = ""):
         self.names, self.frame_id = tuple(names), frame_id
+        self._pack = struct.Struct(f"<{len(self.names)}d").pack  # a list of floats
         writer = _Writer()
         writer.stamp(0, 0)
         writer.string(frame_id)
@@ -446,12 +447,18 @@ class JointStateEncoder:
             writer.align(8)
         self._middle = bytes(writer.buffer[_HEADER_SIZE + 8:])
 
-    def encode(self, sec: int, nanosec: int, effort: np.ndarray) -> bytes:
+    def encode(self, sec: int, nanosec: int, effort: np.ndarray | list[float]) -> bytes:
         """The serialized message with ``header.stamp = (sec, nanosec)`` and ``effort``.
+
+        ``effort``: any float sequence; a float64 vector and a list of Python floats (the
+        raw lane's) are packed without a numpy conversion.
 
         :raises ValueError: ``effort`` does not have one value per name.
         """
         values = effort
+        if type(values) is list and len(values) == len(self.names):
+            return b"".join((ENCAPSULATION, _STAMP.pack(sec, nanosec), self._middle,
+                             self._pack(*values)))
         if type(values) is not np.ndarray or values.dtype is not _F8 or values.ndim != 1:
             values = _as_f8(effort)  # the 1 kHz case (a float64 vector) skips two numpy calls
         if len(values) != len(self.names):
@@ -486,8 +493,14 @@ class Float64MultiArrayEncoder:
         # that depends only on where the prefix ends.
         self._padding = bytes((_HEADER_SIZE - (len(self._prefix) + 4)) % 8)
 
-    def encode(self, data: np.ndarray) -> bytes:
-        """The serialized message with ``data`` (flattened, float64)."""
+    def encode(self, data: np.ndarray | tuple[float, ...]) -> bytes:
+        """The serialized message with ``data`` (flattened, float64).
+
+        A tuple of Python floats (the raw lane's commands) is packed without numpy.
+        """
+        if type(data) is tuple and data:
+            return b"".join((self._prefix, _U32.pack(len(data)), self._padding,
+                             struct.pack(f"<{len(data)}d", *data)))
         values = _as_f8(data)
         if not values.size:
             return self._prefix + _U32.pack(0)

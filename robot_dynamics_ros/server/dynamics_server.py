@@ -28,7 +28,6 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 import math
-from operator import itemgetter
 import os
 
 import numpy as np
@@ -41,6 +40,7 @@ from robot_dynamics_ros.core.base_motion import (
 )
 from robot_dynamics_ros.core.dynamics import DynamicsError, TipWrench, clamp_to_limits
 from robot_dynamics_ros.core.identification import AccelerationFilter, ResidualRms
+from robot_dynamics_ros.core.joint_mapping import tuple_getter
 from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.server.runtime_stats import LatencyWindow, RateMeter, RejectionLog
 from robot_dynamics_ros.server.serving import ServingModel, build_serving_model, load_from_settings
@@ -183,8 +183,10 @@ class Outputs:
     """
 
     joint_names: tuple[str, ...]
-    gravity: np.ndarray | None = None
-    gravity_command: np.ndarray | None = None
+    #: A float64 vector, or (the raw lane's ``~/gravity``) a list of Python floats.
+    gravity: np.ndarray | list[float] | None = None
+    #: Like ``gravity``; the lane's is a tuple of Python floats.
+    gravity_command: np.ndarray | tuple[float, ...] | None = None
     inverse_dynamics: np.ndarray | None = None
     inverse_dynamics_command: np.ndarray | None = None
     gravity_groups: dict[str, np.ndarray] | None = None
@@ -587,12 +589,12 @@ class DynamicsServer:
             merger.age_out(now, timeout)
         if not floats_within(positions, self._limits(serving)[5]):
             return None
-        gravity = serving.dynamics.holding_torques(merger.positions)
-        if not all_within(gravity, serving.effort_bounds):
+        gravity = serving.dynamics.holding_torque_list(merger.positions)
+        if not floats_within(gravity, serving.effort_bounds):
             return None
         outputs = Outputs(serving.joint_names, gravity)
-        if serving.command_index is not None:
-            outputs.gravity_command = gravity[serving.command_index]
+        if serving.command_pick is not None:
+            outputs.gravity_command = serving.command_pick(gravity)
         self._output_rate.tick()
         return outputs
 
@@ -610,9 +612,7 @@ class DynamicsServer:
         dof = len(serving.joint_names)
         if index is None:
             return [serving, names, columns, None, dof, False, False, (), False]
-        flat = index.ravel().tolist()
-        # itemgetter of one index gives the value itself, of several a tuple
-        gather = itemgetter(*flat) if len(flat) > 1 else (lambda values: (values[flat[0]],))
+        gather = tuple_getter(index.ravel().tolist())
         unknown = serving.merger.unknown_names(names)
         settings = serving.settings
         gravity_only = not (settings.base_motion_imu_frame or settings.publish_coriolis

@@ -7,6 +7,7 @@ took a reference to the old one finishes with the old one: no answer mixes two m
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 import sys
 
@@ -15,6 +16,7 @@ import numpy as np
 from robot_dynamics_ros.core.base_motion import BaseMotionError, ImuMount, MovingBaseDynamics
 from robot_dynamics_ros.core.command_groups import CommandGroupError, CommandGroups
 from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.joint_mapping import tuple_getter
 from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.model_loading import LoadedModel, load_model
 from robot_dynamics_ros.core.payload import Payload
@@ -72,6 +74,9 @@ class ServingModel:
     #: The dynamics on a moving base (built with the model when ``base_motion.imu_frame`` is
     #: set, else on the first ``~/gravity_vector``: see :meth:`moving_base`).
     moving: MovingBaseDynamics | None = None
+    #: ``command_pick(values)``: the ``command_joints`` of a sequence in model order, as a
+    #: tuple (one ``itemgetter`` call; None without ``command_joints``).
+    command_pick: Callable[[Sequence[float]], tuple] | None = None
     #: Pose of ``base_motion.imu_frame`` on the root link (None without an IMU frame).
     imu_mount: ImuMount | None = None
 
@@ -191,4 +196,5 @@ def build_serving_model(
         command_groups=command_groups,
         moving=moving,
         imu_mount=imu_mount,
+        command_pick=None if command_index is None else tuple_getter(command_index.tolist()),
     )
