@@ -11,6 +11,8 @@ error, raised before which stage), not time or memory.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -19,6 +21,7 @@ import urdf_factory as uf
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.model_loading import (
     MAX_JOINTS,
+    MAX_LINK_DEPTH,
     MAX_URDF_BYTES,
     ModelLoadError,
     example_robot_data_dir,
@@ -49,6 +52,47 @@ def test_too_many_joints_are_refused_before_pinocchio_parses_the_urdf():
     urdf = long_chain(MAX_JOINTS + 1).replace('<robot name="random_chain">', "<robot>")
     with pytest.raises(ModelLoadError, match=rf"{MAX_JOINTS + 1} movable joints.*{MAX_JOINTS}"):
         load_model(urdf_xml=urdf)
+
+
+def deep_fixed_chain(depth: int) -> str:
+    """One revolute joint, then a chain of fixed links: ``depth`` links below the root."""
+    inertia = ('<inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" '
+               'iyz="0" izz="0.01"/></inertial>')
+    parts = ['<robot name="deep">', '<link name="base"/>', f'<link name="l1">{inertia}</link>',
+             '<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>'
+             '<axis xyz="0 0 1"/><limit lower="-1" upper="1" effort="10" velocity="1"/>'
+             '</joint>']
+    for index in range(2, depth + 1):
+        parts.append(f'<link name="l{index}"/><joint name="x{index}" type="fixed">'
+                     f'<parent link="l{index - 1}"/><child link="l{index}"/></joint>')
+    return "\n".join(parts + ["</robot>"])
+
+
+def test_a_chain_at_the_depth_limit_loads():
+    loaded = load_model(urdf_xml=deep_fixed_chain(MAX_LINK_DEPTH))
+    assert loaded.model.nv == 1 and loaded.model.nframes > MAX_LINK_DEPTH
+
+
+def test_a_too_deep_urdf_is_refused_before_pinocchio_parses_it():
+    """5000 fixed links deep (520 KiB, one movable joint): Pinocchio's parser crashed on it.
+
+    In a process of its own: before the limit this killed the interpreter with SIGSEGV.
+    """
+    script = ("import sys\n"
+              "from test_model_size import deep_fixed_chain\n"
+              "from robot_dynamics_ros.core.model_loading import ModelLoadError, load_model\n"
+              "try:\n"
+              "    load_model(urdf_xml=deep_fixed_chain(5000))\n"
+              "except ModelLoadError as error:\n"
+              "    print(error)\n"
+              "    sys.exit(0)\n"
+              "sys.exit(3)\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=120, cwd=os.path.dirname(__file__))
+    assert result.returncode == 0, (result.returncode, result.stderr[-2000:])
+    assert f"5000 links deep, more than MAX_LINK_DEPTH = {MAX_LINK_DEPTH}" in result.stdout
+    with pytest.raises(ModelLoadError, match="MAX_LINK_DEPTH"):
+        load_model(urdf_xml=deep_fixed_chain(MAX_LINK_DEPTH + 1))
 
 
 def test_a_too_long_urdf_string_is_refused_before_xml_parsing():

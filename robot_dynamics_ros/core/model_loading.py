@@ -19,8 +19,9 @@ is not checked beyond finiteness and sign. Loaded with a warning instead: a mova
 moves no mass, and ``effort="0"``, which example-robot-data writes (always with
 ``velocity="0"``) for "not specified" and which is taken as no limit.
 
-Size: at most :data:`MAX_JOINTS` movable joints and :data:`MAX_URDF_BYTES` of URDF text, both
-refused before anything big is built (the text before it is read or parsed).
+Size: at most :data:`MAX_JOINTS` movable joints, :data:`MAX_URDF_BYTES` of URDF text and
+:data:`MAX_LINK_DEPTH` links from the root to the deepest one, all refused before anything big
+is built (the text before it is read or parsed, the depth before Pinocchio sees the URDF).
 
 Example::
 
@@ -75,6 +76,13 @@ MAX_JOINTS = 150
 #: Longest URDF text accepted (bytes of a file, characters of a string): 80 times the largest
 #: URDF of example-robot-data (tiago_dual.urdf, 206 KiB); a 150-joint chain is ~110 KiB.
 MAX_URDF_BYTES = 16 * 2**20
+#: Most links on one path from the root (the root is depth 0). Pinocchio's URDF parser
+#: recurses once per link: a chain of ~4000 fixed links (520 KiB, one movable joint, inside
+#: both limits above) crashed the process with SIGSEGV on its stack (found by a hostile
+#: review: any peer publishing it on robot_description killed the node). Real robots are a
+#: few tens of links deep (TIAGo and TIAGo dual: 21, the deepest of example-robot-data);
+#: 1000 leaves room, and a margin of 4 to the crash.
+MAX_LINK_DEPTH = 1000
 
 
 class ModelLoadError(ValueError):
@@ -338,6 +346,8 @@ class LinkTree:
     parent_of: dict[str, str]
     #: link → [(joint name, joint type, child link)]
     children: dict[str, list[tuple[str, str, str]]]
+    #: Links on the longest path from a root, less one (a lone root: 0).
+    depth: int = 0
 
 
 def link_tree(root: ET.Element) -> LinkTree:
@@ -353,6 +363,7 @@ def link_tree(root: ET.Element) -> LinkTree:
     links = [link.get("name", "") for link in root.findall("link")]
     tree = LinkTree([name for name in links if name not in child_links], {}, {}, {}, children)
     tree.moving = {name: False for name in tree.order}
+    depth_of = dict.fromkeys(tree.order, 0)
     for link_name in tree.order:  # grows while iterated: a breadth-first walk
         for joint_name, joint_type, child in children.get(link_name, ()):
             if child in tree.moving:
@@ -360,7 +371,9 @@ def link_tree(root: ET.Element) -> LinkTree:
             tree.moving[child] = tree.moving[link_name] or joint_type != "fixed"
             tree.entering[child] = (joint_name, joint_type)
             tree.parent_of[child] = link_name
+            depth_of[child] = depth_of[link_name] + 1
             tree.order.append(child)
+    tree.depth = max(depth_of.values(), default=0)
     return tree
 
 
@@ -382,6 +395,10 @@ def _check_links(root: ET.Element, has_movable: bool, source: str) -> list[str]:
         if problem is not None and problem[0] in ("mass", "non_finite_inertia"):
             raise ModelLoadError(f"link {link_name!r} ({source}): {problem[1]}")
     tree = link_tree(root)
+    if tree.depth > MAX_LINK_DEPTH:
+        raise ModelLoadError(
+            f"URDF ({source}) is {tree.depth} links deep, more than MAX_LINK_DEPTH = "
+            f"{MAX_LINK_DEPTH} (Pinocchio's parser recurses once per link)")
     order, moving, entering, parent_of = tree.order, tree.moving, tree.entering, tree.parent_of
     warnings: list[str] = []
     for link_name in order:
