@@ -92,6 +92,48 @@ def test_the_mirror_serves_what_the_main_server_serves_through_every_change():
     assert mirror.server.serving is None
 
 
+def test_the_mirror_takes_a_new_robot_with_its_per_joint_arrays_as_one_change():
+    """``robot: ur5`` with six ``torque_offsets`` and ``friction.viscous``, set at once.
+
+    Valid only as a whole: each half is refused against the other half's old state. The
+    mirror applied the settings, then the URDF, each refused, and kept serving panda for good
+    (found by a hostile review: ur5 requests answered "unknown joint names", panda ones with
+    panda accelerations).
+    """
+    values = _values(**{"robot": "panda", "torque_offsets": [0.0] * 8,
+                        "friction.viscous": [0.1] * 8})
+    main = DynamicsServer(settings_from_values(values))
+    assert main.load_initial(0.0)
+    mirror = ServerMirror(serving_state(main, values), now=0.0)
+    values = {**values, "robot": "ur5", "torque_offsets": [0.0, 0.5, 0.0, 0.0, 0.0, 0.0],
+              "friction.viscous": [0.2] * 6}
+    changed = {"robot", "torque_offsets", "friction.viscous"}
+    assert main.apply(settings_from_values(values), changed, 0.0) is None
+    assert mirror.apply(serving_state(main, values), 0.0) is None
+    assert mirror.server.serving.joint_names == main.serving.joint_names
+    assert len(main.serving.joint_names) == 6
+    rng = np.random.default_rng(1)
+    q, v, tau = (rng.uniform(-1, 1, (3, 6)) for _ in range(3))
+    np.testing.assert_array_equal(_fd(mirror.server, q, v, tau), _fd(main, q, v, tau))
+
+
+def test_a_refused_state_is_tried_again_whole_with_the_next_one():
+    """A state the mirror refuses (it cannot build it) leaves it as it was; the next, whole."""
+    values = _values(robot_description=planar_2r_urdf())
+    main = DynamicsServer(settings_from_values(values))
+    assert main.load_initial(0.0)
+    mirror = ServerMirror(serving_state(main, values), now=0.0)
+    chain = serial_chain(np.random.default_rng(4), ("revolute",) * 3)
+    bad = serving_state(main, {**values, "torque_offsets": [0.0] * 3})  # 2R URDF, 3 offsets
+    assert "torque_offsets" in mirror.apply(bad, 0.0)
+    assert len(mirror.server.serving.joint_names) == 2  # unchanged
+    values = {**values, "robot_description": chain, "torque_offsets": [0.0, 0.1, 0.0]}
+    assert main.apply(settings_from_values(values), {"robot_description", "torque_offsets"},
+                      0.0) is None
+    assert mirror.apply(serving_state(main, values), 0.0) is None
+    assert mirror.server.serving.joint_names == main.serving.joint_names
+
+
 # ------------------------------------------------------------------ real nodes
 class WorkerRig(ros_test_utils.RosRig):
     """A node with its worker; the probe sends requests and collects answers by id."""

@@ -7,7 +7,12 @@ active), and :class:`ServerMirror` brings its server to the same state through t
 only. The URDF text is the model source on the mirror's side (the parameters that name a model
 are cleared there), so the mirror never reads a file or a package again and gets exactly the
 model the node serves, whether it came from ``robot``, ``urdf_path``, ``robot_description`` or
-the topic. Models are built, then swapped (the server's own rule), on both sides.
+the topic. On the mirror's side it is the ``robot_description`` parameter, so that new settings
+and a new model are applied as one change, as on the node: a parameter set that swaps the robot
+and sets its per-joint arrays (``robot: ur5`` with six ``torque_offsets``) is valid only as a
+whole. (Applied one after the other, each half was refused against the other half's old
+state, and the worker kept serving the old robot for good: found by a hostile review.) Models
+are built, then swapped (the server's own rule), on both sides.
 
 Example::
 
@@ -29,7 +34,7 @@ import time
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer
 from robot_dynamics_ros.server.settings import settings_from_values
 
-#: The parameters that name a model: on the mirror's side the URDF text replaces them.
+#: The parameters that name a model: on the mirror's side the served URDF text replaces them.
 MODEL_NAMING = ("robot", "urdf_path", "robot_description")
 
 
@@ -57,8 +62,9 @@ def serving_state(server: DynamicsServer, values: dict) -> ServingState:
                         server.active)
 
 
-def _mirrored_values(values: dict) -> dict:
-    return {**values, **{name: "" for name in MODEL_NAMING}}
+def _mirrored_values(values: dict, urdf: str | None) -> dict:
+    """The node's parameter values with the served URDF as the one model source."""
+    return {**values, "robot": "", "urdf_path": "", "robot_description": urdf or ""}
 
 
 class ServerMirror:
@@ -71,35 +77,30 @@ class ServerMirror:
     def __init__(self, state: ServingState, log: Callable[[str, str], None] = _no_log,
                  now: float | None = None):
         now = time.monotonic() if now is None else now
-        self._values = _mirrored_values(state.values)
+        self._values = _mirrored_values(state.values, None)
         self.server = DynamicsServer(settings_from_values(self._values), log, False, now)
-        self._urdf: str | None = None
         self.apply(state, now)
 
     def apply(self, state: ServingState, now: float | None = None) -> str | None:
-        """Bring the server to ``state``; None, or why a part of it was refused.
+        """Bring the server to ``state``; None, or why it was refused.
 
-        Settings first (a change that names new model parameters rebuilds from the served
-        URDF, as on the node), then the model (a new URDF is built and swapped in, no URDF
-        drops the model), then the gate.
+        Settings and model in one change (a new URDF is built with the new settings and
+        swapped in; no URDF drops the model), then the gate. A refused change leaves the
+        mirror as it was, and the next state tries the whole of it again.
         """
         now = time.monotonic() if now is None else now
         server, reason = self.server, None
-        values = _mirrored_values(state.values)
+        if state.urdf is None and server.serving is not None:
+            server.release()
+        values = _mirrored_values(state.values, state.urdf)
         changed = {name for name in values.keys() | self._values.keys()
                    if values.get(name) != self._values.get(name)}
+        if state.urdf is not None and server.serving is None:
+            changed.add("robot_description")  # no model yet (a refusal before): build it
         if changed:
             reason = server.apply(settings_from_values(values), changed, now)
             if reason is None:
                 self._values = values
-        if state.urdf != self._urdf:
-            if state.urdf is None:
-                server.release()
-            else:
-                refused = server.set_robot_description(state.urdf, now)
-                reason = reason or refused
-            if server.serving is not None or state.urdf is None:
-                self._urdf = state.urdf
         if state.active and not server.active:
             server.activate(now)
         elif not state.active and server.active:
