@@ -46,6 +46,7 @@ from urdf_factory import (
     planar_2r_closed_form,
     planar_2r_point_masses,
     robot_xml,
+    serial_chain,
     singular_chain,
 )
 
@@ -539,6 +540,33 @@ def test_description_refused_for_the_parameters_is_retried_when_they_are_fixed()
     fixed = settings_from_values({"locked_joints": ["joint2"]})
     assert server.apply(fixed, {"locked_joints"}, 2.0) is None
     assert server.serving is not None and server.serving.joint_names == ("joint1",)
+
+
+def test_a_refused_description_is_retried_when_fixed_also_while_another_model_serves():
+    """Serving model A; the description of B refused for the parameters; the fix serves B.
+
+    docs/failure-behaviour.md promises it; it held only while nothing served (found by a
+    hostile review: the node served the robot before until restarted, as
+    robot_state_publisher latches the description once). A parameter change that does not
+    fix it still applies, to the model that serves.
+    """
+    server, log = make_server(load=False, robot_description="",
+                              torque_offsets=[0.0, 0.0])  # fits the 2R, not the 3R chain
+    assert server.set_robot_description(URDF, 1.0) is None
+    assert server.serving.joint_names == NAMES
+    chain = serial_chain(np.random.default_rng(4), ("revolute",) * 3)
+    assert "torque_offsets" in server.set_robot_description(chain, 2.0)
+    assert server.serving.joint_names == NAMES  # the previous model keeps serving
+    unrelated = settings_from_values({"torque_offsets": [0.0, 0.0], "stale_timeout": 0.7})
+    assert server.apply(unrelated, {"stale_timeout"}, 2.5) is None
+    assert server.serving.joint_names == NAMES and server.settings.stale_timeout == 0.7
+    fixed = settings_from_values({"torque_offsets": [], "stale_timeout": 0.7})
+    assert server.apply(fixed, {"torque_offsets"}, 3.0) is None
+    assert len(server.serving.joint_names) == 3
+    assert log.containing("the robot_description refused before is served now", "info")
+    again = settings_from_values({"torque_offsets": [0.1, 0.0, 0.0], "stale_timeout": 0.7})
+    assert server.apply(again, {"torque_offsets"}, 4.0) is None  # served: no retry any more
+    assert len(server.serving.joint_names) == 3
 
 
 def test_invalid_start_up_value_has_no_silent_default():

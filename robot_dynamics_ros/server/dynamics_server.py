@@ -220,11 +220,14 @@ class DynamicsServer:
         self._settings = settings
         self._log = log
         self._serving: ServingModel | None = None
-        self._pending: tuple[Settings, ServingModel | None] | None = None
+        self._pending: tuple[Settings, ServingModel | None, bool] | None = None
         #: Why there is no model (or why the last description was refused); "" when serving.
         self.model_error = ""
         #: The latest URDF received on robot_description (None before the first).
         self.description: str | None = None
+        #: The latest description was refused and is not served: a parameter change tries
+        #: it again (the model it would replace keeps serving meanwhile).
+        self._description_refused = False
         #: False: descriptions are stored and parameter changes validated, but no model is
         #: installed (an unconfigured lifecycle node).
         self.loading = True
@@ -364,9 +367,11 @@ class DynamicsServer:
         except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
             reason = model_refusal(error, settings, "robot_description topic")
             self.model_error = f"robot_description refused: {reason}"
+            self._description_refused = True
             keeps = "the previous model keeps serving" if self._serving else "no model yet"
             self._log("error", f"robot_description refused ({keeps}): {reason}")
             return reason
+        self._description_refused = False
         self._install(serving)
         return None
 
@@ -378,9 +383,24 @@ class DynamicsServer:
         """
         serving = self._serving
         reload = any(name in MODEL_SOURCE_PARAMETERS for name in changed)
+        # The last robot_description was refused with the old settings: try it with the new
+        # ones (robot_state_publisher latches it once; without this the node would wait for
+        # ever, or serve the robot before it until restarted).
+        retry = (not settings.has_model_source and self.description is not None
+                 and (serving is None or self._description_refused))
+        from_description = False
         try:
             candidate = None
-            if reload and settings.has_model_source:
+            if retry and serving is not None:
+                try:
+                    candidate = build_serving_model(
+                        load_from_settings(settings, self.description), settings, serving, now)
+                    from_description = True
+                except Exception:  # noqa: BLE001 - still refused: the served model takes it
+                    candidate = None
+            if candidate is not None:
+                pass
+            elif reload and settings.has_model_source:
                 candidate = build_serving_model(load_from_settings(settings), settings,
                                                 serving, now)
             elif reload and serving is not None:
@@ -388,26 +408,27 @@ class DynamicsServer:
                 candidate = build_serving_model(loaded, settings, serving, now)
             elif serving is not None:
                 candidate = build_serving_model(serving.loaded, settings, serving, now)
-            elif not settings.has_model_source and self.description is not None:
-                # No model yet because the last robot_description was refused with the old
-                # settings: try it again with the new ones (robot_state_publisher latches it
-                # once; without this the node would wait for ever).
+            elif retry:
                 candidate = build_serving_model(
                     load_from_settings(settings, self.description), settings)
+                from_description = True
         except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
             return model_refusal(error, settings)
-        self._pending = (settings, candidate)
+        self._pending = (settings, candidate, from_description)
         return None
 
     def commit(self) -> None:
         """Apply what :meth:`prepare` accepted (no-op without one)."""
         if self._pending is None:
             return
-        settings, candidate = self._pending
+        settings, candidate, from_description = self._pending
         self._pending = None
         self._settings = settings
         if candidate is None or not self.loading:
             return
+        if from_description:
+            self._description_refused = False
+            self._log("info", "the robot_description refused before is served now")
         if self._serving is None or candidate.loaded is not self._serving.loaded:
             self._install(candidate)
         else:
