@@ -7,11 +7,16 @@ the node is refused with the reason and the node keeps serving.
 
 from pathlib import Path
 import re
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 import ros_test_utils
+import yaml
+
+from robot_dynamics_ros.server.settings import PARAMETERS
 
 pytestmark = pytest.mark.ros
 
@@ -88,6 +93,50 @@ def test_an_integer_for_a_double_parameter_says_how_to_write_it(ros_env, overrid
     fatal = [line for line in out.splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1 and override.split(':=')[0] in fatal[0], out
     assert ('write it with a decimal point' in fatal[0]) == hinted, out
+
+@pytest.mark.parametrize('executable, started', [
+    ('dynamics_node', 'serving ur5'),
+    ('lifecycle_dynamics_node', 'forward-dynamics worker started')])  # after the declarations
+def test_a_params_file_with_empty_lists_starts_the_node(ros_env, tmp_path, executable, started):
+    """Every parameter at its default, written as ``ros2 param dump`` writes it (``[]`` too).
+
+    rcl reads ``[]`` untyped (PARAMETER_NOT_SET): rclpy's declaration of it raised ValueError
+    from ``Node.__init__``, a traceback and status 1, so a dumped file could not be loaded
+    (found by a new-user walkthrough). An empty list is an empty list of the parameter's type.
+    """
+    values = {spec.name: spec.default for spec in PARAMETERS if not spec.name.startswith(
+        ('robot_description', 'urdf_path'))}
+    values['robot'] = 'ur5'
+    assert any(value == [] for value in values.values())
+    dump = tmp_path / 'dump.yaml'
+    dump.write_text(yaml.safe_dump({'robot_dynamics': {'ros__parameters': values}}))
+    log = tmp_path / 'node.log'
+    process = ros_test_utils.start_in_session(
+        [str(Path(sys.executable).parent / executable), '--ros-args', '--params-file',
+         str(dump)], ros_env, log)
+    try:
+        deadline = time.monotonic() + 60
+        while started not in log.read_text() and process.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert process.poll() is None, log.read_text()
+        assert started in log.read_text() and 'Traceback' not in log.read_text(), log.read_text()
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=15) == 0, log.read_text()
+    finally:
+        ros_test_utils.kill_process_group(process)
+
+
+def test_an_empty_list_where_values_are_needed_is_one_fatal_line(ros_env):
+    process, out, _ = ros_test_utils.communicate_in_session(
+        [str(Path(sys.executable).parent / 'dynamics_node'), '--ros-args', '-p', 'robot:=ur5',
+         '-p', 'gravity:=[]'], ros_env, timeout=60,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert process.returncode == 1 and 'Traceback' not in out, out
+    fatal = [line for line in out.splitlines() if '[FATAL]' in line]
+    assert len(fatal) == 1, out
+    assert fatal[0].endswith('cannot start: gravity needs 3 values, got 0'), out
+
 
 _JOINTS = ('(one per joint: shoulder_pan_joint, shoulder_lift_joint, elbow_joint, '
            'wrist_1_joint, wrist_2_joint, wrist_3_joint) or none, got 2')

@@ -48,6 +48,7 @@ from robot_dynamics_ros.ros import messages
 from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import (
+    AcceptsUntypedOverrides,
     declare_parameters,
     declare_user_named,
     parameter_values,
@@ -565,7 +566,7 @@ for _name in ("joint_states_callback", "reference_callback", "trajectory_callbac
     setattr(DynamicsFacade, _name, _forwarded(_name))
 
 
-class DynamicsNode(DynamicsFacade, Node):
+class DynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
     """Publishes gravity and inverse-dynamics torques and serves forward dynamics."""
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):

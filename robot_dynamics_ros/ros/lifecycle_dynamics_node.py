@@ -42,6 +42,7 @@ from rclpy.node import Node
 
 from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsFacade, DynamicsTransport
 from robot_dynamics_ros.ros.lifecycle_interface import LifecycleInterface
+from robot_dynamics_ros.ros.parameters import AcceptsUntypedOverrides
 from robot_dynamics_ros.ros.spinning import main_with_executor
 from robot_dynamics_ros.server import lifecycle
 from robot_dynamics_ros.server.lifecycle import (
@@ -61,7 +62,7 @@ ACTIVATION_RAMP = ParamSpec(
 _FINAL_SPIN = 0.5
 
 
-class LifecycleDynamicsNode(DynamicsFacade, Node):
+class LifecycleDynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
     """A node carrying a :class:`DynamicsTransport` behind the managed-node interface.
 
     The transitions drive the transport's server: configure loads the model, activate opens

@@ -18,6 +18,7 @@ from robot_dynamics_ros.server.settings import (
     USER_NAMED_PARAMETERS,
     USER_NAMED_PREFIXES,
     ParamSpec,
+    SettingsError,
     is_user_named,
 )
 
@@ -43,16 +44,46 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 
 def declare_from_spec(node: Node, spec: ParamSpec) -> None:
-    """Declare one parameter from its spec; empty-list defaults are declared with their type.
+    """Declare one parameter from its spec; empty lists are declared with the spec's type.
 
     (rclpy would type an empty-list default as BYTE_ARRAY and then refuse every string list.)
+    An empty list given for it (``torque_offsets: []`` in a params file, as ``ros2 param
+    dump`` writes, or ``-p torque_offsets:=[]``) reaches rclpy untyped, PARAMETER_NOT_SET: it
+    becomes an empty list of the spec's type, as meant.
+
+    :raises SettingsError: an untyped value for a parameter that is not a list.
     """
     if isinstance(spec.default, list) and not spec.default:
         declared = node.declare_parameter(spec.name, parameter_type(spec), descriptor(spec))
-        if declared.type_ == Parameter.Type.NOT_SET:
-            node.set_parameters([Parameter(spec.name, parameter_type(spec), [])])
     else:
-        node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        declared = node.declare_parameter(spec.name, spec.default, descriptor(spec))
+    if declared.type_ != Parameter.Type.NOT_SET:
+        return
+    if not spec.type.name.endswith("_ARRAY"):
+        raise SettingsError(f"{spec.name}: no value given (an empty list or null); it takes a "
+                            f"{spec.type.name.lower()}")
+    if not spec.read_only:  # read-only: stays unset, which its reader takes as empty
+        node.set_parameters([Parameter(spec.name, parameter_type(spec), [])])
+
+
+class AcceptsUntypedOverrides:
+    """Node mixin: an empty list among the overrides does not stop the node being created.
+
+    For a node created with ``automatically_declare_parameters_from_overrides=True``. rcl
+    cannot tell the type of ``[]`` in a params file or a ``-p``: the override is
+    PARAMETER_NOT_SET, and rclpy's automatic declaration of it raised ValueError ("Cannot
+    declare a statically typed parameter with default value of type PARAMETER_NOT_SET") from
+    ``Node.__init__``: a traceback instead of a start, for any file ``ros2 param dump`` wrote
+    (found by a new-user walkthrough). Such an override is declared dynamically typed here;
+    :func:`take_overrides` takes it back and :func:`declare_from_spec` gives it its type.
+    """
+
+    def declare_parameters(self, namespace, parameters, ignore_override=False):
+        """``Node.declare_parameters``, with untyped (None) values declared dynamically typed."""
+        untyped = ParameterDescriptor(dynamic_typing=True)
+        return super().declare_parameters(namespace, [
+            (item[0], None, untyped) if len(item) == 3 and item[1] is None else item
+            for item in parameters], ignore_override)
 
 
 def declare_parameters(node: Node, specs: Iterable[ParamSpec]) -> None:
