@@ -127,6 +127,46 @@ def test_a_params_file_with_empty_lists_starts_the_node(ros_env, tmp_path, execu
         ros_test_utils.kill_process_group(process)
 
 
+@pytest.mark.parametrize('executable, config, remap, name', [
+    ('dynamics_node', 'ur5.yaml', '__ns:=/left', '/left/robot_dynamics'),
+    ('dynamics_node', 'ur5.yaml', '__node:=dyn2', '/dyn2'),
+    ('sim_node', 'demo.yaml', '__ns:=/left', '/left/robot_sim'),
+    ('dynamics_node', 'ur5.yaml', None, None),  # the section applies: no warning
+])
+def test_a_params_file_without_a_section_for_the_node_is_warned_about(
+        ros_env, tmp_path, executable, config, remap, name):
+    """config/ur5.yaml names its section robot_dynamics: in a namespace nothing applies.
+
+    rcl says nothing, and the node ran on its defaults (found by a new-user walkthrough:
+    ``namespace:=left`` waited for robot_description, without a word why).
+    """
+    path = ROOT / 'config' / config
+    if not path.exists():
+        pytest.skip(f'no {path}')
+    log = tmp_path / 'node.log'
+    process = ros_test_utils.start_in_session(
+        [str(Path(sys.executable).parent / executable), '--ros-args', '--params-file',
+         str(path), *(['-r', remap] if remap else [])], ros_env, log)
+    try:
+        marker = 'has no section for' if name else ('serving' if executable == 'dynamics_node'
+                                                    else 'simulating')
+        deadline = time.monotonic() + 60
+        while marker not in log.read_text() and process.poll() is None \
+                and time.monotonic() < deadline:
+            time.sleep(0.1)
+        text = log.read_text()
+        if name:
+            warning = [line for line in text.splitlines() if 'has no section for' in line]
+            assert len(warning) == 1 and '[WARN]' in warning[0], text
+            assert f'{path} has no section for {name}' in warning[0], text
+        else:
+            assert 'serving' in text and 'has no section' not in text, text
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=15)
+    finally:
+        ros_test_utils.kill_process_group(process)
+
+
 def test_an_empty_list_where_values_are_needed_is_one_fatal_line(ros_env):
     process, out, _ = ros_test_utils.communicate_in_session(
         [str(Path(sys.executable).parent / 'dynamics_node'), '--ros-args', '-p', 'robot:=ur5',

@@ -54,6 +54,7 @@ from robot_dynamics_ros.ros.parameters import (
     parameter_values,
     take_overrides,
     user_named_values,
+    warn_params_files_not_applying,
 )
 from robot_dynamics_ros.ros.qos import (
     joint_states_qos,
@@ -172,6 +173,7 @@ class DynamicsTransport:
         if unknown:
             self._logger.warning("parameters that this node does not have are ignored: "
                                  + ", ".join(unknown))
+        warn_params_files_not_applying(node)
         settings = settings_from_values(self._parameter_values())  # SettingsError: no start
         self.server = DynamicsServer(settings, self._log, active, time.monotonic())
         self.server.loading = configured

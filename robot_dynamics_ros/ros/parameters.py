@@ -8,7 +8,8 @@ refuses every string or double list).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+import re
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
@@ -159,3 +160,68 @@ def user_named_values(node: Node) -> dict:
     return {f"{prefix}.{name}": parameter.value
             for prefix in USER_NAMED_PREFIXES
             for name, parameter in node.get_parameters_by_prefix(prefix).items()}
+
+
+def _section_pattern(key: str) -> re.Pattern:
+    """The node names a params-file section key applies to (rcl's ``**`` and ``*``)."""
+    key = "/" + key.strip("/")
+    parts = re.split(r"(\*\*|\*)", key)
+    regex = "".join(".*" if part == "**" else "[^/]*" if part == "*" else re.escape(part)
+                    for part in parts)
+    return re.compile(regex.replace("/.*", "(/.*)?") + "$")
+
+
+def params_files_not_applying(argv: Sequence[str], node_name: str) -> list[tuple[str, list]]:
+    """The ``--params-file`` files of ``argv`` with no section for ``node_name``; their keys.
+
+    :param node_name: the node's fully qualified name (``/left/robot_dynamics``).
+
+    A file whose sections all name another node (``robot_dynamics:`` for a node started in
+    a namespace or under another name) applies nothing, and rcl says nothing about it: the
+    node then ran on defaults (found by a new-user walkthrough: ``namespace:=left`` with
+    ``config/ur5.yaml`` waited for ``robot_description``). Keys follow rcl: a name relative
+    to the root, ``/**`` and ``*`` wildcards. Files that cannot be read are left to rcl.
+
+    Example::
+
+        >>> _section_pattern("robot_dynamics").match("/left/robot_dynamics") is None
+        True
+        >>> bool(_section_pattern("/**").match("/left/robot_dynamics"))
+        True
+    """
+    import yaml
+
+    arguments = list(argv)
+    if "--ros-args" not in arguments:
+        return []
+    ros_arguments = arguments[arguments.index("--ros-args") + 1:]
+    paths = [ros_arguments[index + 1] for index, argument in enumerate(ros_arguments[:-1])
+             if argument == "--params-file"]
+    result = []
+    for path in paths:
+        try:
+            with open(path, encoding="utf-8") as handle:
+                sections = yaml.safe_load(handle)
+        except (OSError, ValueError, yaml.YAMLError):
+            continue
+        if not isinstance(sections, dict):
+            continue
+        keys = [str(key) for key in sections]
+        if not any(_section_pattern(key).match(node_name) for key in keys):
+            result.append((path, keys))
+    return result
+
+
+def warn_params_files_not_applying(node: Node, argv: Sequence[str] | None = None) -> None:
+    """Warn once per ``--params-file`` of ``argv`` (``sys.argv``) without a section for ``node``.
+
+    See :func:`params_files_not_applying`.
+    """
+    import sys
+
+    name = node.get_fully_qualified_name()
+    for path, keys in params_files_not_applying(sys.argv if argv is None else argv, name):
+        node.get_logger().warning(
+            f"params file {path} has no section for {name} (its sections: "
+            f"{', '.join(keys) or 'none'}): none of its parameters apply. Name a section "
+            f"{name}, or /** for every node")

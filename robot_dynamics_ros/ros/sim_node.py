@@ -56,7 +56,7 @@ from robot_dynamics_ros.core.dynamics import DynamicsError, RobotDynamics, clamp
 from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.core.simulation import INTEGRATORS, SimState, Simulator
 from robot_dynamics_ros.ros.messages import to_float_array
-from robot_dynamics_ros.ros.parameters import declare_from_spec
+from robot_dynamics_ros.ros.parameters import declare_from_spec, warn_params_files_not_applying
 from robot_dynamics_ros.ros.spinning import main_with_executor
 from robot_dynamics_ros.server.runtime_stats import RejectionLog
 from robot_dynamics_ros.server.serving import load_from_settings
@@ -140,6 +140,7 @@ class SimNode(Node):
         self._logger = self.get_logger()
         for spec in SIM_PARAMETERS:
             declare_from_spec(self, spec)
+        warn_params_files_not_applying(self)
         values = {spec.name: self._parameter_value(spec) for spec in SIM_PARAMETERS}
         self._dynamics, self._simulator, state = self._build(values)
         self._state: SimState = state
