@@ -253,7 +253,13 @@ def main_with_executor(make_node: Callable[[], Node], prog: str, args: list[str]
         argv = remove_ros_args(sys.argv if args is None else args)[1:]
     except InvalidRosArguments as error:  # e.g. --params-file of a file that is not there
         return cannot_start(prog, error)
-    parser = argparse.ArgumentParser(prog=prog)
+    parser = argparse.ArgumentParser(
+        prog=prog, usage=f"%(prog)s [--executor {{{','.join(EXECUTORS)}}}] "
+        "[--ros-args [-p NAME:=VALUE] [--params-file FILE] [-r FROM:=TO] ...]",
+        epilog="ROS arguments come after --ros-args, as for any ROS 2 node: e.g. "
+        f"{prog} --ros-args -p robot:=panda, or --params-file FILE. The parameters and "
+        "topics are listed in the docs/ of robot_dynamics_ros (parameters.md, interface.md, "
+        "simulator.md).")
     parser.add_argument("--executor", choices=EXECUTORS, default=default,
                         help="rclpy executor (default: %(default)s)")
     chosen = parser.parse_args(argv).executor
