@@ -27,6 +27,9 @@ EXPECTED_EXEC_DEPENDS = {
     'python3-yaml',
     'pinocchio',
     'example-robot-data',
+    'launch',
+    'launch_ros',
+    'python3-matplotlib',
 }
 EXPECTED_CONSOLE_SCRIPTS = {
     'robot-dynamics': 'robot_dynamics_ros.tools.entry_points:robot_dynamics',
@@ -83,6 +86,18 @@ def test_version_matches_setup_py(package, distribution):
 def test_exec_depends(package):
     assert {dep.name for dep in package.exec_depends} == EXPECTED_EXEC_DEPENDS
     assert {dep.name for dep in package.test_depends} >= {'python3-pytest'}
+
+
+def test_what_the_launch_files_import_is_an_exec_depend(package):
+    """launch/*.launch.py import launch and launch_ros: a rosdep user must get them."""
+    import sys
+
+    depends = {dep.name for dep in package.exec_depends}
+    for path in sorted((REPO / 'launch').glob('*.launch.py')):
+        imported = set(re.findall(r'^(?:from|import) (\w+)', path.read_text(), re.MULTILINE))
+        missing = {name for name in imported - set(sys.stdlib_module_names) - {PKG, '__future__'}
+                   if name not in depends}
+        assert not missing, f'{path.name} imports {missing}, not in package.xml exec_depend'
 
 
 def test_setup_cfg_installs_scripts_under_lib():
