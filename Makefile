@@ -132,7 +132,9 @@ ros2-cli: venv
 	elif [ -f $(SHARED_TOOLS)/install-ros2-launch ]; then \
 	  $(BIN)/python -m pip install -q -c constraints.txt "setuptools>=61,<80" wheel \
 	  && PIP_NO_BUILD_ISOLATION=0 bash $(SHARED_TOOLS)/install-ros2-launch $(VENV); \
-	else echo "ros2-cli: no $(SHARED_TOOLS)/install-ros2-launch; ros2 tests will skip" >&2; fi
+	else echo "ros2-cli: no $(SHARED_TOOLS)/install-ros2-launch: use the ros2 of a ROS 2 Jazzy" \
+	  "install (source /opt/ros/jazzy/setup.bash), or give the tools: make ros2-cli" \
+	  "SHARED_TOOLS=<dir>" >&2; exit 2; fi
 
 sample-recording: venv
 	$(BIN)/python scripts/sample_recording.py out/sample_calib
@@ -140,9 +142,9 @@ sample-recording: venv
 soak: venv
 	$(BIN)/python scripts/soak.py --duration $(DURATION)
 
-# ROBOT=ur5 (default), panda (fingers locked), kinova, xarm7; outputs in calibration_demo/.
+# ROBOT=ur5 (default), panda (fingers locked), kinova, xarm7; outputs in out/calibration_demo/.
 calibrate-demo: venv
-	$(BIN)/python -m robot_dynamics_ros.tools.calibration_demo $(or $(ROBOT),ur5) -o calibration_demo
+	$(BIN)/python -m robot_dynamics_ros.tools.calibration_demo $(or $(ROBOT),ur5) -o out/calibration_demo
 
 clean:
 	rm -rf build install log out .pytest_cache .ruff_cache .hypothesis *.egg-info
