@@ -1,7 +1,7 @@
 # robot_dynamics parameters for a Panda under ros2_control (config/ros2_controllers.yaml):
 # the node computes g(q) from the joint_state_broadcaster's /joint_states and publishes it on
-# ~/gravity/command in the effort controller's joint order. Start (README, "Wiring into
-# ros2_control"):
+# ~/gravity/command in the effort controller's joint order. Start (docs/ros2_control.md,
+# "Wiring into ros2_control"):
 #   ros2 run robot_dynamics_ros dynamics_node --ros-args \
 #     --params-file config/panda_ros2_control.yaml \
 #     -r /robot_dynamics/gravity/command:=/effort_controller/commands

@@ -3,7 +3,7 @@
 #   ros2 run controller_manager spawner joint_state_broadcaster
 #   ros2 run controller_manager spawner effort_controller
 # and start the dynamics node with config/panda_ros2_control.yaml, remapping its command
-# output onto the controller's input (README: "Wiring into ros2_control"):
+# output onto the controller's input (docs/ros2_control.md: "Wiring into ros2_control"):
 #   ros2 run robot_dynamics_ros dynamics_node --ros-args \
 #     --params-file config/panda_ros2_control.yaml \
 #     -r /robot_dynamics/gravity/command:=/effort_controller/commands

@@ -87,8 +87,9 @@ NODE_AND_SERVER_MUTANTS = (
         "issue 16 #3: a reference drives τ_ff for ever"),
     Mutant(
         "clamp_shortcut_largest_limit", DYNAMICS_SERVER,
-        "peak > serving.smallest_effort_limit",
-        "peak > float(serving.effort_limits.max())",
+        "        if all_within(torques, serving.effort_bounds):\n            excess = -math.inf",
+        "        if float(np.abs(torques).max()) <= float(serving.effort_limits.max()):\n"
+        "            excess = -math.inf",
         (f"{SERVER}::test_torques_clamped_to_each_joints_limit_and_saturations_counted",
          f"{TIMEOUTS}::test_twenty_newton_metres_on_a_twelve_newton_metre_wrist_joint_are_"
          "clamped"),
@@ -161,7 +162,7 @@ NODE_AND_SERVER_MUTANTS = (
         "an inactive (lifecycle) node publishes torques from joint_states"),
     Mutant(
         "non_finite_torques_published", DYNAMICS_SERVER,
-        "        if not math.isfinite(peak):",
+        "        if excess != excess or excess == math.inf:",
         "        if False:",
         (f"{SERVER}::test_non_finite_computed_torque_not_published",),
         "a torque output with inf / NaN is published instead of refused"),
@@ -237,8 +238,8 @@ CORE_MUTANTS = (
         "a joint_states message older than the last accepted one is merged"),
     Mutant(
         "partial_message_ordered_against_every_joint", MERGER_CODE,
-        "else int(self.last_stamp_ns[state_index].max(initial=0)))",
-        "else self._newest_stamp_ns)",
+        "newest = max(self._full_stamp_ns, int(self.last_stamp_ns[state_index].max()))",
+        "newest = self._newest_stamp_ns",
         (f"{MERGER}::test_stamp_must_not_go_backwards_per_joint",),
         "a second driver's partial message (own clock phase) is refused against another's "
         "joints"),
