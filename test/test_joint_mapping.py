@@ -134,6 +134,23 @@ def test_project_forces_is_coupling_transpose(mimic_layout):
                                full_forces @ layout.full_velocities(velocities), rtol=1e-15)
 
 
+@pytest.mark.parametrize('source', ['mimic', 'panda'])  # coupling −1.5; unit (fingers)
+def test_project_forces_of_a_matrix_folds_each_column(source, mimic_layout):
+    """Forces of nv × k (a regressor's columns) fold column by column, as vectors do.
+
+    With the Panda's fingers (a unit-multiplier mimic) ``bincount`` took only vectors:
+    ``robot-dynamics identify panda ... --frame panda_hand`` without ``--lock`` said "object
+    too deep for desired array" (found by a new-user walkthrough).
+    """
+    layout = mimic_layout if source == 'mimic' else JointLayout(load_model(robot=source))
+    forces = np.random.default_rng(2).normal(size=(layout.nv, 4))
+    folded = layout.project_forces(forces)
+    assert folded.shape == (layout.dof, 4)
+    for column in range(4):
+        np.testing.assert_allclose(folded[:, column], layout.project_forces(forces[:, column]),
+                                   rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize('source', ['kinova', 'mimic', 'ur5', 'panda'])
 def test_batch_configurations_equal_rows(source, kinova, mimic_layout):
     layouts = {'kinova': kinova[1], 'mimic': mimic_layout}

@@ -165,9 +165,13 @@ class JointLayout:
         return angles[self.independent_v_index]
 
     def project_forces(self, full_forces: np.ndarray) -> np.ndarray:
-        """Independent generalised forces Gᵀ·τ (N·m / N) from Pinocchio-space forces (nv)."""
+        """Independent generalised forces Gᵀ·τ (N·m / N) from Pinocchio-space forces.
+
+        ``full_forces``: an nv vector, or an nv × k matrix (k columns at once, e.g. a
+        regressor's: each column folded like a vector). The result has ``dof`` rows.
+        """
         if self.is_identity:
             return full_forces
-        if self._unit_coupling:
+        if self._unit_coupling and full_forces.ndim == 1:  # bincount takes vectors only
             return np.bincount(self.source_index, weights=full_forces, minlength=self.dof)
         return self._coupling_transposed @ full_forces
