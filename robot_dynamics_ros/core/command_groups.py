@@ -27,6 +27,7 @@ import re
 
 import numpy as np
 
+from robot_dynamics_ros.core.listing import listed
 from robot_dynamics_ros.core.model_loading import LoadedModel
 from robot_dynamics_ros.core.tool_presets import flatten_parameters
 
@@ -104,7 +105,7 @@ class CommandGroups:
                 continue
             duplicates = sorted({joint for joint in members if members.count(joint) > 1})
             if duplicates:
-                problems.append(f"group {name!r} lists {', '.join(duplicates)} more than once")
+                problems.append(f"group {name!r} lists {listed(duplicates)} more than once")
             for joint in members:
                 if joint in index_of:
                     continue

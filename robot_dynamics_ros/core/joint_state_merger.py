@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from robot_dynamics_ros.core.listing import listed
+
 
 @dataclass
 class JointStateUpdate:
@@ -176,7 +178,7 @@ class JointStateMerger:
         message_index, state_index, _, duplicates, accepted, in_order = self._indices(names)
         if duplicates:
             return JointStateUpdate(
-                False, "duplicate_names", f"duplicate joint names: {', '.join(duplicates)}"
+                False, "duplicate_names", f"duplicate joint names: {listed(duplicates)}"
             )
         has_velocity = len(velocities) == count
         has_effort = len(efforts) == count

@@ -43,6 +43,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 
+from robot_dynamics_ros.core.listing import listed
 from robot_dynamics_ros.core.payload import rigid_body_problem
 
 #: example-robot-data names → URDF path relative to the package's ``robots/`` directory.
@@ -545,7 +546,7 @@ def _lock_joints(
 ) -> tuple[pin.Model, dict[str, float]]:
     unknown = sorted(name for name in locked if not model.existJointName(name))
     if unknown:
-        raise ModelLoadError(f"locked_joints names unknown to the model: {', '.join(unknown)}")
+        raise ModelLoadError(f"locked_joints names unknown to the model: {listed(unknown)}")
     for name, value in locked.items():
         if not math.isfinite(value):
             raise ModelLoadError(f"locked joint {name!r} has a non-finite position {value}")

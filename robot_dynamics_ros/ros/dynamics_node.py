@@ -44,6 +44,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
+from robot_dynamics_ros.core.listing import listed
 from robot_dynamics_ros.ros import messages
 from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
@@ -172,7 +173,7 @@ class DynamicsTransport:
                                             and name not in extra_names})
         if unknown:
             self._logger.warning("parameters that this node does not have are ignored: "
-                                 + ", ".join(unknown))
+                                 + listed(unknown))
         warn_params_files_not_applying(node)
         settings = settings_from_values(self._parameter_values())  # SettingsError: no start
         self.server = DynamicsServer(settings, self._log, active, time.monotonic())

@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 
+from robot_dynamics_ros.core.listing import listed
+
 if TYPE_CHECKING:
     from robot_dynamics_ros.server.dynamics_server import Diagnostics
     from robot_dynamics_ros.server.serving import ServingModel
@@ -181,7 +183,7 @@ def model_order_arrays(joint_names, count: int, point_field, serving: ServingMod
     index_of, ignored = serving.index_of, serving.ignored_names
     unknown = [name for name in names if name not in index_of and name not in ignored]
     if unknown:
-        raise RequestError("unknown joint names: " + ", ".join(unknown))
+        raise RequestError("unknown joint names: " + listed(unknown))
     columns = [i for i, name in enumerate(names) if name in index_of]
     targets = np.array([index_of[names[i]] for i in columns], dtype=np.intp)
     dof = len(serving.joint_names)

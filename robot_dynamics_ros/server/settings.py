@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from robot_dynamics_ros.core.command_groups import CommandGroupError, parse_command_groups
+from robot_dynamics_ros.core.listing import listed
 from robot_dynamics_ros.core.payload import Payload, PayloadError
 from robot_dynamics_ros.core.tool_presets import (
     ToolPresetError,
@@ -408,7 +409,7 @@ def check_against_model(settings: Settings, joint_names: tuple[str, ...],
                                 f"{', '.join(joint_names)}) or none, got {len(array)}")
     unknown = [name for name in settings.command_joints if name not in joint_names]
     if unknown:
-        raise SettingsError(f"command_joints not in the model: {', '.join(unknown)} "
+        raise SettingsError(f"command_joints not in the model: {listed(unknown)} "
                             f"(model joints: {', '.join(joint_names)})")
     if settings.payload is not None and settings.payload.frame not in frame_names:
         tool = settings.payload_tool

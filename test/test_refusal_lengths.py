@@ -1,0 +1,63 @@
+"""A refusal names at most a few of what it refuses (issue 11's rule: clear, logged errors).
+
+What a refusal lists can come from a peer: ``command_joints`` with 100 000 unknown names made
+one 789 KB log line (found by a hostile review), and an FD request with as many unknown joint
+names an error response as long. Each text below stays short and still says how many.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from server_harness import make_server
+
+from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
+from robot_dynamics_ros.core.listing import SHOWN, listed
+from robot_dynamics_ros.core.model_loading import ModelLoadError, load_model
+from robot_dynamics_ros.server.settings import SettingsError, settings_from_values
+
+MANY = 100_000
+NAMES = [f"no_such_joint_{index}" for index in range(MANY)]
+SHORT = 600  # characters: SHOWN names of ~20 characters, the count, the context
+
+
+def test_listed_shows_the_first_and_counts_the_rest():
+    assert listed(NAMES) == ", ".join(NAMES[:SHOWN]) + f" and {MANY - SHOWN} more"
+    assert listed(NAMES[:SHOWN]) == ", ".join(NAMES[:SHOWN])
+    assert listed(()) == ""
+
+
+def test_unknown_command_joints_refusal_is_short():
+    server, _ = make_server()
+    reason = server.apply(settings_from_values({"command_joints": NAMES}),
+                          {"command_joints"}, 1.0)
+    assert reason is not None and len(reason) < SHORT, len(reason)
+    assert f"and {MANY - SHOWN} more" in reason
+
+
+def test_unknown_locked_joints_refusal_is_short():
+    with pytest.raises(ModelLoadError) as refused:
+        load_model(robot="ur5", locked_joints=dict.fromkeys(NAMES, 0.0))
+    assert len(str(refused.value)) < SHORT and f"and {MANY - SHOWN} more" in str(refused.value)
+
+
+def test_duplicate_joint_names_refusal_is_short():
+    merger = JointStateMerger(("a", "b"), max_names=10 * MANY)
+    names = [*NAMES[:5000], *NAMES[:5000]]
+    update = merger.update(names, np.zeros(len(names)), [], [], 0, 0.0)
+    assert not update.accepted and len(update.detail) < SHORT, len(update.detail)
+
+
+def test_unknown_names_in_a_forward_dynamics_request_are_a_short_error():
+    from robot_dynamics_ros.ros.messages import RequestError, model_order_arrays
+
+    server, _ = make_server()
+    with pytest.raises(RequestError) as refused:
+        model_order_arrays(NAMES[:10_000], 1, None, server.serving, require_all=False)
+    assert len(str(refused.value)) < SHORT and "and 9988 more" in str(refused.value)
+
+
+def test_settings_refusal_of_a_long_array_does_not_list_it():
+    with pytest.raises(SettingsError) as refused:
+        settings_from_values({"gravity": [0.0] * MANY})
+    assert len(str(refused.value)) < SHORT
