@@ -14,7 +14,11 @@ from server_harness import make_server
 from robot_dynamics_ros.core.joint_state_merger import JointStateMerger
 from robot_dynamics_ros.core.listing import SHOWN, listed
 from robot_dynamics_ros.core.model_loading import ModelLoadError, load_model
-from robot_dynamics_ros.server.settings import SettingsError, settings_from_values
+from robot_dynamics_ros.server.settings import (
+    MAX_ARRAY_VALUES,
+    SettingsError,
+    settings_from_values,
+)
 
 MANY = 100_000
 NAMES = [f"no_such_joint_{index}" for index in range(MANY)]
@@ -29,10 +33,21 @@ def test_listed_shows_the_first_and_counts_the_rest():
 
 def test_unknown_command_joints_refusal_is_short():
     server, _ = make_server()
-    reason = server.apply(settings_from_values({"command_joints": NAMES}),
+    names = NAMES[:MAX_ARRAY_VALUES]
+    reason = server.apply(settings_from_values({"command_joints": names}),
                           {"command_joints"}, 1.0)
     assert reason is not None and len(reason) < SHORT, len(reason)
-    assert f"and {MANY - SHOWN} more" in reason
+    assert f"and {len(names) - SHOWN} more" in reason
+
+
+@pytest.mark.parametrize("name, value", [("friction.viscous", [0.1] * MANY),
+                                         ("command_joints", NAMES)])
+def test_an_array_parameter_longer_than_the_limit_is_refused_by_its_length(name, value):
+    """10^6 values held the executor 0.4 s while they were converted (the torques went stale)."""
+    with pytest.raises(SettingsError) as refused:
+        settings_from_values({name: value})
+    assert str(refused.value) == (f"{name} has {MANY} values, more than MAX_ARRAY_VALUES = "
+                                  f"{MAX_ARRAY_VALUES}")
 
 
 def test_unknown_locked_joints_refusal_is_short():
@@ -61,3 +76,7 @@ def test_settings_refusal_of_a_long_array_does_not_list_it():
     with pytest.raises(SettingsError) as refused:
         settings_from_values({"gravity": [0.0] * MANY})
     assert len(str(refused.value)) < SHORT
+    values = [float("nan")] * 200  # under the limit, non-finite: listed, not all of them
+    with pytest.raises(SettingsError) as refused:
+        settings_from_values({"friction.viscous": values})
+    assert len(str(refused.value)) < SHORT and "and 188 more" in str(refused.value)

@@ -41,6 +41,13 @@ from robot_dynamics_ros.core.tool_presets import (
     resolve_tool,
 )
 
+#: Most values an array parameter may hold. The longest that means anything is one value or
+#: name per joint (MAX_JOINTS = 150 movable joints); 4096 is ``max_joint_names``' default. A
+#: longer one is refused from its length, before it is converted or listed: 10^6 values for
+#: ``friction.viscous`` held the node's executor for 0.4 s, and stopped the 1 kHz torques
+#: past ``stale_timeout`` (found by a hostile review).
+MAX_ARRAY_VALUES = 4096
+
 
 class ParamType(Enum):
     """Parameter types; names and values equal rcl's ``ParameterType`` (and rclpy's enum)."""
@@ -92,6 +99,9 @@ class ParamSpec:
 
         Arrays become tuples. :raises SettingsError: with the reason.
         """
+        if self.type.name.endswith("_ARRAY") and len(value) > MAX_ARRAY_VALUES:
+            raise SettingsError(f"{self.name} has {len(value)} values, more than "
+                                f"MAX_ARRAY_VALUES = {MAX_ARRAY_VALUES}")
         if self.choices is not None and value not in self.choices:
             raise SettingsError(f"{self.name} must be one of {', '.join(self.choices)}, "
                                 f"got {value!r}")
@@ -119,12 +129,12 @@ class ParamSpec:
         if self.length is not None and array.size != self.length:
             raise SettingsError(f"{self.name} needs {self.length} values, got {array.size}")
         if not np.isfinite(array).all():
-            raise SettingsError(f"{self.name} must be finite, got {list(values)}")
+            raise SettingsError(f"{self.name} must be finite, got [{listed(array.tolist())}]")
         if self.nonnegative and (array < 0.0).any():
             raise SettingsError(f"{self.name} values must be >= 0")
         if self.positive and (array <= 0.0).any():
-            raise SettingsError(f"{self.name} values must be > 0, got {list(values)}")
-        return tuple(float(x) for x in array)
+            raise SettingsError(f"{self.name} values must be > 0, got [{listed(array.tolist())}]")
+        return tuple(array.tolist())
 
 
 PARAMETERS: tuple[ParamSpec, ...] = (
