@@ -15,8 +15,8 @@ import sys
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from robot_dynamics_ros.ros.lifecycle_dynamics_node import ACTIVATION_RAMP  # noqa: E402
 from robot_dynamics_ros.ros.sim_node import SIM_PARAMETERS  # noqa: E402
+from robot_dynamics_ros.server.lifecycle import ACTIVATION_RAMP  # noqa: E402
 from robot_dynamics_ros.server.settings import PARAMETERS, USER_NAMED_PARAMETERS  # noqa: E402
 
 #: Marker name → the parameter specs whose table goes between its markers.

@@ -80,6 +80,7 @@ from robot_dynamics_ros.server.dynamics_server import (
     Rejection,
     stale_check_period,
 )
+from robot_dynamics_ros.server.lifecycle import ACTIVATION_RAMP
 from robot_dynamics_ros.server.mirror import ServingState, serving_state
 from robot_dynamics_ros.server.settings import (
     PARAMETERS,
@@ -171,6 +172,11 @@ class DynamicsTransport:
                                             in overrides.items()
                                             if name not in SPEC_BY_NAME
                                             and name not in extra_names})
+        lifecycle_only = [name for name in unknown if name == ACTIVATION_RAMP.name]
+        if lifecycle_only:  # a params file shared with lifecycle_dynamics_node
+            self._logger.info(f"{ACTIVATION_RAMP.name} is a parameter of "
+                              "lifecycle_dynamics_node: not used by this node")
+            unknown = [name for name in unknown if name not in lifecycle_only]
         if unknown:
             self._logger.warning("parameters that this node does not have are ignored: "
                                  + listed(unknown))

@@ -46,17 +46,12 @@ from robot_dynamics_ros.ros.parameters import AcceptsUntypedOverrides
 from robot_dynamics_ros.ros.spinning import main_with_executor
 from robot_dynamics_ros.server import lifecycle
 from robot_dynamics_ros.server.lifecycle import (
+    ACTIVATION_RAMP,
     FAILURE,
     SUCCESS,
     LifecycleStateMachine,
     TransitionOutcome,
 )
-from robot_dynamics_ros.server.settings import ParamSpec, T
-
-ACTIVATION_RAMP = ParamSpec(
-    "activation_ramp", 1.0, T.DOUBLE,
-    "After activate, torque outputs ramp linearly from 0 to full over this time, s "
-    "(0 = full at once).", float_range=(0.0, 60.0))
 
 #: Time the process keeps spinning after shutdown so the ChangeState response goes out, s.
 _FINAL_SPIN = 0.5

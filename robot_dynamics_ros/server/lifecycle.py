@@ -30,6 +30,14 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from robot_dynamics_ros.server.settings import ParamSpec, T
+
+#: The lifecycle node's own parameter (the plain node says it is not one of its own).
+ACTIVATION_RAMP = ParamSpec(
+    "activation_ramp", 1.0, T.DOUBLE,
+    "After activate, torque outputs ramp linearly from 0 to full over this time, s "
+    "(0 = full at once).", float_range=(0.0, 60.0))
+
 #: Primary and transition states (lifecycle_msgs/State ids).
 UNKNOWN, UNCONFIGURED, INACTIVE, ACTIVE, FINALIZED = 0, 1, 2, 3, 4
 CONFIGURING, CLEANINGUP, SHUTTINGDOWN, ACTIVATING, DEACTIVATING, ERRORPROCESSING = range(10, 16)
