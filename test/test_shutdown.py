@@ -121,6 +121,40 @@ def test_a_signal_during_the_imports_stops_the_executable_quietly(executable, si
     assert "[INFO]" not in output, f"the signal came after the start-up:\n{output}"
 
 
+#: A module whose import turns the interrupt into another exception, as numpy's did in CI
+#: (``ImportError: PyCapsule_Import could not import module "datetime"`` from a SIGTERM during
+#: the import of ``_multiarray_umath``: a traceback instead of a quiet stop, 1 run in ~40).
+CONVERTING_MODULE = """
+import os, signal, time
+try:
+    os.kill(os.getpid(), signal.{signal_name})
+    time.sleep(5)
+except KeyboardInterrupt:
+    raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+
+
+def main():
+    return 7
+"""
+
+
+@pytest.mark.parametrize("runner, signal_name, status", [
+    ("_run_node", "SIGTERM", 0), ("_run_node", "SIGINT", 0), ("_run_cli", "SIGINT", -2)])
+def test_an_interrupt_an_import_turns_into_another_exception_still_stops_quietly(
+        runner, signal_name, status, tmp_path):
+    """A stop request decides, not the type of the exception it became."""
+    (tmp_path / "converting.py").write_text(CONVERTING_MODULE.format(signal_name=signal_name))
+    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+              "from robot_dynamics_ros.tools import entry_points\n"
+              f"sys.exit(entry_points.{runner}('converting'))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == status, (result.returncode, result.stderr)
+    assert "Traceback" not in result.stderr, result.stderr
+    if runner == "_run_cli":
+        assert result.stderr.strip() == "robot-dynamics: interrupted", result.stderr
+
+
 #: The two ways the package's programs start: the console script, and the module that the
 #: package's own launchers (``tools/node_processes``) run with ``python -m``.
 STARTS = {"console script": lambda name: [str(Path(sys.executable).parent / name)],

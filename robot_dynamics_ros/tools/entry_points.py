@@ -9,9 +9,12 @@ These entry points import nothing heavy: they make SIGTERM raise ``KeyboardInter
 SIGINT, import the node's module, and call its ``main``, which replaces both handlers with its
 stop flag (:func:`robot_dynamics_ros.ros.spinning.run_node`) before it starts anything, so a
 ``KeyboardInterrupt`` that reaches this module means that nothing is running yet: exit 0, as
-after a stop of the running node. Once ``main`` has returned, both signals are ignored for
-the moment the interpreter needs to exit (``ros2 launch`` sends SIGTERM 5 s after SIGINT, and
-one arriving then raised in atexit: a traceback). A signal the parent ignored stays ignored,
+after a stop of the running node. The handler also remembers the request, because an
+extension module's import may turn the interrupt into an exception of its own (numpy's into
+``ImportError``): after a stop request any exception of the import ends the program quietly.
+Once ``main`` has returned, both signals are ignored for the moment the interpreter needs to
+exit (``ros2 launch`` sends SIGTERM 5 s after SIGINT, and one arriving then raised in atexit:
+a traceback). A signal the parent ignored stays ignored,
 here and in ``run_node`` (a bring-up script's background job, which a Ctrl-C meant for the
 foreground must not stop). ``robot-dynamics`` prints one line on Ctrl-C and then dies by
 SIGINT (status 130 in a shell), so that a shell loop around it stops too.
@@ -33,9 +36,24 @@ import sys
 #: Signals that stop a node.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
+#: A stop signal arrived while this module's handler was in place.
+_stop_requested = False
 
-def _raise_interrupt(signal_number, frame) -> None:
+
+def _request_stop(signal_number, frame) -> None:
+    global _stop_requested
+    _stop_requested = True
     raise KeyboardInterrupt
+
+
+def _install_stop_handler(numbers=STOP_SIGNALS) -> None:
+    """Raise ``KeyboardInterrupt`` (and remember the request) on these signals.
+
+    Only where Python's default is in force: a signal the parent ignored stays ignored.
+    """
+    for number in numbers:
+        if signal.getsignal(number) in (signal.SIG_DFL, signal.default_int_handler):
+            signal.signal(number, _request_stop)
 
 
 def _ignore_stop_signals() -> None:
@@ -45,13 +63,19 @@ def _ignore_stop_signals() -> None:
 
 
 def _run_node(module: str) -> int:
-    """Import ``module`` and return its ``main()``; 0 when a signal stops it outside the spin."""
-    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:  # an ignored SIGTERM stays ignored
-        signal.signal(signal.SIGTERM, _raise_interrupt)
+    """Import ``module`` and return its ``main()``; 0 when a signal stops it outside the spin.
+
+    Whatever the interrupt became: an extension module's import can turn it into another
+    exception (numpy's: ``ImportError: PyCapsule_Import could not import module
+    "datetime"``, a traceback seen in CI), so a stop request decides, not the exception type.
+    """
+    _install_stop_handler()
     try:
         return importlib.import_module(module).main()
-    except KeyboardInterrupt:
-        return 0
+    except BaseException:
+        if _stop_requested:
+            return 0
+        raise
     finally:
         _ignore_stop_signals()
 
@@ -73,13 +97,27 @@ def sim_node() -> int:
 
 def robot_dynamics() -> int:
     """``robot-dynamics``: :func:`robot_dynamics_ros.tools.cli.main`; Ctrl-C: one line, SIGINT."""
+    return _run_cli("robot_dynamics_ros.tools.cli")
+
+
+def _run_cli(module: str) -> int:
+    """``module.main()``; after a Ctrl-C: one line, then death by SIGINT.
+
+    Whatever the interrupt became (see :func:`_run_node`).
+    """
+    _install_stop_handler((signal.SIGINT,))
+    status = None
     try:
-        return importlib.import_module("robot_dynamics_ros.tools.cli").main()
-    except KeyboardInterrupt:
-        print("robot-dynamics: interrupted", file=sys.stderr, flush=True)
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        os.kill(os.getpid(), signal.SIGINT)  # die by it, as Python would (the shell sees 130)
-        raise  # not reached
+        status = importlib.import_module(module).main()
+    except BaseException:
+        if not _stop_requested:
+            raise
+    if not _stop_requested:
+        return status
+    print("robot-dynamics: interrupted", file=sys.stderr, flush=True)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    os.kill(os.getpid(), signal.SIGINT)  # die by it, as Python would (the shell sees 130)
+    raise KeyboardInterrupt  # not reached
 
 
 def command(executable: str) -> list[str]:
