@@ -1,6 +1,7 @@
 # robot_dynamics parameters for the Franka Emika Panda (example-robot-data "panda").
 # Start: ros2 run robot_dynamics_ros dynamics_node --ros-args --params-file config/panda.yaml
-# Every parameter is listed with its default unless this robot needs another value.
+# The common parameters, at their defaults unless this robot needs another value
+# (docs/parameters.md lists every one).
 robot_dynamics:
   ros__parameters:
     # Model source: the first non-empty of robot_description, urdf_path, robot wins; if all are
