@@ -167,15 +167,39 @@ def test_a_params_file_without_a_section_for_the_node_is_warned_about(
         ros_test_utils.kill_process_group(process)
 
 
-def test_an_empty_list_where_values_are_needed_is_one_fatal_line(ros_env):
+@pytest.mark.parametrize('executable', ['dynamics_node', 'lifecycle_dynamics_node'])
+@pytest.mark.parametrize('override, reason', [
+    ('gravity:=[]', 'gravity needs 3 values, got 0'),
+    ('command_groups.spare:=[]', 'command_groups.spare: an empty list (or no value); give its '
+                                 'values'),
+    ('on_stale:=ignore', "on_stale must be one of stop, zero, got 'ignore'"),
+])
+def test_an_empty_list_where_values_are_needed_is_one_fatal_line(ros_env, executable, override,
+                                                                 reason):
+    """Both nodes: one FATAL line (the lifecycle node printed a traceback for any of these)."""
     process, out, _ = ros_test_utils.communicate_in_session(
-        [str(Path(sys.executable).parent / 'dynamics_node'), '--ros-args', '-p', 'robot:=ur5',
-         '-p', 'gravity:=[]'], ros_env, timeout=60,
+        [str(Path(sys.executable).parent / executable), '--ros-args', '-p', 'robot:=ur5',
+         '-p', override], ros_env, timeout=60,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert process.returncode == 1 and 'Traceback' not in out, out
     fatal = [line for line in out.splitlines() if '[FATAL]' in line]
     assert len(fatal) == 1, out
-    assert fatal[0].endswith('cannot start: gravity needs 3 values, got 0'), out
+    assert fatal[0].endswith(f'cannot start: {reason}'), out
+
+
+def test_a_params_file_section_under_a_namespace_level_applies(tmp_path):
+    """``left:`` / ``robot_dynamics:`` / ``ros__parameters:``: rcl applies it, no warning."""
+    from robot_dynamics_ros.ros.parameters import params_files_not_applying
+
+    nested, flat = tmp_path / 'nested.yaml', tmp_path / 'flat.yaml'
+    nested.write_text('left:\n  robot_dynamics:\n    ros__parameters: {robot: ur5}\n')
+    flat.write_text('robot_dynamics:\n  ros__parameters: {robot: ur5}\n')
+    argv = ['dynamics_node', '--ros-args', '--params-file', str(nested), '--params-file',
+            str(flat)]
+    assert params_files_not_applying(argv, '/left/robot_dynamics') == [
+        (str(flat), ['robot_dynamics'])]
+    assert params_files_not_applying(argv, '/robot_dynamics') == [
+        (str(nested), ['left/robot_dynamics'])]
 
 
 _JOINTS = ('(one per joint: shoulder_pan_joint, shoulder_lift_joint, elbow_joint, '

@@ -52,6 +52,7 @@ from robot_dynamics_ros.server.lifecycle import (
     LifecycleStateMachine,
     TransitionOutcome,
 )
+from robot_dynamics_ros.server.settings import SettingsError
 
 #: Time the process keeps spinning after shutdown so the ChangeState response goes out, s.
 _FINAL_SPIN = 0.5
@@ -177,7 +178,7 @@ def main(args: list[str] | None = None) -> int:
     """Run until SIGINT/SIGTERM or the shutdown transition (``lifecycle_dynamics_node``)."""
     return main_with_executor(LifecycleDynamicsNode, "lifecycle_dynamics_node", args,
                               default="single", done=lambda node: node.finalized,
-                              linger=_FINAL_SPIN)
+                              linger=_FINAL_SPIN, setup_errors=(SettingsError,))
 
 
 if __name__ == "__main__":

@@ -147,6 +147,8 @@ def declare_user_named(node: Node, overrides: dict[str, Parameter]) -> list[str]
             if not name.startswith(RCLPY_LATER_PREFIXES):
                 unknown.append(name)
             continue
+        if parameter.type_ == Parameter.Type.NOT_SET:  # [] untyped: see AcceptsUntypedOverrides
+            raise SettingsError(f"{name}: an empty list (or no value); give its values")
         spec = USER_NAMED_SPECS.get(user_named_pattern(name))  # None: a bad field, refused
         node.declare_parameter(name, parameter.value, ParameterDescriptor(  # by Settings
             name=name, type=parameter.type_.value,
@@ -179,8 +181,10 @@ def params_files_not_applying(argv: Sequence[str], node_name: str) -> list[tuple
     A file whose sections all name another node (``robot_dynamics:`` for a node started in
     a namespace or under another name) applies nothing, and rcl says nothing about it: the
     node then ran on defaults (found by a new-user walkthrough: ``namespace:=left`` with
-    ``config/ur5.yaml`` waited for ``robot_description``). Keys follow rcl: a name relative
-    to the root, ``/**`` and ``*`` wildcards. Files that cannot be read are left to rcl.
+    ``config/ur5.yaml`` waited for ``robot_description``). Keys follow rcl: a node's section
+    holds ``ros__parameters``, the levels above it are namespaces (``left:`` /
+    ``robot_dynamics:``, or ``/left/robot_dynamics:`` in one key), names are relative to the
+    root, ``/**`` and ``*`` are wildcards. Files that cannot be read are left to rcl.
 
     Example::
 
@@ -206,10 +210,22 @@ def params_files_not_applying(argv: Sequence[str], node_name: str) -> list[tuple
             continue
         if not isinstance(sections, dict):
             continue
-        keys = [str(key) for key in sections]
+        keys = _node_keys(sections)
         if not any(_section_pattern(key).match(node_name) for key in keys):
             result.append((path, keys))
     return result
+
+
+def _node_keys(sections: dict, prefix: str = "", depth: int = 0) -> list[str]:
+    """The node names of a params file: keys down to the ones holding ``ros__parameters``."""
+    keys = []
+    for key, value in sections.items():
+        name = f"{prefix}/{str(key).strip('/')}" if prefix else str(key)
+        if isinstance(value, dict) and "ros__parameters" not in value and depth < 8:
+            keys += _node_keys(value, name, depth + 1)
+        else:
+            keys.append(name)
+    return keys
 
 
 def warn_params_files_not_applying(node: Node, argv: Sequence[str] | None = None) -> None:

@@ -365,7 +365,7 @@ def main(args: list[str] | None = None) -> int:
     Exit status 1 (reason on stderr) when the model or the parameters cannot be used.
     """
     return main_with_executor(SimNode, "sim_node", args, default="single",
-                              setup_errors=(SimSetupError,))
+                              setup_errors=(SimSetupError, SettingsError))
 
 
 if __name__ == "__main__":
