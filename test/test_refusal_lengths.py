@@ -80,3 +80,16 @@ def test_settings_refusal_of_a_long_array_does_not_list_it():
     with pytest.raises(SettingsError) as refused:
         settings_from_values({"friction.viscous": values})
     assert len(str(refused.value)) < SHORT and "and 188 more" in str(refused.value)
+
+
+def test_a_long_string_for_a_choice_is_shown_cut():
+    with pytest.raises(SettingsError) as refused:
+        settings_from_values({"on_stale": "x" * MANY})
+    assert len(str(refused.value)) < SHORT and f"({MANY + 2} characters)" in str(refused.value)
+
+
+def test_a_tool_field_with_many_values_is_refused_by_its_length():
+    """``tools.<name>.*`` bypass ParamSpec: 10^6 values were copied and listed in full."""
+    with pytest.raises(SettingsError) as refused:
+        settings_from_values({"tools.gripper.mass": 1.0, "tools.gripper.com": [0.0] * MANY})
+    assert len(str(refused.value)) < SHORT and f"got {MANY} values" in str(refused.value)

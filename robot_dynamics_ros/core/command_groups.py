@@ -27,7 +27,7 @@ import re
 
 import numpy as np
 
-from robot_dynamics_ros.core.listing import listed
+from robot_dynamics_ros.core.listing import listed, shown
 from robot_dynamics_ros.core.model_loading import LoadedModel
 from robot_dynamics_ros.core.tool_presets import flatten_parameters
 
@@ -68,7 +68,7 @@ def parse_command_groups(parameters: Mapping[str, object],
         if isinstance(value, (str, bytes)) or not isinstance(value, Iterable) or not all(
             isinstance(joint, str) for joint in value
         ):
-            raise CommandGroupError(f"{key} must be a list of joint names, got {value!r}")
+            raise CommandGroupError(f"{key} must be a list of joint names, got {shown(value)}")
         groups[name] = tuple(value)
     return groups
 

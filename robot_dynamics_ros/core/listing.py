@@ -31,3 +31,17 @@ def listed(names: Iterable[object], limit: int = SHOWN) -> str:
         else:
             rest += 1
     return ", ".join(shown) + (f" and {rest} more" if rest else "")
+
+
+def shown(value: object, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (with its length) when longer.
+
+    Example::
+
+        >>> shown("stop")
+        "'stop'"
+        >>> shown("x" * 1000, limit=10)
+        "'xxxxxxxx... (1002 characters)"
+    """
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 1]}... ({len(text)} characters)"

@@ -29,6 +29,7 @@ import math
 import numbers
 import re
 
+from robot_dynamics_ros.core.listing import shown
 from robot_dynamics_ros.core.payload import Payload, PayloadError
 
 #: The fields a tool may have; ``mass`` is required.
@@ -56,13 +57,16 @@ def flatten_parameters(parameters: Mapping, prefix: str = "") -> dict[str, objec
 def _numbers(value, label: str, sizes: tuple[int, ...]) -> tuple[float, ...]:
     if isinstance(value, (str, bytes)) or not isinstance(value, Iterable):
         raise ToolPresetError(f"{label} must be a list of {' or '.join(map(str, sizes))} "
-                              f"numbers, got {value!r}")
+                              f"numbers, got {shown(value)}")
+    if hasattr(value, "__len__") and len(value) not in sizes:  # before anything is copied
+        raise ToolPresetError(f"{label} must be a list of {' or '.join(map(str, sizes))} "
+                              f"numbers, got {len(value)} values")
     values = list(value)
     if len(values) not in sizes or not all(
         isinstance(item, numbers.Real) and not isinstance(item, bool) for item in values
     ):
         raise ToolPresetError(f"{label} must be a list of {' or '.join(map(str, sizes))} "
-                              f"numbers, got {value!r}")
+                              f"numbers, got {shown(value)}")
     result = tuple(float(item) for item in values)
     if not all(math.isfinite(item) for item in result):
         raise ToolPresetError(f"{label} has non-finite values: {list(result)}")

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from robot_dynamics_ros.core.command_groups import CommandGroupError, parse_command_groups
-from robot_dynamics_ros.core.listing import listed
+from robot_dynamics_ros.core.listing import listed, shown
 from robot_dynamics_ros.core.payload import Payload, PayloadError
 from robot_dynamics_ros.core.tool_presets import (
     ToolPresetError,
@@ -104,7 +104,7 @@ class ParamSpec:
                                 f"MAX_ARRAY_VALUES = {MAX_ARRAY_VALUES}")
         if self.choices is not None and value not in self.choices:
             raise SettingsError(f"{self.name} must be one of {', '.join(self.choices)}, "
-                                f"got {value!r}")
+                                f"got {shown(value)}")
         if self.float_range is not None and not (
                 math.isfinite(value) and self.float_range[0] <= value <= self.float_range[1]):
             raise SettingsError(f"{self.name} must be in [{self.float_range[0]}, "
