@@ -569,6 +569,26 @@ def test_a_refused_description_is_retried_when_fixed_also_while_another_model_se
     assert len(server.serving.joint_names) == 3
 
 
+def test_while_a_refused_description_waits_other_changes_apply():
+    """No model: the stored description is still refused; stale_timeout is not about it."""
+    server, _ = make_server(load=False, robot_description="", locked_joints=["no_such"])
+    assert server.set_robot_description(URDF, 1.0) is not None
+    change = settings_from_values({"locked_joints": ["no_such"], "stale_timeout": 0.7})
+    assert server.apply(change, {"stale_timeout"}, 2.0) is None
+    assert server.serving is None and server.settings.stale_timeout == 0.7
+    assert "robot_description refused" in server.model_error
+
+
+def test_an_unconfigured_server_does_not_judge_changes_by_the_stored_description():
+    """A lifecycle node's stored URDF (2 joints) is not the model it will be configured with."""
+    server, _ = make_server(load=False, robot_description="")
+    server.loading = False  # unconfigured
+    assert server.set_robot_description(URDF, 1.0) is None
+    six = settings_from_values({"torque_offsets": [0.0] * 6})
+    assert server.apply(six, {"torque_offsets"}, 2.0) is None
+    assert server.serving is None
+
+
 def test_invalid_start_up_value_has_no_silent_default():
     with pytest.raises(SettingsError, match="on_stale must be one of stop, zero"):
         settings_from_values({"on_stale": "ignore"})

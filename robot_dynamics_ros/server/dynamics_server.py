@@ -385,18 +385,23 @@ class DynamicsServer:
         reload = any(name in MODEL_SOURCE_PARAMETERS for name in changed)
         # The last robot_description was refused with the old settings: try it with the new
         # ones (robot_state_publisher latches it once; without this the node would wait for
-        # ever, or serve the robot before it until restarted).
-        retry = (not settings.has_model_source and self.description is not None
+        # ever, or serve the robot before it until restarted). Still refused, the change
+        # applies to what serves (or to no model): a change that is not about the description
+        # (stale_timeout) must not be refused for it. Not while unconfigured: nothing would
+        # be installed, and the stored description is not the model the node will be
+        # configured with.
+        retry = (self.loading and not settings.has_model_source
+                 and self.description is not None
                  and (serving is None or self._description_refused))
         from_description = False
         try:
             candidate = None
-            if retry and serving is not None:
+            if retry:
                 try:
                     candidate = build_serving_model(
                         load_from_settings(settings, self.description), settings, serving, now)
                     from_description = True
-                except Exception:  # noqa: BLE001 - still refused: the served model takes it
+                except Exception:  # noqa: BLE001 - still refused: model_error says why
                     candidate = None
             if candidate is not None:
                 pass
@@ -408,10 +413,6 @@ class DynamicsServer:
                 candidate = build_serving_model(loaded, settings, serving, now)
             elif serving is not None:
                 candidate = build_serving_model(serving.loaded, settings, serving, now)
-            elif retry:
-                candidate = build_serving_model(
-                    load_from_settings(settings, self.description), settings)
-                from_description = True
         except Exception as error:  # noqa: BLE001 - refused with the reason, never raised
             return model_refusal(error, settings)
         self._pending = (settings, candidate, from_description)
