@@ -88,21 +88,23 @@ class Pair(ros_test_utils.RosRig):
         self.errors = {name: {} for name in self.NODES}
         self.trajectories = {name: [] for name in self.NODES}
         self._requests, self._trajectory_inputs = {}, {}
+        self._answer_subscriptions = []
         for name, base in self.base.items():
             self._requests[name] = self.probe.create_publisher(
                 JointTrajectory, f"{base}/forward_dynamics/request", KEEP_ALL)
             self._trajectory_inputs[name] = self.probe.create_publisher(
                 JointTrajectory, f"{base}/trajectory", KEEP_ALL)
-            self.probe.create_subscription(
+            answers = self._answer_subscriptions
+            answers.append(self.probe.create_subscription(
                 JointTrajectory, f"{base}/forward_dynamics/response",
                 lambda m, n=name: self.responses[n].__setitem__(m.header.frame_id, m),
-                KEEP_ALL)
-            self.probe.create_subscription(
+                KEEP_ALL))
+            answers.append(self.probe.create_subscription(
                 DiagnosticStatus, f"{base}/forward_dynamics/error",
-                lambda m, n=name: self.errors[n].__setitem__(m.name, m), KEEP_ALL)
-            self.probe.create_subscription(
+                lambda m, n=name: self.errors[n].__setitem__(m.name, m), KEEP_ALL))
+            answers.append(self.probe.create_subscription(
                 JointTrajectory, f"{base}/trajectory_with_effort",
-                self.trajectories[name].append, KEEP_ALL)
+                self.trajectories[name].append, KEEP_ALL))
         publishers = [*self._requests.values(), *self._trajectory_inputs.values()]
         assert self.spin_until(lambda: all(p.get_subscription_count() >= 1
                                            for p in publishers), timeout=30.0)
@@ -113,6 +115,13 @@ class Pair(ros_test_utils.RosRig):
             for name, base in self.base.items()
             for topic in ("forward_dynamics/response", "forward_dynamics/error",
                           "trajectory_with_effort")), timeout=30.0)
+        # An answer goes out once, to the readers its writer has matched by then: the graph
+        # listing the answer publishers is not that (an in-process trajectory answer was
+        # lost once in CI, the test waited 10 s for it). Wait for every probe reader to
+        # have matched its writer too.
+        assert self.spin_until(lambda: all(subscription.get_publisher_count() >= 1
+                                           for subscription in self._answer_subscriptions),
+                               timeout=30.0)
 
     def send(self, request_id: str, data: bytes, topic: str = "request") -> None:
         """Publish the same bytes to both nodes (``topic``: ``request`` or ``trajectory``)."""
