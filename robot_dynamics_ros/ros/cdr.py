@@ -457,14 +457,14 @@ class JointStateEncoder:
         """
         values = effort
         if type(values) is list and len(values) == len(self.names):
-            return b"".join((ENCAPSULATION, _STAMP.pack(sec, nanosec), self._middle,
-                             self._pack(*values)))
-        if type(values) is not np.ndarray or values.dtype is not _F8 or values.ndim != 1:
-            values = _as_f8(effort)  # the 1 kHz case (a float64 vector) skips two numpy calls
-        if len(values) != len(self.names):
-            raise ValueError(f"{values.size} effort values for {len(self.names)} names")
-        return b"".join((ENCAPSULATION, _STAMP.pack(sec, nanosec), self._middle,
-                         values.tobytes()))
+            packed = self._pack(*values)
+        else:
+            if type(values) is not np.ndarray or values.dtype is not _F8 or values.ndim != 1:
+                values = _as_f8(effort)  # a float64 vector (the 1 kHz case) skips 2 numpy calls
+            if len(values) != len(self.names):
+                raise ValueError(f"{values.size} effort values for {len(self.names)} names")
+            packed = values.tobytes()
+        return b"".join((ENCAPSULATION, _STAMP.pack(sec, nanosec), self._middle, packed))
 
 
 # ------------------------------------------------------------------------------ Float64MultiArray
@@ -499,13 +499,13 @@ class Float64MultiArrayEncoder:
         A tuple of Python floats (the raw lane's commands) is packed without numpy.
         """
         if type(data) is tuple and data:
-            return b"".join((self._prefix, _U32.pack(len(data)), self._padding,
-                             struct.pack(f"<{len(data)}d", *data)))
-        values = _as_f8(data)
-        if not values.size:
-            return self._prefix + _U32.pack(0)
-        return b"".join((self._prefix, _U32.pack(values.size), self._padding,
-                         values.tobytes()))
+            count, packed = len(data), struct.pack(f"<{len(data)}d", *data)
+        else:
+            values = _as_f8(data)
+            if not values.size:
+                return self._prefix + _U32.pack(0)
+            count, packed = values.size, values.tobytes()
+        return b"".join((self._prefix, _U32.pack(count), self._padding, packed))
 
 
 # ------------------------------------------------------------------------------ JointTrajectory

@@ -172,11 +172,10 @@ class DynamicsTransport:
                                             in overrides.items()
                                             if name not in SPEC_BY_NAME
                                             and name not in extra_names})
-        lifecycle_only = [name for name in unknown if name == ACTIVATION_RAMP.name]
-        if lifecycle_only:  # a params file shared with lifecycle_dynamics_node
+        if ACTIVATION_RAMP.name in unknown:  # a params file shared with the lifecycle node
             self._logger.info(f"{ACTIVATION_RAMP.name} is a parameter of "
                               "lifecycle_dynamics_node: not used by this node")
-            unknown = [name for name in unknown if name not in lifecycle_only]
+            unknown.remove(ACTIVATION_RAMP.name)
         if unknown:
             self._logger.warning("parameters that this node does not have are ignored: "
                                  + listed(unknown))

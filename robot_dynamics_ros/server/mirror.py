@@ -64,7 +64,7 @@ def serving_state(server: DynamicsServer, values: dict) -> ServingState:
 
 def _mirrored_values(values: dict, urdf: str | None) -> dict:
     """The node's parameter values with the served URDF as the one model source."""
-    return {**values, "robot": "", "urdf_path": "", "robot_description": urdf or ""}
+    return {**values, **dict.fromkeys(MODEL_NAMING, ""), "robot_description": urdf or ""}
 
 
 class ServerMirror:

@@ -14,10 +14,10 @@ extension module's import may turn the interrupt into an exception of its own (n
 ``ImportError``): after a stop request any exception of the import ends the program quietly.
 Once ``main`` has returned, both signals are ignored for the moment the interpreter needs to
 exit (``ros2 launch`` sends SIGTERM 5 s after SIGINT, and one arriving then raised in atexit:
-a traceback). A signal the parent ignored stays ignored,
-here and in ``run_node`` (a bring-up script's background job, which a Ctrl-C meant for the
-foreground must not stop). ``robot-dynamics`` prints one line on Ctrl-C and then dies by
-SIGINT (status 130 in a shell), so that a shell loop around it stops too.
+a traceback). A signal the parent ignored stays ignored, here and in ``run_node`` (a
+bring-up script's background job, which a Ctrl-C meant for the foreground must not stop).
+``robot-dynamics`` prints one line on Ctrl-C and then dies by SIGINT (status 130 in a
+shell), so that a shell loop around it stops too.
 
 The interpreter's own start-up (``site``, the rclpy wheels' re-exec, the first ~0.1 s) runs
 before any code of this package; a signal that early is handled by Python. The nodes' and the
