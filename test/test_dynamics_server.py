@@ -309,6 +309,8 @@ def test_forward_dynamics_refusals_no_model_too_many_points_singular():
                                               zeros, zeros, zeros, 1.0), np.ndarray)
     values = server.diagnostics(1.0).values
     assert values["forward_dynamics_requests"] == 2 and values["forward_dynamics_errors"] == 1
+    # The worker's heartbeat reads the same two counts without building the diagnostics.
+    assert server.forward_dynamics_counts == (2, 1)
 
 
 def test_forward_dynamics_request_fields_checked_missing_effort():

@@ -507,9 +507,8 @@ class _WorkerNode(Node):
     def stats(self) -> dict:
         """The worker's counts: requests, errors, rejections by reason."""
         server = self.mirror.server
-        values = server.diagnostics(time.monotonic()).values
-        return {"forward_dynamics_requests": values.get("forward_dynamics_requests", 0),
-                "forward_dynamics_errors": values.get("forward_dynamics_errors", 0),
+        requests, errors = server.forward_dynamics_counts
+        return {"forward_dynamics_requests": requests, "forward_dynamics_errors": errors,
                 "rejected": server.rejection_counts}
 
 

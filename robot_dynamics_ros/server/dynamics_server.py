@@ -286,6 +286,15 @@ class DynamicsServer:
         return self._stale
 
     @property
+    def forward_dynamics_counts(self) -> tuple[int, int]:
+        """(requests, refused requests) of forward dynamics since the start.
+
+        The two counts :meth:`diagnostics` reports, without building the rest of it (rates
+        and latency percentiles): the worker sends them with its heartbeat.
+        """
+        return self._forward_dynamics_requests, self._forward_dynamics_errors
+
+    @property
     def rejection_counts(self) -> dict[str, int]:
         """Rejected inputs counted by reason (the keys are the reason codes)."""
         return dict(self._rejections.counts)
