@@ -252,6 +252,26 @@ def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
     assert "worker not running" not in rig.node.diagnostics_status().message
 
 
+def test_an_idle_worker_keeps_saying_it_is_alive(ros_context, ros_rig, ur5):
+    """Without requests the worker's poll (``run_node``'s watchdog asks it) sends heartbeats.
+
+    Silent for SILENT_AFTER = 2 s, the node would report "worker silent". Heartbeats come
+    every HEARTBEAT_PERIOD = 0.5 s, so over 3.5 s idle the silence never exceeds ~0.6 s
+    (a poll period late at most); 1.5 s leaves room for a loaded CI machine.
+    """
+    rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    rng = np.random.default_rng(4)
+    q, v, tau = (rng.uniform(-1, 1, (1, ur5.dof)) for _ in range(3))
+    assert rig.ask("ready", ur5.joint_names, q, v, tau)[1] is None
+    longest = 0.0
+    deadline = time.monotonic() + 3.5
+    while time.monotonic() < deadline:
+        rig.spin_for(0.1)
+        longest = max(longest, float(rig.diagnostics()["forward_dynamics_worker_silent_s"]))
+    assert longest < 1.5, longest
+    assert "worker silent" not in rig.node.diagnostics_status().message
+
+
 def until_answered(rig: WorkerRig, prefix: str, names, q, v, tau, accepted,
                    timeout: float = 10.0):
     """Ask again (ids ``prefix-0``, ``prefix-1``, ...) until ``accepted(response, error)``.

@@ -58,15 +58,18 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from robot_dynamics_ros.ros import raw_requests
+from robot_dynamics_ros.ros.spinning import SPIN_SLICE
 from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
-#: How often the worker looks at the node (states, the node still there), s. A state that
-#: matters to a request is read before the request is served (``before_request``), so this
-#: only bounds how soon an idle worker sees a change or its node's end. At 50 Hz the looks
-#: were two thirds of the idle worker's CPU (15 against 5 ms/s at 10 Hz, Panda).
-POLL_PERIOD = 0.1
+#: How often the worker looks at the node (states, the node still there), s: ``run_node``'s
+#: watchdog asks ``_WorkerNode.poll`` as its ``done`` check at this period (a timer of its
+#: own was another wake-up of the same period: ~2 ms/s of the idle worker's 6.5). A state
+#: that matters to a request is read before the request is served (``before_request``), so
+#: this only bounds how soon an idle worker sees a change or its node's end. At 50 Hz the
+#: looks were two thirds of the idle worker's CPU (15 against 5 ms/s at 10 Hz, Panda).
+POLL_PERIOD = SPIN_SLICE
 #: How often the node looks at its worker (exit, messages, a state still to send), s. Each
 #: look is an executor wake-up of the node (~0.14 ms CPU here: 7 % of the 1 kHz path at 50 Hz).
 SUPERVISOR_POLL_PERIOD = 0.1
@@ -424,7 +427,6 @@ class _WorkerNode(Node):
             on_receive=self.before_request, on_answered=self.send_stats)
         self._sent_stats = None
         self._said_alive_at = 0.0
-        self.create_timer(POLL_PERIOD, self.poll)
         try:
             connection.send(("ready", os.getpid()))
         except OSError:  # the node stopped while this worker was starting
@@ -439,12 +441,12 @@ class _WorkerNode(Node):
         else:
             logger.info(text)
 
-    def poll(self) -> None:
-        """Timer: apply new states, notice that the node is gone, say alive (and counts).
+    def poll(self) -> bool:
+        """Apply new states, notice that the node is gone, say alive (and counts).
 
-        The counts are sent with each answer (``on_answered``) and with the heartbeat: they
-        only change while requests are served, and building them (the server's diagnostics)
-        at every poll was most of this idle worker's CPU (~20 ms/s).
+        Called every POLL_PERIOD by ``run_node``'s watchdog as its ``done`` check: returns
+        ``parent_gone`` (True ends the spin). The counts are sent with each answer
+        (``on_answered``) and with the heartbeat: they only change while requests are served.
         """
         self.read_states()
         now = time.monotonic()
@@ -456,6 +458,7 @@ class _WorkerNode(Node):
             except OSError:
                 self.parent_gone = True
         self._check_parent()
+        return self.parent_gone
 
     def _check_parent(self) -> None:
         """``parent_gone`` once this process is no longer its node's child."""
@@ -534,4 +537,4 @@ def main(argv: list[str] | None = None) -> int:
     if kind != "state":
         return 1
     return run_node(lambda: _WorkerNode(options, connection, first), "events", ["fd_worker"],
-                    done=lambda node: node.parent_gone, logger_name="fd_worker")
+                    done=_WorkerNode.poll, logger_name="fd_worker")

@@ -50,6 +50,11 @@ from rclpy.utilities import remove_ros_args
 EXECUTORS = ("events", "single")
 #: Longest time (s) between two checks of the stop flag while spinning the EventsExecutor.
 SPIN_SLICE = 0.1
+#: Longest time (s) one ``spin_until_future_complete`` call of :func:`spin_events_until` lasts
+#: when nothing completes it: a backstop only. Each return from the C++ spin and re-entry is
+#: an executor wake-up (~0.1 ms CPU of an idle process here); at SPIN_SLICE these were a
+#: third of an idle worker's wake-ups.
+SPIN_BACKSTOP = 1.0
 
 
 class StartupError(RuntimeError):
@@ -211,8 +216,9 @@ def spin_events_until(spinner, node: Node, stop: StopRequest,
     shutdown, ``done(node)``) are checked by a steady-clock timer of the node at SPIN_SLICE,
     independent of sim time, which then sets ``stop``. A timeout alone would not do for them:
     rclpy 7.1's event queue looks at the deadline only when it is empty
-    (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``). Once ``stop``
-    is set the loop ends, whatever ``should_stop()`` says later.
+    (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``). The call's
+    own timeout, SPIN_BACKSTOP, only bounds a stop that the timer missed (a context shut down
+    under it). Once ``stop`` is set the loop ends, whatever ``should_stop()`` says later.
     """
     def check() -> None:
         if should_stop():
@@ -221,7 +227,7 @@ def spin_events_until(spinner, node: Node, stop: StopRequest,
     watchdog = node.create_timer(SPIN_SLICE, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
         while not stop.is_set() and not should_stop():
-            spinner.spin_until_future_complete(stop, timeout_sec=SPIN_SLICE)
+            spinner.spin_until_future_complete(stop, timeout_sec=SPIN_BACKSTOP)
     finally:
         node.destroy_timer(watchdog)
 
