@@ -120,3 +120,21 @@ def test_an_interrupted_rerun_of_excite_leaves_the_previous_run_whole(tmp_path, 
     assert {path.name: path.read_bytes() for path in tmp_path.iterdir()} == before
     message = yaml.safe_load(before["excitation.yaml"])
     assert len(message["points"]) > 1 and np.isfinite(message["points"][-1]["positions"]).all()
+
+
+@pytest.mark.parametrize("existing", [False, True], ids=["trailing slash", "existing directory"])
+def test_excite_output_naming_a_directory_writes_into_it(tmp_path, monkeypatch, existing):
+    """``-o out/`` (or an existing directory) is a directory: ``out/excitation.*``.
+
+    It wrote ``out.yaml`` and ``out.csv`` beside an empty ``out/`` (``Path("out/").name`` is
+    ``out``), and an existing directory ``runs`` gave ``runs.yaml`` next to it.
+    """
+    monkeypatch.chdir(tmp_path)
+    directory = tmp_path / "out"
+    if existing:
+        directory.mkdir()
+    output = "out" if existing else "out/"
+    assert cli.main([*EXCITE, "-o", output]) == 0
+    assert sorted(path.name for path in directory.iterdir()) == [
+        "excitation.csv", "excitation.yaml", "excitation_fourier.yaml"]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["out"]

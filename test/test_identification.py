@@ -163,6 +163,21 @@ def test_identify_recovers_the_payload_from_a_rosbag(storage, recorded, tmp_path
     assert settings.payload.inertia == (0.0,) * 6  # point mass: inertia was not fitted
 
 
+@pytest.mark.parametrize("existing", [False, True], ids=["trailing slash", "existing directory"])
+def test_identify_output_naming_a_directory_writes_payload_yaml_into_it(
+        recorded, tmp_path, capsys, existing):
+    """``-o out/`` is a directory: ``out/payload.yaml`` (it gave an error after the fit)."""
+    directory = tmp_path / "out"
+    if existing:
+        directory.mkdir()
+    output = str(directory) + ("" if existing else "/")
+    status, report = run_cli(capsys, recorded["sqlite3"], "--frame", FRAME, "-o", output)
+    assert status == 0, report["problems"]
+    assert report["written"] == str(directory / "payload.yaml")
+    assert settings_from_values(_flat(directory / "payload.yaml")).payload.frame == FRAME
+    assert sorted(path.name for path in directory.iterdir()) == ["payload.yaml"]
+
+
 def _flat(path):
     """The params file as a name -> value dict (``payload.mass`` ...), like rcl reads it."""
     tree = yaml.safe_load(Path(path).read_text())["robot_dynamics"]["ros__parameters"]

@@ -199,6 +199,19 @@ class OutputSet:
                 shutil.copyfile(temporary, target)  # a bind-mounted file: in place
 
 
+def in_directory(output: str, name: str) -> Path:
+    """The path ``-o output`` means: ``output/name`` when ``output`` is a directory.
+
+    A path that ends with a separator (``out/``) or names an existing directory is a
+    directory; anything else is the path itself. ``-o out/`` had given
+    ``out.yaml`` (``Path("out/").name`` is ``out``) beside an empty ``out/``.
+    """
+    path = Path(output)
+    if output.endswith(("/", os.sep)) or path.is_dir():
+        return path / name
+    return path
+
+
 def write_text_atomically(path: Path, text: str) -> None:
     """``Path(path).write_text(text, encoding="utf-8")``, whole or not at all (OutputSet)."""
     with OutputSet() as outputs:

@@ -43,7 +43,15 @@ from robot_dynamics_ros.core.excitation import (
     design_excitation,
     sample_trajectory,
 )
-from robot_dynamics_ros.tools.cli_common import OutputSet, add_lock_argument, load_robot
+from robot_dynamics_ros.tools.cli_common import (
+    OutputSet,
+    add_lock_argument,
+    in_directory,
+    load_robot,
+)
+
+#: The file name prefix of ``excite``'s outputs when ``-o`` is omitted or names a directory.
+DEFAULT_PREFIX = "excitation"
 
 
 def add_excite_parser(commands) -> None:
@@ -53,9 +61,10 @@ def add_excite_parser(commands) -> None:
         "excite", help="design an excitation trajectory for identify --model full",
         description=__doc__.split("\n\n")[0])
     parser.add_argument("robot", help="example-robot-data name (panda, ur5, ...) or URDF path")
-    parser.add_argument("-o", "--output", default="excitation",
+    parser.add_argument("-o", "--output", default=DEFAULT_PREFIX,
                         help="output prefix (default %(default)s): .yaml .csv .png "
-                             "_fourier.yaml")
+                             "_fourier.yaml; a directory (out/, or one that exists) gets "
+                             f"{DEFAULT_PREFIX}.* inside it")
     add_lock_argument(parser)
     parser.add_argument("--gravity", type=float, nargs=3, default=(0.0, 0.0, -9.81),
                         metavar=("GX", "GY", "GZ"), help="world gravity, m/s^2")
@@ -161,7 +170,7 @@ def run_excite(args) -> int:
                             excitation.velocity_limit, excitation.acceleration_limit)
     if problems:  # cannot happen by construction; refuse rather than write a bad trajectory
         raise ValueError("designed trajectory violates limits: " + "; ".join(problems))
-    prefix = Path(args.output)
+    prefix = in_directory(args.output, DEFAULT_PREFIX)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     outputs = {"trajectory": prefix.with_name(prefix.name + ".yaml"),
                "csv": prefix.with_name(prefix.name + ".csv"),

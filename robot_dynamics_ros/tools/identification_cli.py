@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.identification import (
@@ -47,6 +46,7 @@ from robot_dynamics_ros.core.identification import (
 from robot_dynamics_ros.core.recording import read_recording
 from robot_dynamics_ros.tools.cli_common import (
     add_lock_argument,
+    in_directory,
     load_robot,
     print_table,
     write_text_atomically,
@@ -54,6 +54,8 @@ from robot_dynamics_ros.tools.cli_common import (
 from robot_dynamics_ros.tools.full_identification_cli import add_full_arguments, run_full_identify
 
 NOT_IDENTIFIED_EXIT = 3
+#: The params file's name when ``-o`` names a directory.
+PAYLOAD_FILE = "payload.yaml"
 
 _UNITS = {"mass": "kg", "first_moment": "kg m", "inertia_origin": "kg m^2", "offset": "N m",
           "scale": "1"}
@@ -74,7 +76,9 @@ def add_identify_parser(commands) -> None:
                         help="fit a scale of the model torque per joint")
     parser.add_argument("--inertia", action="store_true",
                         help="fit the inertia too (uses all samples, needs rich motion)")
-    parser.add_argument("-o", "--output", help="write the payload as a node params YAML")
+    parser.add_argument("-o", "--output",
+                        help="write the payload as a node params YAML (a directory, out/ or "
+                             f"one that exists, gets {PAYLOAD_FILE} inside it)")
     parser.add_argument("--json", action="store_true", help="machine-readable report")
     add_lock_argument(parser)
     parser.add_argument("--gravity", type=float, nargs=3, default=(0.0, 0.0, -9.81),
@@ -207,9 +211,11 @@ def run_identify(args) -> int:
     )
     result = identify_payload(dynamics, args.frame, recording, options)
     written = None
-    if result.payload is not None and args.output:
-        write_text_atomically(Path(args.output), params_yaml(result, recording.source))
-        written = args.output
+    output = in_directory(args.output, PAYLOAD_FILE) if args.output else None
+    if result.payload is not None and output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)  # as excite does
+        write_text_atomically(output, params_yaml(result, recording.source))
+        written = str(output)
     if args.json:
         report = result.to_dict()
         report.update(robot=loaded.name, recording=recording.source,
@@ -226,5 +232,5 @@ def run_identify(args) -> int:
         if written:
             print(f"wrote {written}")
         elif args.output:
-            print(f"{args.output} not written: the payload was not identified")
+            print(f"{output} not written: the payload was not identified")
     return 0 if result.payload is not None else NOT_IDENTIFIED_EXIT
