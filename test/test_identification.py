@@ -242,6 +242,38 @@ def test_inertia_from_dynamic_motion_in_a_csv(panda, tmp_path):
     np.testing.assert_allclose(result.inertia, TRUE_PAYLOAD.inertia, rtol=0, atol=1e-3)
 
 
+def test_samples_that_repeat_a_time_are_dropped_and_counted(panda, tmp_path, capsys):
+    """A repeated time (a republished message) keeps the first sample; the fit is unchanged.
+
+    Two samples 0 s apart made ``numpy.gradient`` divide by zero: inf/nan velocities and
+    accelerations, RuntimeWarnings on stderr, and a misleading verdict ("4 of 1296 samples
+    used", or "0 fit samples: record at least 27 samples" with ``--model full``).
+    """
+    names = RobotDynamics(panda).joint_names
+    times, q, v, effort = synthesise(panda, random_poses(panda, 12, seed=8), hold=2,
+                                     move=240, rate=200.0, seed=9)
+    rows = np.column_stack([times] + [a[:, j] for j in range(7) for a in (q, v, effort)])
+    header = ",".join(["t"] + [f"{n}.{f}" for n in names
+                               for f in ("position", "velocity", "effort")])
+    clean, repeated = tmp_path / "clean.csv", tmp_path / "repeated.csv"
+    np.savetxt(clean, rows, delimiter=",", header=header, comments="")
+    copies = rows[::10].copy()
+    copies[1::2, 1:] += 0.5  # every other repeat carries other values: the first one is kept
+    np.savetxt(repeated, np.vstack([rows, copies]), delimiter=",", header=header, comments="")
+    reference, recording = read_recording(clean, names), read_recording(repeated, names)
+    assert recording.repeated_times == copies.shape[0] and reference.repeated_times == 0
+    assert (np.diff(recording.times) > 0).all()
+    for field in ("times", "positions", "velocities", "efforts"):
+        np.testing.assert_array_equal(getattr(recording, field), getattr(reference, field))
+    options = IdentificationOptions(fit_inertia=True)
+    fitted = identify_payload(RobotDynamics(panda), FRAME, recording, options)
+    expected = identify_payload(RobotDynamics(panda), FRAME, reference, options)
+    assert fitted.payload is not None and fitted.mass == expected.mass
+    status, report = run_cli(capsys, repeated, "--frame", FRAME, "--inertia")
+    assert status == 0 and report["repeated_times"] == copies.shape[0]
+    assert report["mass"] == expected.mass
+
+
 def test_still_poses_never_claim_an_inertia(panda):
     names = RobotDynamics(panda).joint_names
     times, q, v, effort = synthesise(panda, random_poses(panda, 8, seed=10), hold=20, move=1)

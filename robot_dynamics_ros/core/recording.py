@@ -19,7 +19,8 @@ Two sources, both returning a :class:`JointRecording`:
 A sample must carry a position and an effort for every model joint (a message of other joints
 only, or without efforts, is skipped and counted in :attr:`JointRecording.skipped`). Positions,
 velocities and efforts come out as (N, dof) arrays in the order of the ``joint_names`` asked for,
-sorted by time.
+sorted by time. Of samples with the same time only the first is kept (counted in
+:attr:`JointRecording.repeated_times`): derivatives need time steps that are not 0.
 
 Example (a CSV of one joint ``j1`` without velocities: they are estimated, one-sided at the
 ends, central inside: ``(0.1 − 0) / 0.1``, ``(0.3 − 0) / 0.2``, ``(0.3 − 0.1) / 0.1``)::
@@ -63,6 +64,9 @@ class JointRecording:
     :param velocities_recorded: False when :attr:`velocities` were estimated.
     :param skipped: messages/rows not usable (missing joints, no efforts, non-finite values).
     :param source: what was read (path and topic).
+    :param repeated_times: samples dropped because an earlier one has the same time (a
+        republished message): q̇ and q̈ are estimated from time differences, which must not
+        be 0. The first sample of a time is kept.
     """
 
     times: np.ndarray
@@ -73,6 +77,7 @@ class JointRecording:
     velocities_recorded: bool
     skipped: int
     source: str
+    repeated_times: int = 0
 
     @property
     def count(self) -> int:
@@ -98,6 +103,10 @@ def _finish(times, positions, velocities, efforts, joint_names, skipped, source,
                              f"joint of the model ({', '.join(joint_names)}); {skipped} skipped")
     times = np.asarray(times, dtype=float)
     order = np.argsort(times, kind="stable")
+    # Of samples with the same time, the first read is kept (a stable sort keeps their order).
+    first = np.concatenate(([True], np.diff(times[order]) > 0))
+    repeated = int(order.size - np.count_nonzero(first))
+    order = order[first]
     times = times[order]
     positions = np.asarray(positions, dtype=float)[order]
     efforts = np.asarray(efforts, dtype=float)[order]
@@ -106,7 +115,7 @@ def _finish(times, positions, velocities, efforts, joint_names, skipped, source,
     else:
         velocities = central_difference(times, positions)
     return JointRecording(times, tuple(joint_names), positions, velocities, efforts,
-                          velocities_recorded, skipped, source)
+                          velocities_recorded, skipped, source, repeated)
 
 
 def read_rosbag(path, joint_names, topic: str = "/joint_states") -> JointRecording:

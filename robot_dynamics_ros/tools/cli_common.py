@@ -199,6 +199,13 @@ class OutputSet:
                 shutil.copyfile(temporary, target)  # a bind-mounted file: in place
 
 
+def print_repeated_times(recording) -> None:
+    """Say how many samples were dropped for repeating an earlier sample's time, if any."""
+    if recording.repeated_times:
+        print(f"dropped {recording.repeated_times} samples whose time an earlier sample has "
+              "(kept the first of each time)")
+
+
 def in_directory(output: str, name: str) -> Path:
     """The path ``-o output`` means: ``output/name`` when ``output`` is a directory.
 

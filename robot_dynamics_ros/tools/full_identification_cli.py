@@ -44,7 +44,7 @@ from robot_dynamics_ros.core.full_identification import (
     node_parameters,
 )
 from robot_dynamics_ros.core.recording import read_recording
-from robot_dynamics_ros.tools.cli_common import OutputSet, load_robot
+from robot_dynamics_ros.tools.cli_common import OutputSet, load_robot, print_repeated_times
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -321,10 +321,13 @@ def run_full_identify(args) -> int:
     if args.json:
         report = result.summary()
         report.update(robot=loaded.name, recording=recording.source,
-                      skipped_messages=recording.skipped, written=[str(p) for p in written])
+                      skipped_messages=recording.skipped,
+                      repeated_times=recording.repeated_times,
+                      written=[str(p) for p in written])
         print(json.dumps(report, indent=2))
     else:
         _print_summary(result, loaded.name)
+        print_repeated_times(recording)
         for path in written:
             print(f"wrote {path}")
         if args.output and not written:

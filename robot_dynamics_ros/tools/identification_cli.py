@@ -48,6 +48,7 @@ from robot_dynamics_ros.tools.cli_common import (
     add_lock_argument,
     in_directory,
     load_robot,
+    print_repeated_times,
     print_table,
     write_text_atomically,
 )
@@ -219,7 +220,8 @@ def run_identify(args) -> int:
     if args.json:
         report = result.to_dict()
         report.update(robot=loaded.name, recording=recording.source,
-                      skipped_messages=recording.skipped, written=written,
+                      skipped_messages=recording.skipped,
+                      repeated_times=recording.repeated_times, written=written,
                       node_parameters={name: {"values": values, "written_neutral": neutral}
                                        for name, (values, neutral)
                                        in drive_parameters(result).items()})
@@ -229,6 +231,7 @@ def run_identify(args) -> int:
         if recording.skipped:
             print(f"skipped {recording.skipped} messages without every joint's position and "
                   "effort")
+        print_repeated_times(recording)
         if written:
             print(f"wrote {written}")
         elif args.output:
