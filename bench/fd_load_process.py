@@ -77,7 +77,10 @@ def main(argv: list[str]) -> int:
     threading.Thread(target=read_commands, daemon=True).start()
     try:
         while True:
-            executor.spin_once(timeout_sec=0.002)
+            # Commands are rare (start, stop, status): 20 ms is soon enough. At 2 ms this
+            # idle loop alone cost 54 ms/s of CPU (500 wake-ups/s at normal priority),
+            # taken from the stream it loads.
+            executor.spin_once(timeout_sec=0.02)
             try:
                 command = commands.get_nowait()
             except queue.Empty:

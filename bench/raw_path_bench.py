@@ -485,6 +485,13 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
             group.stop()
 
 
+#: Part B's first rounds, run and not counted. The first stream measured in a run (the first
+#: group's idle round) had a p99 of 2.0-8.0 ms in three of five runs against 0.4-1.6 ms in
+#: the later rounds (2026-12-21): start-up transients of the processes just started (six
+#: servers, four FD clients), not the configuration measured.
+ISOLATION_WARMUP_ROUNDS = 1
+
+
 def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir: Path,
                    big: bool, kind: str = "isolation") -> dict:
     """Part B: every configuration idle, with the closed-loop FD load, and alone (FD only).
@@ -515,7 +522,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                           RATE[0])
         runs = {key: {"idle": [], "loaded": []} for key in groups}
         throughput = {key: {"loaded": [], "alone": []} for key in groups}
-        for index in range(rounds):
+        for index in range(ISOLATION_WARMUP_ROUNDS + rounds):
             order = list(groups) if index % 2 == 0 else list(reversed(groups))
             for key in order:
                 group, load = groups[key], loads[key]
@@ -535,6 +542,9 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                     (load.responses - responses) * FD_POINTS / (time.perf_counter() - started))
                 load.stop()
                 driver.spin_until(lambda load=load: not load.outstanding, 30.0)
+        for key in groups:  # the warm-up rounds are not counted
+            for series in (*runs[key].values(), *throughput[key].values()):
+                del series[:ISOLATION_WARMUP_ROUNDS]
         for key in groups:
             result[key]["idle"] = summarise(bench, runs[key]["idle"])
             result[key]["loaded"] = summarise(bench, runs[key]["loaded"])
@@ -791,15 +801,40 @@ def _cost_table(cost: dict) -> list[str]:
 
 
 # ---------------------------------------------------------------------------------- report
+def cpu_ticks() -> list[int]:
+    """The machine's CPU time counters (``/proc/stat``'s ``cpu`` line, ticks); [] off Linux."""
+    try:
+        with open("/proc/stat") as stat:
+            return [int(field) for field in stat.readline().split()[1:]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_percent(before: list[int], after: list[int]) -> float:
+    """Share (%) of the machine's CPU time between two :func:`cpu_ticks` that the host took.
+
+    The 8th counter is "steal": time a virtual CPU was runnable while the hypervisor ran
+    something else: on a shared VM, one reason why a run's tail latencies differ from
+    another's. NaN where the counters are missing.
+    """
+    if len(before) < 8 or len(after) < 8:
+        return float("nan")
+    total = sum(after[:8]) - sum(before[:8])  # user nice system idle iowait irq softirq steal
+    return 100.0 * (after[7] - before[7]) / total if total > 0 else float("nan")
+
+
 def markdown(report: dict) -> str:
     """The report as markdown tables."""
     meta = report["meta"]
     lines = [f"# raw path / isolation bench {meta['date']}", "",
              f"{meta['machine']}; load average before {meta['load_before']}, after "
-             f"{meta['load_after']}; sleep-loop lateness p50/p99/max "
+             f"{meta['load_after']}; CPU time stolen by the host "
+             f"{meta.get('steal_pct', float('nan')):.1f} %; sleep-loop lateness p50/p99/max "
              f"{meta['sleep']['p50_us']:.0f}/{meta['sleep']['p99_us']:.0f}/"
              f"{meta['sleep']['max_us']:.0f} µs; {meta['rounds']} alternating rounds of "
-             f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz.", ""]
+             f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz"
+             + (f" (part B: after {ISOLATION_WARMUP_ROUNDS} warm-up round not counted)"
+                if "isolation" in report else "") + ".", ""]
     node = report.get("node")
     if node:
         lines += ["## N. Target 2: dynamics_node (raw_transport on / off) vs the typed echo, "
@@ -910,6 +945,7 @@ def main(argv: list[str] | None = None) -> int:
                    f"{platform.python_version()}, RMW "
                    f"{os.environ.get('RMW_IMPLEMENTATION', 'default (Fast DDS)')}",
         "load_before": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "cpu_ticks_before": cpu_ticks(),
         "rounds": rounds, "per_round": per_round, "rate_hz": options.rate}}
     print(f"[raw-path] logs in {log_dir}", flush=True)
     report["meta"]["sleep"] = bench.sleep_lateness(2000)
@@ -938,6 +974,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         driver.close()
     report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    report["meta"]["steal_pct"] = steal_percent(report["meta"].pop("cpu_ticks_before"),
+                                                cpu_ticks())
     options.output.mkdir(parents=True, exist_ok=True)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%S")
     for name in ("raw_path", f"raw_path-{stamp}"):

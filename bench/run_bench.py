@@ -239,11 +239,14 @@ class Driver:
             for index in range(count):
                 data = outgoing(index)
                 deadline = start + index * period_ns
-                while True:
-                    remaining = deadline - time.perf_counter_ns()
-                    if remaining <= 0:
-                        break
-                    time.sleep(remaining * 1e-9 if remaining > 200_000 else 0)
+                # Sleep to the deadline, never spin: a busy wait over the last 0.2 ms before
+                # each send was 20 % of a core at 1 kHz, taken from the servers measured on a
+                # 2-core machine. A send is then late by the sleep's overshoot (~0.06-0.1
+                # ms); the RTT is measured from the real send time, and the deadlines are
+                # absolute, so the rate stays the rate.
+                remaining = deadline - time.perf_counter_ns()
+                if remaining > 0:
+                    time.sleep(remaining * 1e-9)
                 send_ns[index] = time.perf_counter_ns()
                 publisher.publish(data)
             done.set()
