@@ -30,7 +30,12 @@ from robot_dynamics_ros.core.identification import (
 )
 from robot_dynamics_ros.core.model_loading import load_model
 from robot_dynamics_ros.core.payload import Payload
-from robot_dynamics_ros.core.recording import JointRecording, read_recording, write_rosbag
+from robot_dynamics_ros.core.recording import (
+    JointRecording,
+    RecordingError,
+    read_recording,
+    write_rosbag,
+)
 from robot_dynamics_ros.server.settings import settings_from_values
 from robot_dynamics_ros.tools import cli
 
@@ -259,7 +264,9 @@ def test_samples_that_repeat_a_time_are_dropped_and_counted(panda, tmp_path, cap
     np.savetxt(clean, rows, delimiter=",", header=header, comments="")
     copies = rows[::10].copy()
     copies[1::2, 1:] += 0.5  # every other repeat carries other values: the first one is kept
-    np.savetxt(repeated, np.vstack([rows, copies]), delimiter=",", header=header, comments="")
+    # Each copy right after its sample, as a republished message comes.
+    np.savetxt(repeated, np.insert(rows, np.arange(0, rows.shape[0], 10) + 1, copies, axis=0),
+               delimiter=",", header=header, comments="")
     reference, recording = read_recording(clean, names), read_recording(repeated, names)
     assert recording.repeated_times == copies.shape[0] and reference.repeated_times == 0
     assert (np.diff(recording.times) > 0).all()
@@ -272,6 +279,63 @@ def test_samples_that_repeat_a_time_are_dropped_and_counted(panda, tmp_path, cap
     status, report = run_cli(capsys, repeated, "--frame", FRAME, "--inertia")
     assert status == 0 and report["repeated_times"] == copies.shape[0]
     assert report["mass"] == expected.mass
+
+
+def _motion_csv(panda, path, edit=None):
+    """The dynamic-motion recording of the tests above as a CSV; ``edit(rows)`` first."""
+    names = RobotDynamics(panda).joint_names
+    times, q, v, effort = synthesise(panda, random_poses(panda, 12, seed=8), hold=2,
+                                     move=240, rate=200.0, seed=9)
+    rows = np.column_stack([times] + [a[:, j] for j in range(7) for a in (q, v, effort)])
+    if edit is not None:
+        rows = edit(rows)
+    header = ",".join(["t"] + [f"{n}.{f}" for n in names
+                               for f in ("position", "velocity", "effort")])
+    np.savetxt(path, rows, delimiter=",", header=header, comments="")
+    return names
+
+
+def test_samples_a_rounding_error_apart_count_as_one_time(panda, tmp_path):
+    """A copy 4.4e-16 s (or 1e-12 s) after its sample is the same time, not a 1e15 rad/s² step.
+
+    Exact repeats were dropped, but a copy whose time differed by float rounding stayed:
+    ``numpy.gradient`` over that step gave velocities of 8e15 rad/s and ``--model full``
+    wrote a calibration worse than the nominal model, exit 0. Steps under
+    ``MIN_STEP_FRACTION`` of the median step now count as the same time.
+    """
+    def near_copies(rows):
+        copies = rows[::10].copy()
+        copies[::2, 0] = np.nextafter(copies[::2, 0], np.inf)
+        copies[1::2, 0] += 1e-12
+        return np.insert(rows, np.arange(0, rows.shape[0], 10) + 1, copies, axis=0)
+    names = _motion_csv(panda, tmp_path / "clean.csv")
+    _motion_csv(panda, tmp_path / "near.csv", near_copies)
+    reference = read_recording(tmp_path / "clean.csv", names)
+    recording = read_recording(tmp_path / "near.csv", names)
+    assert recording.repeated_times == reference.count // 10 + (reference.count % 10 > 0)
+    for field in ("times", "positions", "velocities", "efforts"):
+        np.testing.assert_array_equal(getattr(recording, field), getattr(reference, field))
+
+
+def test_a_clock_that_jumps_back_is_refused(panda, tmp_path):
+    """Times that go back by more than MAX_BACKWARD_STEPS median steps in the read order.
+
+    Two recordings joined, or a clock reset: sorted by time, the samples of both interleave
+    and every derivative crosses between them. Reversed rows (every step back by one) are
+    only an order, and are read as before.
+    """
+    def jump_back(rows):
+        rows = rows.copy()
+        rows[500:, 0] -= 2.0
+        return rows
+    names = _motion_csv(panda, tmp_path / "back.csv", jump_back)
+    with pytest.raises(RecordingError, match=r"time goes back by 1\.995 s at sample 500"):
+        read_recording(tmp_path / "back.csv", names)
+    _motion_csv(panda, tmp_path / "reversed.csv", lambda rows: rows[::-1])
+    _motion_csv(panda, tmp_path / "clean.csv")
+    reversed_read = read_recording(tmp_path / "reversed.csv", names)
+    np.testing.assert_array_equal(reversed_read.times,
+                                  read_recording(tmp_path / "clean.csv", names).times)
 
 
 def test_still_poses_never_claim_an_inertia(panda):

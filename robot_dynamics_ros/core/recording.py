@@ -19,8 +19,10 @@ Two sources, both returning a :class:`JointRecording`:
 A sample must carry a position and an effort for every model joint (a message of other joints
 only, or without efforts, is skipped and counted in :attr:`JointRecording.skipped`). Positions,
 velocities and efforts come out as (N, dof) arrays in the order of the ``joint_names`` asked for,
-sorted by time. Of samples with the same time only the first is kept (counted in
-:attr:`JointRecording.repeated_times`): derivatives need time steps that are not 0.
+sorted by time. Of samples with the same time (closer than :data:`MIN_STEP_FRACTION` of the
+median step) only the first is kept, counted in :attr:`JointRecording.repeated_times`:
+derivatives need time steps that are not ~0. A jump back in time of more than
+:data:`MAX_BACKWARD_STEPS` median steps (a clock reset, two recordings joined) is refused.
 
 Example (a CSV of one joint ``j1`` without velocities: they are estimated, one-sided at the
 ends, central inside: ``(0.1 − 0) / 0.1``, ``(0.3 − 0) / 0.2``, ``(0.3 − 0.1) / 0.1``)::
@@ -47,6 +49,14 @@ from pathlib import Path
 
 import numpy as np
 
+#: Samples closer in time than this fraction of the median time step count as one time:
+#: a republished message, or a copy whose time differs by float rounding. A central
+#: difference over such a step divides by ~0 (4.4e-16 s gave velocities of 8e15 rad/s).
+MIN_STEP_FRACTION = 0.01
+#: A step back in time (in the order read) longer than this many median steps is a clock
+#: reset or two recordings joined: refused. Rows slightly out of order are sorted.
+MAX_BACKWARD_STEPS = 10.0
+
 
 class RecordingError(ValueError):
     """The recording cannot be read or does not hold the joints needed; says why."""
@@ -64,9 +74,10 @@ class JointRecording:
     :param velocities_recorded: False when :attr:`velocities` were estimated.
     :param skipped: messages/rows not usable (missing joints, no efforts, non-finite values).
     :param source: what was read (path and topic).
-    :param repeated_times: samples dropped because an earlier one has the same time (a
-        republished message): q̇ and q̈ are estimated from time differences, which must not
-        be 0. The first sample of a time is kept.
+    :param repeated_times: samples dropped because an earlier one has the same time (within
+        :data:`MIN_STEP_FRACTION` of the median step: a republished message, a copy):
+        q̇ and q̈ are estimated from time differences, which must not be ~0. The first
+        sample of a time is kept.
     """
 
     times: np.ndarray
@@ -103,8 +114,21 @@ def _finish(times, positions, velocities, efforts, joint_names, skipped, source,
                              f"joint of the model ({', '.join(joint_names)}); {skipped} skipped")
     times = np.asarray(times, dtype=float)
     order = np.argsort(times, kind="stable")
-    # Of samples with the same time, the first read is kept (a stable sort keeps their order).
-    first = np.concatenate(([True], np.diff(times[order]) > 0))
+    steps = np.diff(times[order])
+    positive = steps[steps > 0]
+    median_step = float(np.median(positive)) if positive.size else 0.0
+    read_steps = np.diff(times)
+    back = np.flatnonzero(read_steps < -MAX_BACKWARD_STEPS * median_step) if median_step else ()
+    if len(back):
+        at = int(back[0]) + 1
+        raise RecordingError(
+            f"{source}: time goes back by {-read_steps[at - 1]:.3f} s at sample {at} (of the "
+            f"usable ones, in the order read; the median step is {median_step:.4g} s): a "
+            "clock reset or two recordings joined, whose samples would interleave once sorted. "
+            "Split the recording there, or fix its times")
+    # Of samples with the same time (closer than MIN_STEP_FRACTION of the median step), the
+    # first read is kept: a stable sort keeps their order.
+    first = np.concatenate(([True], steps > MIN_STEP_FRACTION * median_step))
     repeated = int(order.size - np.count_nonzero(first))
     order = order[first]
     times = times[order]
