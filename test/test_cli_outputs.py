@@ -138,3 +138,36 @@ def test_excite_output_naming_a_directory_writes_into_it(tmp_path, monkeypatch, 
     assert sorted(path.name for path in directory.iterdir()) == [
         "excitation.csv", "excitation.yaml", "excitation_fourier.yaml"]
     assert sorted(path.name for path in tmp_path.iterdir()) == ["out"]
+
+
+def test_excite_output_ending_in_a_dot_component_is_a_directory(tmp_path, monkeypatch):
+    """``-o new/.`` is the directory ``new`` (``Path("new/.")`` is ``new``: it gave new.yaml)."""
+    monkeypatch.chdir(tmp_path)
+    assert cli.main([*EXCITE, "-o", "new/."]) == 0
+    assert sorted(path.name for path in (tmp_path / "new").iterdir()) == [
+        "excitation.csv", "excitation.yaml", "excitation_fourier.yaml"]
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["new"]
+    assert cli.main([*EXCITE, "-o", "new/sub/.."]) == 0  # new/sub/.. is new
+    assert sorted(path.name for path in (tmp_path / "new").iterdir()) == [
+        "excitation.csv", "excitation.yaml", "excitation_fourier.yaml", "sub"]
+
+
+@pytest.mark.parametrize("command", [EXCITE, ["identify", "ur5", "missing.csv"]],
+                         ids=["excite", "identify"])
+def test_an_empty_output_path_is_refused_before_any_work(command, capsys):
+    """``-o ""`` (an unset ``-o "$OUT"``): identify wrote nothing and said nothing, exit 0."""
+    with pytest.raises(SystemExit) as refused:
+        cli.main([*command, "-o", ""])
+    assert refused.value.code == 2
+    assert "an empty path" in capsys.readouterr().err
+
+
+def test_a_file_in_the_way_of_the_output_directory_is_named(tmp_path, capsys):
+    """A file where the output's directory should be: one line that says so, exit 2."""
+    (tmp_path / "afile").write_text("not a directory\n")
+    # The file is the directory itself (mkdir said "File exists"), or further up.
+    for output in (tmp_path / "afile" / "x", tmp_path / "afile" / "sub" / "x"):
+        assert cli.main([*EXCITE, "-o", str(output)]) == 2
+        error = capsys.readouterr().err
+        assert "not a directory" in error.lower() and "afile" in error, error
+    assert (tmp_path / "afile").read_text() == "not a directory\n"

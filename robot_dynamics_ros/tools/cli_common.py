@@ -199,6 +199,13 @@ class OutputSet:
                 shutil.copyfile(temporary, target)  # a bind-mounted file: in place
 
 
+def print_skipped(recording) -> None:
+    """Say how many messages or rows were not usable, if any."""
+    if recording.skipped:
+        print(f"skipped {recording.skipped} messages or rows without a finite time, position "
+              "and effort for every joint")
+
+
 def print_repeated_times(recording) -> None:
     """Say how many samples were dropped for repeating an earlier sample's time, if any."""
     if recording.repeated_times:
@@ -209,14 +216,34 @@ def print_repeated_times(recording) -> None:
 def in_directory(output: str, name: str) -> Path:
     """The path ``-o output`` means: ``output/name`` when ``output`` is a directory.
 
-    A path that ends with a separator (``out/``) or names an existing directory is a
-    directory; anything else is the path itself. ``-o out/`` had given
-    ``out.yaml`` (``Path("out/").name`` is ``out``) beside an empty ``out/``.
+    A path that ends with a separator (``out/``), in ``.`` or ``..`` (``new/.``), or names
+    an existing directory is a directory; anything else is the path itself. ``-o out/`` had
+    given ``out.yaml`` (``Path("out/").name`` is ``out``) beside an empty ``out/``.
     """
     path = Path(output)
-    if output.endswith(("/", os.sep)) or path.is_dir():
+    last = os.path.basename(output)
+    if not last or last in (os.curdir, os.pardir) or path.is_dir():
         return path / name
     return path
+
+
+def output_argument(text: str) -> str:
+    """``argparse`` type of ``-o``: a path, never empty (an unset ``-o "$OUT"`` wrote nothing)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path: give a file or directory")
+    return text
+
+
+def make_parent(path: Path) -> None:
+    """Create ``path``'s directory (and its parents) unless it exists; say so if a file is there.
+
+    ``mkdir(parents=True, exist_ok=True)`` answers a file in the way with "File exists".
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise NotADirectoryError(f"{path.parent}: not a directory (a file or a broken link "
+                                 "is in the way)") from None
 
 
 def write_text_atomically(path: Path, text: str) -> None:

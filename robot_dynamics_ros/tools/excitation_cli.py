@@ -48,6 +48,8 @@ from robot_dynamics_ros.tools.cli_common import (
     add_lock_argument,
     in_directory,
     load_robot,
+    make_parent,
+    output_argument,
 )
 
 #: The file name prefix of ``excite``'s outputs when ``-o`` is omitted or names a directory.
@@ -61,7 +63,7 @@ def add_excite_parser(commands) -> None:
         "excite", help="design an excitation trajectory for identify --model full",
         description=__doc__.split("\n\n")[0])
     parser.add_argument("robot", help="example-robot-data name (panda, ur5, ...) or URDF path")
-    parser.add_argument("-o", "--output", default=DEFAULT_PREFIX,
+    parser.add_argument("-o", "--output", default=DEFAULT_PREFIX, type=output_argument,
                         help="output prefix (default %(default)s): .yaml .csv .png "
                              "_fourier.yaml; a directory (out/, or one that exists) gets "
                              f"{DEFAULT_PREFIX}.* inside it")
@@ -171,7 +173,7 @@ def run_excite(args) -> int:
     if problems:  # cannot happen by construction; refuse rather than write a bad trajectory
         raise ValueError("designed trajectory violates limits: " + "; ".join(problems))
     prefix = in_directory(args.output, DEFAULT_PREFIX)
-    prefix.parent.mkdir(parents=True, exist_ok=True)
+    make_parent(prefix)
     outputs = {"trajectory": prefix.with_name(prefix.name + ".yaml"),
                "csv": prefix.with_name(prefix.name + ".csv"),
                "fourier": prefix.with_name(prefix.name + "_fourier.yaml")}

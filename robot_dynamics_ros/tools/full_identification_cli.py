@@ -44,7 +44,13 @@ from robot_dynamics_ros.core.full_identification import (
     node_parameters,
 )
 from robot_dynamics_ros.core.recording import read_recording
-from robot_dynamics_ros.tools.cli_common import OutputSet, load_robot, print_repeated_times
+from robot_dynamics_ros.tools.cli_common import (
+    OutputSet,
+    load_robot,
+    make_parent,
+    print_repeated_times,
+    print_skipped,
+)
 
 NOT_IDENTIFIED_EXIT = 3
 
@@ -304,7 +310,7 @@ def run_full_identify(args) -> int:
     written = []
     if result.identified and args.output:
         directory = Path(args.output)
-        directory.mkdir(parents=True, exist_ok=True)
+        make_parent(directory / "calibration.yaml")
         urdf_path = directory / f"{loaded.name}_calibrated.urdf"
         params_path = directory / "calibration.yaml"
         report_path = directory / "report.md"
@@ -327,6 +333,7 @@ def run_full_identify(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(result, loaded.name)
+        print_skipped(recording)
         print_repeated_times(recording)
         for path in written:
             print(f"wrote {path}")

@@ -48,7 +48,10 @@ from robot_dynamics_ros.tools.cli_common import (
     add_lock_argument,
     in_directory,
     load_robot,
+    make_parent,
+    output_argument,
     print_repeated_times,
+    print_skipped,
     print_table,
     write_text_atomically,
 )
@@ -77,7 +80,7 @@ def add_identify_parser(commands) -> None:
                         help="fit a scale of the model torque per joint")
     parser.add_argument("--inertia", action="store_true",
                         help="fit the inertia too (uses all samples, needs rich motion)")
-    parser.add_argument("-o", "--output",
+    parser.add_argument("-o", "--output", type=output_argument,
                         help="write the payload as a node params YAML (a directory, out/ or "
                              f"one that exists, gets {PAYLOAD_FILE} inside it)")
     parser.add_argument("--json", action="store_true", help="machine-readable report")
@@ -214,7 +217,7 @@ def run_identify(args) -> int:
     written = None
     output = in_directory(args.output, PAYLOAD_FILE) if args.output else None
     if result.payload is not None and output is not None:
-        output.parent.mkdir(parents=True, exist_ok=True)  # as excite does
+        make_parent(output)  # as excite does
         write_text_atomically(output, params_yaml(result, recording.source))
         written = str(output)
     if args.json:
@@ -229,8 +232,7 @@ def run_identify(args) -> int:
     else:
         _print_report(result, loaded.name, options)
         if recording.skipped:
-            print(f"skipped {recording.skipped} messages without every joint's position and "
-                  "effort")
+            print_skipped(recording)
         print_repeated_times(recording)
         if written:
             print(f"wrote {written}")
