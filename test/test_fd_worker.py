@@ -34,7 +34,7 @@ from robot_dynamics_ros.ros import fd_worker_process
 from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer
-from robot_dynamics_ros.server.mirror import ServerMirror, serving_state
+from robot_dynamics_ros.server.mirror import ServerMirror, ServingState, serving_state
 from robot_dynamics_ros.server.settings import PARAMETERS, settings_from_values
 
 KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
@@ -568,6 +568,55 @@ def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig,
     until_answered(rig, "after", ur5.joint_names, q, v, tau, lambda response, error: (
         error is None and np.allclose(accelerations(response), expected, rtol=1e-9, atol=1e-9)))
     assert rig.spin_until(lambda: "worker silent" not in rig.node.diagnostics_status().message)
+
+
+def test_a_node_that_does_not_read_never_blocks_its_worker(ros_env, tmp_path):
+    """The worker's heartbeats and counts never block it: it still stops on SIGTERM.
+
+    A node that stops reading (SIGSTOP, Ctrl-Z, a hang) let the socket fill up; the worker's
+    blocking ``send`` of its next heartbeat then held it inside its poll, answering nothing,
+    and a SIGTERM only set the stop flag (from a hostile review). The worker's end of the
+    socket gets the smallest send buffer here (a few frames) so that this happens in
+    seconds, not the ~2 minutes of the default buffer; the node side never reads.
+    """
+    import json
+    from multiprocessing.connection import Connection
+    import socket
+    import subprocess
+
+    parent, child = socket.socketpair()
+    child.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1)
+    topics = {"request": "/nr/fd/request", "response": "/nr/fd/response",
+              "error": "/nr/fd/error", "trajectory": "/nr/trajectory",
+              "trajectory_out": "/nr/trajectory_with_effort"}
+    with open(tmp_path / "worker.log", "w") as log:
+        worker = subprocess.Popen(
+            [sys.executable, "-m", "robot_dynamics_ros.ros.fd_worker_process",
+             "--fd", str(child.fileno()), "--parent", str(os.getpid()),
+             "--name", "nr_fd_worker", "--namespace", "/nr", "--hardware-id", "/nr/node",
+             "--topics", json.dumps(topics)],
+            pass_fds=(child.fileno(),), env=ros_env, cwd=REPO, stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True)
+    child.close()
+    connection = Connection(parent.detach())
+    try:
+        connection.send(("state", ServingState({"robot_description": planar_2r_urdf()},
+                                               planar_2r_urdf(), True)))
+        assert connection.poll(60.0) and connection.recv()[0] == "ready"
+        # Not read from now on: at 2 heartbeats/s a few seconds fill the small buffer.
+        time.sleep(8.0)
+        assert worker.poll() is None, (tmp_path / "worker.log").read_text()
+        worker.send_signal(signal.SIGTERM)
+        try:
+            status = worker.wait(5.0)
+        except subprocess.TimeoutExpired:
+            status = "still running 5 s after SIGTERM"
+        assert status == 0, (status, (tmp_path / "worker.log").read_text())
+    finally:
+        if worker.poll() is None:
+            worker.kill()
+            worker.wait()
+        connection.close()
 
 
 def test_worker_messages_are_read_without_blocking_on_a_partial_frame():

@@ -89,13 +89,15 @@ def frame(message) -> bytes:
 
 
 class StateSender:
-    """Node → worker states that never block the node's executor; only the newest is kept.
+    """Frames that never block their writer; only the newest is kept.
 
-    The socket is written without blocking (``O_NONBLOCK`` only around the write: the same
+    Node → worker states, and worker → node counts and heartbeats. The socket is written
+    without blocking (``O_NONBLOCK`` only around the write: the same
     descriptor is read blocking-free by ``Connection.poll``/``recv`` in the same thread). A
     frame that the socket did not take whole is finished first; a state that finds another
     one still waiting replaces it. So a worker that does not read (a long batch, stopped,
-    hung) leaves at most one frame in flight and one waiting, and the node goes on serving.
+    hung) leaves at most one frame in flight and one waiting, and the node goes on serving;
+    a node that does not read leaves its worker answering (and stoppable).
     """
 
     def __init__(self, fd: int):
@@ -428,9 +430,13 @@ class _WorkerNode(Node):
         self._sent_stats = None
         self._said_alive_at = 0.0
         try:
-            connection.send(("ready", os.getpid()))
+            connection.send(("ready", os.getpid()))  # the first frame: the socket is empty
         except OSError:  # the node stopped while this worker was starting
             self.parent_gone = True
+        # Counts and heartbeats never block (a node that does not read, e.g. stopped, would
+        # hold this worker inside a send, deaf to SIGTERM); the newest frame replaces one
+        # still waiting, and every frame says "alive" (the node notes any frame it reads).
+        self._sender = StateSender(connection.fileno())
 
     def _log(self, level: str, text: str) -> None:
         logger = self.get_logger()
@@ -452,9 +458,10 @@ class _WorkerNode(Node):
         now = time.monotonic()
         if now - self._said_alive_at >= HEARTBEAT_PERIOD:
             self._said_alive_at = now
-            self.send_stats()
+            self.send_stats(heartbeat=True)
+        else:
             try:
-                self.connection.send(("alive", None))
+                self._sender.flush()
             except OSError:
                 self.parent_gone = True
         self._check_parent()
@@ -491,17 +498,19 @@ class _WorkerNode(Node):
         except (EOFError, OSError):
             self.parent_gone = True
 
-    def send_stats(self) -> None:
-        """Send the counts if they changed.
+    def send_stats(self, heartbeat: bool = False) -> None:
+        """Send the counts if they changed, or always as the ``heartbeat``.
 
         Also called before an answer goes out, so that a peer that has the answer finds the
-        counts in the node (see :meth:`WorkerSupervisor.counts`).
+        counts in the node (see :meth:`WorkerSupervisor.counts`): the frame is written at
+        once unless the node has stopped reading, and then the newest counts go first when
+        it reads again.
         """
         stats = self.stats()
-        if stats == self._sent_stats:
+        if stats == self._sent_stats and not heartbeat:
             return
         try:
-            self.connection.send(("stats", stats))
+            self._sender.send(("stats", stats))
         except OSError:
             self.parent_gone = True
             return
