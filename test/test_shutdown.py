@@ -155,6 +155,41 @@ def test_an_interrupt_an_import_turns_into_another_exception_still_stops_quietly
         assert result.stderr.strip() == "robot-dynamics: interrupted", result.stderr
 
 
+#: A module whose import swallows the interrupt, as a weakref callback of importlib's module
+#: locks did in CI ("Exception ignored in: <function _get_module_lock.<locals>.cb>": the
+#: KeyboardInterrupt was printed and dropped, and lifecycle_dynamics_node then started and
+#: ran, deaf to that Ctrl-C, 1 run in ~100).
+SWALLOWING_MODULE = """
+import os, signal, time
+try:
+    os.kill(os.getpid(), signal.{signal_name})
+    time.sleep(5)
+except KeyboardInterrupt:
+    pass
+
+
+def main():
+    print("main ran", flush=True)
+    return 7
+"""
+
+
+@pytest.mark.parametrize("runner, signal_name, status", [
+    ("_run_node", "SIGTERM", 0), ("_run_node", "SIGINT", 0), ("_run_cli", "SIGINT", -2)])
+def test_an_interrupt_an_import_swallowed_still_stops_before_main(runner, signal_name, status,
+                                                                   tmp_path):
+    """The stop request is looked at once the imports are done: ``main`` never starts."""
+    (tmp_path / "swallowing.py").write_text(SWALLOWING_MODULE.format(signal_name=signal_name))
+    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+              "from robot_dynamics_ros.tools import entry_points\n"
+              f"sys.exit(entry_points.{runner}('swallowing'))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == status, (result.returncode, result.stdout, result.stderr)
+    assert "main ran" not in result.stdout, result.stdout
+    assert "Traceback" not in result.stderr, result.stderr
+
+
 #: The two ways the package's programs start: the console script, and the module that the
 #: package's own launchers (``tools/node_processes``) run with ``python -m``.
 STARTS = {"console script": lambda name: [str(Path(sys.executable).parent / name)],

@@ -68,10 +68,16 @@ def _run_node(module: str) -> int:
     Whatever the interrupt became: an extension module's import can turn it into another
     exception (numpy's: ``ImportError: PyCapsule_Import could not import module
     "datetime"``, a traceback seen in CI), so a stop request decides, not the exception type.
+    An import can also swallow it (a weakref callback of importlib's module locks printed
+    "Exception ignored ... KeyboardInterrupt" and the node then ran, deaf to that Ctrl-C):
+    the request is looked at again once the imports are done.
     """
     _install_stop_handler()
     try:
-        return importlib.import_module(module).main()
+        program = importlib.import_module(module)
+        if _stop_requested:  # an interrupt that the import swallowed: main never starts
+            return 0
+        return program.main()
     except BaseException:
         if _stop_requested:
             return 0
@@ -108,7 +114,9 @@ def _run_cli(module: str) -> int:
     _install_stop_handler((signal.SIGINT,))
     status = None
     try:
-        status = importlib.import_module(module).main()
+        program = importlib.import_module(module)
+        if not _stop_requested:  # see _run_node: an interrupt the import swallowed
+            status = program.main()
     except BaseException:
         if not _stop_requested:
             raise
