@@ -70,6 +70,15 @@ class Manager(ros_test_utils.RosRig):
             self.executor.spin_once(timeout_sec=0.01)
         return until() if until is not None else False
 
+    def wait_for_services(self, timeout=30.0):
+        """Both lifecycle services matched: a request sent before is lost.
+
+        Waiting for ``get_state`` alone let the first ``change_state`` go out before its
+        service was matched (CI: "did not answer" after 15 s, the rerun passed).
+        """
+        return all(client.wait_for_service(timeout_sec=timeout)
+                   for client in (self.get, self.change))
+
     def call(self, client, request, timeout=15.0):
         future = client.call_async(request)
         assert self.spin(timeout, future.done), f'{client.srv_name} did not answer'
@@ -96,7 +105,7 @@ def test_lifecycle_configure_activate_ramp_deactivate_cleanup_shutdown(tmp_path,
     process = start_node(tmp_path, ros_env, '-p', f'activation_ramp:={ramp}')
     try:
         manager = ros_rig(rig_type=Manager)
-        assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
+        assert manager.wait_for_services(), (tmp_path / 'node.log').read_text()
         assert manager.state() == 'unconfigured'
         manager.spin(0.3)
         assert not manager.gravity  # nothing loaded, nothing published
@@ -153,7 +162,7 @@ def test_configure_with_a_bad_model_fails_and_stays_unconfigured(tmp_path, ros_e
     process = start_node(tmp_path, ros_env, '-p', 'robot:=no_such_robot')
     try:
         manager = ros_rig(rig_type=Manager)
-        assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
+        assert manager.wait_for_services(), (tmp_path / 'node.log').read_text()
         assert not manager.transition(Transition.TRANSITION_CONFIGURE)
         assert manager.state() == 'unconfigured'
         assert 'no_such_robot' in (tmp_path / 'node.log').read_text()
@@ -182,7 +191,7 @@ def test_invalid_transition_requests_are_refused_and_the_node_lives(tmp_path, ro
         dict(ros_env, PYTHONPATH=str(ROOT)), tmp_path / 'node.log')
     try:
         manager = Manager(ros_context)
-        assert manager.get.wait_for_service(timeout_sec=30.0), (tmp_path / 'node.log').read_text()
+        assert manager.wait_for_services(), (tmp_path / 'node.log').read_text()
         for transition_id in (Transition.TRANSITION_ACTIVATE, Transition.TRANSITION_DEACTIVATE,
                               Transition.TRANSITION_CLEANUP, 99):
             assert not manager.transition(transition_id)
