@@ -190,6 +190,22 @@ def test_an_interrupt_an_import_swallowed_still_stops_before_main(runner, signal
     assert "Traceback" not in result.stderr, result.stderr
 
 
+def test_a_stop_swallowed_before_run_node_took_over_still_stops_the_node(ros_env):
+    """A stop that ``entry_points`` took and something then swallowed: the node stops at once.
+
+    The window is after the imports and before ``run_node`` installs its own handler.
+    """
+    script = ("import sys\n"
+              "from robot_dynamics_ros.tools import entry_points\n"
+              "entry_points._stop_requested = True  # taken, then swallowed\n"
+              "from rclpy.node import Node\n"
+              "from robot_dynamics_ros.ros.spinning import run_node\n"
+              "sys.exit(run_node(lambda: Node('swallowed_stop')))\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            env=ros_env, timeout=20)  # it spun for good before
+    assert result.returncode == 0, (result.returncode, result.stderr)
+
+
 #: The two ways the package's programs start: the console script, and the module that the
 #: package's own launchers (``tools/node_processes``) run with ``python -m``.
 STARTS = {"console script": lambda name: [str(Path(sys.executable).parent / name)],

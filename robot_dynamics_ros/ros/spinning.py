@@ -117,6 +117,8 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     previous = {number: signal.signal(number, lambda *_: stop.set())
                 for number in (signal.SIGINT, signal.SIGTERM)
                 if signal.getsignal(number) is not signal.SIG_IGN}
+    if stop_taken_before():
+        stop.set()
     node = spinner = None
     initialised = False  # a failed init must not shut down a context it did not make
     try:
@@ -154,6 +156,18 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
+
+
+def stop_taken_before() -> bool:
+    """Whether the console script's handler took a stop signal before :func:`run_node`'s.
+
+    ``tools.entry_points`` raises ``KeyboardInterrupt`` on a stop signal until this module's
+    handler replaces its own; something may swallow that interrupt (a weakref callback
+    prints "Exception ignored" and drops it), and the request would be lost. It is
+    remembered there, and honoured here. False when the program did not start through it.
+    """
+    entry_points = sys.modules.get("robot_dynamics_ros.tools.entry_points")
+    return bool(getattr(entry_points, "_stop_requested", False))
 
 
 class StopRequest:
