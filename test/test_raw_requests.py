@@ -55,13 +55,18 @@ def node_named(context, name: str, namespace: str, raw: bool, **parameters) -> D
                         parameter_overrides=overrides)
 
 
-#: The two nodes of a :class:`Pair`: (name, parameters of its own).
-RAW_AND_TYPED = (("fd_raw", {"forward_dynamics.raw_requests": True}),
-                 ("fd_typed", {"forward_dynamics.raw_requests": False}))
+#: The two nodes of a :class:`Pair`: (name, parameters of its own). ``worker`` is spelled
+#: out: its default is true, and without it the "in process" pair ran two workers (the
+#: in-process raw path went untested, and the writers below were not the answers' writers).
+RAW_AND_TYPED = (("fd_raw", {"forward_dynamics.raw_requests": True,
+                             "forward_dynamics.worker": False}),
+                 ("fd_typed", {"forward_dynamics.raw_requests": False,
+                               "forward_dynamics.worker": False}))
 #: The same, the first node's requests served by its worker process (fd_worker).
 WORKER_AND_TYPED = (("fd_raw", {"forward_dynamics.raw_requests": True,
                                 "forward_dynamics.worker": True}),
-                    ("fd_typed", {"forward_dynamics.raw_requests": False}))
+                    ("fd_typed", {"forward_dynamics.raw_requests": False,
+                                  "forward_dynamics.worker": False}))
 
 
 class Pair(ros_test_utils.RosRig):
@@ -122,6 +127,19 @@ class Pair(ros_test_utils.RosRig):
         assert self.spin_until(lambda: all(subscription.get_publisher_count() >= 1
                                            for subscription in self._answer_subscriptions),
                                timeout=30.0)
+        # And the other side of each match: a writer sends only to the readers that it has
+        # matched (the reader's match is not the writer's; an in-process answer was lost
+        # again in a full run). Visible for the nodes in this process; a worker's writers
+        # are in its own process.
+        answer_topics = {f"{base}/{topic}" for base in self.base.values()
+                         for topic in ("forward_dynamics/response", "forward_dynamics/error",
+                                       "trajectory_with_effort")}
+        writers = [publisher for node in (self.node, self.typed) for publisher in node.publishers
+                   if publisher.topic_name in answer_topics]
+        in_process = sum(not own.get("forward_dynamics.worker") for _, own in variants)
+        assert len(writers) == 3 * in_process, [w.topic_name for w in writers]
+        assert self.spin_until(lambda: all(writer.get_subscription_count() >= 1
+                                           for writer in writers), timeout=30.0)
 
     def send(self, request_id: str, data: bytes, topic: str = "request") -> None:
         """Publish the same bytes to both nodes (``topic``: ``request`` or ``trajectory``)."""
