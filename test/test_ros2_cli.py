@@ -179,8 +179,9 @@ def cli(ros2, ros_env, tmp_path):
                                  tries: int = 4, wait: float = 10.0) -> str:
             """Run ``command`` (a ``pub --once``) until the background echo ends; its output.
 
-            The answer to a request goes out once, to the readers its sender has matched by
-            then (volatile durability). The forward-dynamics worker, which answers, runs below
+            The answer to a request (or the inverse dynamics of a reference, published while it
+            is fresh) goes out to the readers its sender has matched by then (volatile
+            durability). The forward-dynamics worker, which answers, runs below
             the node's priority, and on a busy machine it matched a just-started echo only after
             it had answered: the echo waited for good (CI, "trajectory_with_effort did not
             end"). A user sends again; so does this.
@@ -260,9 +261,10 @@ def test_documented_node_commands(cli, probe):
     for topic in ("inverse_dynamics", "trajectory_with_effort", "forward_dynamics/response",
                   "forward_dynamics/error"):
         _wait_for_subscriber(node, executor, f"/robot_dynamics/{topic}", 1)
-    # Inverse dynamics is published while a reference is fresh (1 s).
-    cli.run(PUB_REFERENCE)
-    inverse = _echoed(cli.output(inverse_echo))
+    # Inverse dynamics is published while a reference is fresh (1 s): an echo that the node's
+    # writer matched only later saw nothing and waited for good (CI, "timed out after 60 s";
+    # the graph lists a reader before the writer has matched it). The reference goes again.
+    inverse = _echoed(cli.output_after_sending(inverse_echo, PUB_REFERENCE))
     qdd = np.array([0.0, 1.0, -0.5, 0.0, 0.0, 0.0])
     expected = ur5.inverse_dynamics(np.array(UR5_Q), np.zeros(6), qdd)
     if yaml.safe_load((REPO / "config/ur5.yaml").read_text())["robot_dynamics"][
