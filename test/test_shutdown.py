@@ -138,17 +138,23 @@ def main():
 """
 
 
+def run_entry_point(runner: str, module_text: str, directory: Path):
+    """``entry_points.<runner>`` of a module with ``module_text``, in a fresh interpreter."""
+    (directory / "signalled.py").write_text(module_text)
+    script = (f"import sys; sys.path.insert(0, {str(directory)!r})\n"
+              "from robot_dynamics_ros.tools import entry_points\n"
+              f"sys.exit(entry_points.{runner}('signalled'))\n")
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60)
+
+
 @pytest.mark.parametrize("runner, signal_name, status", [
     ("_run_node", "SIGTERM", 0), ("_run_node", "SIGINT", 0), ("_run_cli", "SIGINT", -2)])
 def test_an_interrupt_an_import_turns_into_another_exception_still_stops_quietly(
         runner, signal_name, status, tmp_path):
     """A stop request decides, not the type of the exception it became."""
-    (tmp_path / "converting.py").write_text(CONVERTING_MODULE.format(signal_name=signal_name))
-    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
-              "from robot_dynamics_ros.tools import entry_points\n"
-              f"sys.exit(entry_points.{runner}('converting'))\n")
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                            timeout=60)
+    result = run_entry_point(runner, CONVERTING_MODULE.format(signal_name=signal_name),
+                             tmp_path)
     assert result.returncode == status, (result.returncode, result.stderr)
     assert "Traceback" not in result.stderr, result.stderr
     if runner == "_run_cli":
@@ -179,12 +185,8 @@ def main():
 def test_an_interrupt_an_import_swallowed_still_stops_before_main(runner, signal_name, status,
                                                                    tmp_path):
     """The stop request is looked at once the imports are done: ``main`` never starts."""
-    (tmp_path / "swallowing.py").write_text(SWALLOWING_MODULE.format(signal_name=signal_name))
-    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
-              "from robot_dynamics_ros.tools import entry_points\n"
-              f"sys.exit(entry_points.{runner}('swallowing'))\n")
-    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                            timeout=60)
+    result = run_entry_point(runner, SWALLOWING_MODULE.format(signal_name=signal_name),
+                             tmp_path)
     assert result.returncode == status, (result.returncode, result.stdout, result.stderr)
     assert "main ran" not in result.stdout, result.stdout
     assert "Traceback" not in result.stderr, result.stderr
