@@ -58,18 +58,10 @@ from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from robot_dynamics_ros.ros import raw_requests
-from robot_dynamics_ros.ros.spinning import SPIN_SLICE
 from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
-#: How often the worker looks at the node (states, the node still there), s: ``run_node``'s
-#: watchdog asks ``_WorkerNode.poll`` as its ``done`` check at this period (a timer of its
-#: own was another wake-up of the same period: ~2 ms/s of the idle worker's 6.5). A state
-#: that matters to a request is read before the request is served (``before_request``), so
-#: this only bounds how soon an idle worker sees a change or its node's end. At 50 Hz the
-#: looks were two thirds of the idle worker's CPU (15 against 5 ms/s at 10 Hz, Panda).
-POLL_PERIOD = SPIN_SLICE
 #: How often the node looks at its worker (exit, messages, a state still to send), s. Each
 #: look is an executor wake-up of the node (~0.14 ms CPU here: 7 % of the 1 kHz path at 50 Hz).
 SUPERVISOR_POLL_PERIOD = 0.1
@@ -450,9 +442,14 @@ class _WorkerNode(Node):
     def poll(self) -> bool:
         """Apply new states, notice that the node is gone, say alive (and counts).
 
-        Called every POLL_PERIOD by ``run_node``'s watchdog as its ``done`` check: returns
-        ``parent_gone`` (True ends the spin). The counts are sent with each answer
-        (``on_answered``) and with the heartbeat: they only change while requests are served.
+        Called by ``run_node``'s watchdog as its ``done`` check, every ``SPIN_SLICE`` (0.1 s;
+        a timer of its own was another wake-up of the same period: ~2 ms/s of the idle
+        worker's 6.5): returns ``parent_gone`` (True ends the spin). A state that matters to
+        a request is read before the request is served (``before_request``), so the period
+        only bounds how soon an idle worker sees a change or its node's end (at 50 Hz the
+        looks were two thirds of the idle worker's CPU: 15 against 5 ms/s at 10 Hz, Panda).
+        The counts are sent with each answer (``on_answered``) and with the heartbeat: they
+        only change while requests are served.
         """
         self.read_states()
         now = time.monotonic()

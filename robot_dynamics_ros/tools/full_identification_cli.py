@@ -310,9 +310,9 @@ def run_full_identify(args) -> int:
     written = []
     if result.identified and args.output:
         directory = Path(args.output)
-        make_parent(directory / "calibration.yaml")
         urdf_path = directory / f"{loaded.name}_calibrated.urdf"
         params_path = directory / "calibration.yaml"
+        make_parent(params_path)
         report_path = directory / "report.md"
         json_path = directory / "identification.json"
         # One set: an interrupted rerun must not leave a new URDF beside the old calibration.

@@ -231,8 +231,7 @@ def run_identify(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_report(result, loaded.name, options)
-        if recording.skipped:
-            print_skipped(recording)
+        print_skipped(recording)
         print_repeated_times(recording)
         if written:
             print(f"wrote {written}")
