@@ -34,6 +34,8 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--points", type=int, required=True)
     parser.add_argument("--big", type=int, default=0)
     options = parser.parse_args(argv)
+    if hasattr(os, "sched_setscheduler"):  # a client from another terminal: not real-time,
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # whatever the bench is
     from raw_path_bench import fd_request
     import rclpy
     from rclpy.experimental import EventsExecutor

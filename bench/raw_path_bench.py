@@ -833,6 +833,8 @@ def markdown(report: dict) -> str:
              f"{meta['sleep']['p50_us']:.0f}/{meta['sleep']['p99_us']:.0f}/"
              f"{meta['sleep']['max_us']:.0f} µs; {meta['rounds']} alternating rounds of "
              f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz"
+             + (f"; driver and servers at SCHED_FIFO {meta['realtime_priority']}, the FD "
+                "client at SCHED_OTHER" if meta.get("realtime_priority") else "")
              + (f" (part B: after {ISOLATION_WARMUP_ROUNDS} warm-up round not counted)"
                 if "isolation" in report else "") + ".", ""]
     node = report.get("node")
@@ -927,8 +929,15 @@ def main(argv: list[str] | None = None) -> int:
                         "vs false, with target 1's PASS/FAIL")
     parser.add_argument("--only", nargs="*", default=[], metavar="GROUP",
                         help="run only these server groups of each part (e.g. node-worker)")
+    parser.add_argument("--realtime", type=int, default=0, metavar="PRIORITY",
+                        help="run the driver and every server at SCHED_FIFO PRIORITY (1-99), "
+                        "as a ros2_control deployment runs its control loop (chrt -f); the "
+                        "forward-dynamics client stays at SCHED_OTHER and the node's worker "
+                        "drops itself to SCHED_BATCH. Needs CAP_SYS_NICE or an rtprio limit")
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
+    if options.realtime:  # before any thread: DDS's threads and every server inherit it
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(options.realtime))
     if options.target1:
         options.skip = ["node", "cost", "big", "micro"]
     import run_bench as bench
@@ -946,7 +955,8 @@ def main(argv: list[str] | None = None) -> int:
                    f"{os.environ.get('RMW_IMPLEMENTATION', 'default (Fast DDS)')}",
         "load_before": " ".join(f"{x:.2f}" for x in os.getloadavg()),
         "cpu_ticks_before": cpu_ticks(),
-        "rounds": rounds, "per_round": per_round, "rate_hz": options.rate}}
+        "rounds": rounds, "per_round": per_round, "rate_hz": options.rate,
+        "realtime_priority": options.realtime}}
     print(f"[raw-path] logs in {log_dir}", flush=True)
     report["meta"]["sleep"] = bench.sleep_lateness(2000)
     message = bench.joint_state_message("panda")

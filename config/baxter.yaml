@@ -44,4 +44,5 @@ robot_dynamics:
       depth: 10
     raw_transport: true                   # CDR bytes in and out; false: typed
     max_joint_names: 4096
+    realtime_priority: 0
     diagnostics_period: 1.0

@@ -34,7 +34,7 @@ import functools
 import sys
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped, WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -45,7 +45,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.core.listing import listed
-from robot_dynamics_ros.ros import messages
+from robot_dynamics_ros.ros import messages, scheduling
 from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import (
@@ -187,6 +187,7 @@ class DynamicsTransport:
         self.on_parameters_applied: Callable[[list], None] = lambda parameters: None
         self.decorate_status: Callable[[DiagnosticStatus], None] = lambda status: None
         self._create_entities(settings.qos_depth, settings.raw_transport)
+        self._set_realtime_priority(settings.realtime_priority)  # the worker drops it
         if configured and not self.server.load_initial(time.monotonic()) \
                 and settings.has_model_source:
             raise StartupError(self.server.model_error)
@@ -203,6 +204,24 @@ class DynamicsTransport:
         self._stale_timer = None
         self._start_stale_timer()
         node.create_timer(settings.diagnostics_period, self.diagnostics_callback, clock=steady)
+
+    def _set_realtime_priority(self, priority: int) -> None:
+        """Every thread of the process at ``SCHED_FIFO`` ``priority`` (0: left as started).
+
+        After the entities: the middleware's threads exist by then. Refused, the node warns
+        once and runs on (as ros2_control's controller manager does).
+        """
+        if not priority:
+            return
+        refusal = scheduling.set_fifo_priority(priority)
+        if refusal is None:
+            self._logger.info(f"realtime_priority: every thread at SCHED_FIFO {priority}")
+            return
+        self._logger.warning(
+            f"realtime_priority {priority} refused ({refusal}): running at "
+            f"{scheduling.describe()}. Grant CAP_SYS_NICE or an rtprio limit of at least "
+            f"{priority} (/etc/security/limits.conf: '@realtime - rtprio 99'), or set "
+            "realtime_priority: 0")
 
     def _start_stale_timer(self) -> None:
         """(Re)start the stale watchdog at :func:`stale_check_period` of ``stale_timeout``."""
@@ -518,6 +537,7 @@ class DynamicsTransport:
         """The node's DiagnosticStatus: model, rates, latency, staleness, rejections."""
         status = messages.diagnostic_status(self.server.diagnostics(time.monotonic()),
                                             f"{self.node.get_name()}: dynamics")
+        status.values.append(KeyValue(key="scheduling", value=scheduling.describe()))
         if self._worker is not None:
             self._worker.decorate(status)
         self.decorate_status(status)

@@ -57,7 +57,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from robot_dynamics_ros.ros import raw_requests
+from robot_dynamics_ros.ros import raw_requests, scheduling
 from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
@@ -234,8 +234,12 @@ class WorkerSupervisor:
                    "--topics", json.dumps(asdict(self._topics))]
         # A session of its own: Ctrl-C in a terminal signals the foreground process group,
         # and the worker's lifetime is the node's (SIGTERM from close(), PDEATHSIG, EOF).
-        self._process = subprocess.Popen(command, env=environment, pass_fds=(child.fileno(),),
-                                         start_new_session=True)
+        # Not at the node's real-time priority, even while it starts up (realtime_priority,
+        # chrt): it lowers itself to SCHED_BATCH only once its interpreter runs.
+        with scheduling.normal_policy():
+            self._process = subprocess.Popen(command, env=environment,
+                                             pass_fds=(child.fileno(),),
+                                             start_new_session=True)
         child.close()
         self._connection = Connection(parent.detach())
         self._sender = StateSender(self._connection.fileno())

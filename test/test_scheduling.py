@@ -1,0 +1,221 @@
+"""``realtime_priority``: every thread of the node at SCHED_FIFO, its worker not.
+
+The threads' policies are read from the kernel (``sched_getscheduler`` on each thread id),
+in separate processes: a real-time policy is never set on the test process. Where this user
+may not set SCHED_FIFO (no ``CAP_SYS_NICE``, an ``rtprio`` limit of 0) those tests skip; the
+refusal path is tested everywhere with the calls recorded instead of made.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import psutil
+import pytest
+import ros_test_utils
+
+from robot_dynamics_ros.ros import scheduling
+
+REPO = Path(__file__).resolve().parents[1]
+PRIORITY = 7  # low: below the kernel's threaded IRQs (50) and any real-time task here
+
+
+def _fifo_allowed() -> bool:
+    """Whether this process may put a thread at SCHED_FIFO (tried on a throwaway thread)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    allowed = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    return allowed[0]
+
+
+needs_fifo = pytest.mark.skipif(
+    not _fifo_allowed(),
+    reason="this user may not set SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit >= 1)")
+
+_THREADS_SCRIPT = f"""
+import json, os, subprocess, sys, threading
+from robot_dynamics_ros.ros import scheduling
+CHILD = [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"]
+stop = threading.Event()
+waiting = [threading.Thread(target=stop.wait) for _ in range(2)]
+for thread in waiting:
+    thread.start()
+refusal = scheduling.set_fifo_priority({PRIORITY})
+threads = [scheduling.describe(tid) for tid in scheduling.thread_ids()]
+later = []
+thread = threading.Thread(target=lambda: later.append(scheduling.describe()))
+thread.start(); thread.join()
+with scheduling.normal_policy():
+    inside = scheduling.describe()
+    child_inside = int(subprocess.run(CHILD, capture_output=True, text=True).stdout)
+after = scheduling.describe()
+child_outside = int(subprocess.run(CHILD, capture_output=True, text=True).stdout)
+stop.set()
+print(json.dumps(dict(refusal=refusal, threads=threads, later=later[0], inside=inside,
+                      after=after, child_inside=child_inside, child_outside=child_outside)))
+"""
+
+
+@needs_fifo
+def test_every_thread_takes_the_priority_and_a_child_started_aside_does_not():
+    """Threads that exist get it, threads started later inherit it, a child in the block not.
+
+    ``sched_setscheduler`` on a process id changes one thread (Linux): the middleware's
+    threads, which deliver the samples, would have stayed behind with a call on the main
+    thread alone.
+    """
+    run = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], capture_output=True,
+                         text=True, cwd=REPO, timeout=60)
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout.splitlines()[-1])
+    assert result["refusal"] is None
+    assert len(result["threads"]) >= 3  # main and the two waiting threads
+    assert set(result["threads"]) == {f"SCHED_FIFO {PRIORITY}"}, result
+    assert result["later"] == f"SCHED_FIFO {PRIORITY}"
+    assert result["inside"] == "SCHED_OTHER"
+    assert result["child_inside"] == os.SCHED_OTHER
+    assert result["after"] == f"SCHED_FIFO {PRIORITY}"
+    assert result["child_outside"] == os.SCHED_FIFO  # what the block is there to prevent
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="no SCHED_FIFO on this platform")
+def test_a_refusal_is_reported_and_the_threads_already_set_are_set_back(monkeypatch):
+    """EPERM on the third thread: the first is set back; a thread that ended is skipped."""
+    calls = []
+
+    def fake_setscheduler(thread, policy, parameters):
+        calls.append((thread, policy, parameters.sched_priority))
+        if thread == 13 and policy == os.SCHED_FIFO:
+            raise PermissionError(1, "Operation not permitted")
+        if thread == 12:
+            raise ProcessLookupError(3, "No such process")
+
+    monkeypatch.setattr(scheduling, "thread_ids", lambda: [11, 12, 13, 14])
+    monkeypatch.setattr(scheduling.os, "sched_setscheduler", fake_setscheduler)
+    monkeypatch.setattr(scheduling.os, "sched_getscheduler", lambda thread: os.SCHED_OTHER)
+    monkeypatch.setattr(scheduling.os, "sched_getparam", lambda thread: os.sched_param(0))
+    assert scheduling.set_fifo_priority(30) == "Operation not permitted"
+    assert calls == [(11, os.SCHED_FIFO, 30), (12, os.SCHED_FIFO, 30),
+                     (13, os.SCHED_FIFO, 30), (11, os.SCHED_OTHER, 0)]
+
+
+def _policies(process: psutil.Process) -> set[str]:
+    return {scheduling.describe(thread.id) for thread in process.threads()}
+
+
+def _worker_of(node: psutil.Process, timeout: float) -> psutil.Process:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for child in node.children():
+            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
+                return child
+        time.sleep(0.1)
+    raise AssertionError("no worker process appeared")
+
+
+def _node_command(venv_bin: Path, namespace: str, *prefix: str) -> list[str]:
+    script = venv_bin / "dynamics_node"
+    command = ([str(script)] if script.exists()
+               else [sys.executable, "-m", "robot_dynamics_ros.ros.dynamics_node"])
+    return [*prefix, *command, "--ros-args", "-p", "robot:=ur5",
+            "-p", f"realtime_priority:={PRIORITY}", "-p", "diagnostics_period:=0.2",
+            "-r", f"__ns:={namespace}"]
+
+
+def _reported_scheduling(context, log: Path) -> str:
+    """The ``scheduling`` value of the node's /diagnostics once its worker runs."""
+    import rclpy
+
+    probe = rclpy.create_node("scheduling_probe", context=context)
+    executor = ros_test_utils.executor_with(context, probe)
+    statuses = ros_test_utils.collect(probe, DiagnosticArray, "/diagnostics", 10)
+
+    def reported():
+        for array in statuses:
+            for status in array.status:
+                values = {value.key: value.value for value in status.values}
+                if (status.name.endswith(": dynamics")
+                        and values.get("forward_dynamics_worker") == "running"):
+                    return values["scheduling"]
+        return None
+    try:
+        return ros_test_utils.spin_until_or_fail(
+            executor, reported, 60.0, lambda: log.read_text(errors="replace"))
+    finally:
+        ros_test_utils.shutdown(executor, probe)
+
+
+@needs_fifo
+def test_the_node_runs_at_the_priority_and_its_worker_at_sched_batch(
+        ros_env, venv_bin, tmp_path, ros_namespace, ros_context):
+    """``dynamics_node -p realtime_priority:=7`` as users run it.
+
+    Every thread of the node (executor and middleware) is at SCHED_FIFO 7 and
+    ``/diagnostics`` says so; every thread of its forward-dynamics worker is at SCHED_BATCH
+    (a batch at the node's priority would take a core from the torque path).
+    """
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(_node_command(venv_bin, ros_namespace), ros_env,
+                                           log, cwd=REPO)
+    try:
+        process = psutil.Process(node.pid)
+        worker = _worker_of(process, 30.0)
+        assert _reported_scheduling(ros_context, log) == f"SCHED_FIFO {PRIORITY}"
+        assert _policies(process) == {f"SCHED_FIFO {PRIORITY}"}, log.read_text()
+        assert _policies(worker) == {"SCHED_BATCH"}
+        assert f"every thread at SCHED_FIFO {PRIORITY}" in log.read_text()
+    finally:
+        ros_test_utils.kill_process_group(node)
+
+
+def _without_realtime_rights() -> list[str] | None:
+    """A command prefix under which SCHED_FIFO is refused (None: none found here)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    if not _fifo_allowed():
+        return []  # refused as things are
+    prlimit, setpriv = shutil.which("prlimit"), shutil.which("setpriv")
+    if prlimit is None or setpriv is None:
+        return None
+    # No rtprio allowance, and no CAP_SYS_NICE (which overrides it) after the exec.
+    return [prlimit, "--rtprio=0", "--", setpriv, "--bounding-set=-sys_nice",
+            "--inh-caps=-sys_nice"]
+
+
+def test_a_refused_priority_is_a_warning_and_the_node_runs_on(
+        ros_env, venv_bin, tmp_path, ros_namespace, ros_context):
+    """Without the right to SCHED_FIFO the node says how to grant it and serves as started."""
+    prefix = _without_realtime_rights()
+    if prefix is None:
+        pytest.skip("neither refused here nor prlimit and setpriv to take the right away")
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(_node_command(venv_bin, ros_namespace, *prefix),
+                                           ros_env, log, cwd=REPO)
+    try:
+        process = psutil.Process(node.pid)
+        assert _reported_scheduling(ros_context, log) == "SCHED_OTHER"
+        assert _policies(process) == {"SCHED_OTHER"}
+        text = log.read_text()
+        assert (f"realtime_priority {PRIORITY} refused (Operation not permitted): running at "
+                "SCHED_OTHER") in text, text
+        assert "rtprio" in text and "Traceback" not in text
+    finally:
+        ros_test_utils.kill_process_group(node)
