@@ -57,6 +57,8 @@ sys.path.insert(0, str(BENCH_DIR))
 
 import numpy as np  # noqa: E402
 
+from robot_dynamics_ros.ros import scheduling  # noqa: E402
+
 LOCKED = {"panda_finger_joint1": 0.02}
 FD_POINTS = 1000
 BIG_POINTS = 100_000
@@ -64,6 +66,8 @@ BIG_POINTS = 100_000
 RATE = [1000.0]
 #: ``--only``: the group keys to run (empty: all of the part's groups).
 ONLY: list[str] = []
+#: ``--node-parameter``: more ``-p NAME:=VALUE`` for the nodes that serve target 1's stream.
+NODE_PARAMETERS: list[str] = []
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -210,6 +214,11 @@ class Group:
         return [server.stop() for server in self.servers]
 
 
+#: Target 1's ``node-worker-fifo`` row: the node at SCHED_FIFO, below a ros2_control loop's
+#: default 50 (``realtime_priority``; the driver and the FD client stay at SCHED_OTHER).
+T1_PRIORITY = 40
+
+
 def selected(groups: dict[str, Group]) -> dict[str, Group]:
     """``groups`` without those ``--only`` leaves out (an ``--only`` naming none: an error)."""
     chosen = {key: group for key, group in groups.items() if not ONLY or key in ONLY}
@@ -249,17 +258,27 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
         }
     if kind == "target1":  # the node itself, forward dynamics in its worker or in process
         # The driver's stamps are sequence numbers, not times: no stamp age check.
+        more = [argument for parameter in NODE_PARAMETERS for argument in ("-p", parameter)]
+        fifo = {}
+        if scheduling.fifo_allowed():  # else the node would only warn: a default row
+            fifo["node-worker-fifo"] = Group(
+                f"node, forward_dynamics.worker: true, realtime_priority: {T1_PRIORITY}",
+                "/t1_fifo", [bench.node_server("/t1_fifo", "panda", "events",
+                                               ["-p", "forward_dynamics.worker:=true",
+                                                "-p", f"realtime_priority:={T1_PRIORITY}",
+                                                "-p", "stamp_check:=false", *more])])
         return {
             "node-worker": Group("node, forward_dynamics.worker: true", "/t1_worker", [
                 bench.node_server("/t1_worker", "panda", "events",
                                   ["-p", "forward_dynamics.worker:=true",
-                                   "-p", "stamp_check:=false"])]),
+                                   "-p", "stamp_check:=false", *more])]),
+            **fifo,
             "node-worker-2t": Group(
                 "node, forward_dynamics.worker: true, forward_dynamics.threads: 2",
                 "/t1_worker2", [bench.node_server("/t1_worker2", "panda", "events",
                                                   ["-p", "forward_dynamics.worker:=true",
                                                    "-p", "forward_dynamics.threads:=2",
-                                                   "-p", "stamp_check:=false"])]),
+                                                   "-p", "stamp_check:=false", *more])]),
             # The floor: the typed echo serves the stream (no validation, no dynamics) while
             # a node of its own serves the same FD load from its worker: what any Python
             # server's stream gets on this machine while that batch and its client run.
@@ -273,7 +292,7 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
                                  "/t1_inproc", [
                 bench.node_server("/t1_inproc", "panda", "events",
                                   ["-p", "forward_dynamics.worker:=false",
-                                   "-p", "stamp_check:=false"])]),
+                                   "-p", "stamp_check:=false", *more])]),
         }
     node = bench.node_server("/b_node", "panda", "events")
     worker_gravity = Server("worker gravity", "/b_worker", server_command("raw"))
@@ -347,6 +366,8 @@ def summarise(bench, runs: list[dict]) -> dict:
     received = summary["received"]
     cpu = sum(run["cpu_s"] for run in runs)
     summary["cpu_us_per_output"] = cpu / received * 1e6 if received else float("nan")
+    if all("steal_pct" in run for run in runs):  # part B's rounds: the host's share
+        summary["steal_pct"] = float(np.mean([run["steal_pct"] for run in runs]))
     return summary
 
 
@@ -527,12 +548,15 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
             for key in order:
                 group, load = groups[key], loads[key]
                 topics = [f"{group.namespace}/robot_dynamics/gravity"]
+                ticks = cpu_ticks()
                 runs[key]["idle"].append(driver.stream(group, message, topics, per_round,
                                                        RATE[0]))
+                runs[key]["idle"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
                 load.start()
-                started = time.perf_counter()
+                started, ticks = time.perf_counter(), cpu_ticks()
                 runs[key]["loaded"].append(driver.stream(group, message, topics, per_round,
                                                          RATE[0]))
+                runs[key]["loaded"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
                 throughput[key]["loaded"].append(
                     load.responses * FD_POINTS / (time.perf_counter() - started))
                 driver.spin_until(lambda: False, 1.0)  # FD alone, no stream
@@ -835,6 +859,8 @@ def markdown(report: dict) -> str:
              f"{meta['per_round']} messages at {meta.get('rate_hz', 1000):.0f} Hz"
              + (f"; driver and servers at SCHED_FIFO {meta['realtime_priority']}, the FD "
                 "client at SCHED_OTHER" if meta.get("realtime_priority") else "")
+             + (f"; the stream's nodes with {', '.join(meta['node_parameters'])}"
+                if meta.get("node_parameters") else "")
              + (f" (part B: after {ISOLATION_WARMUP_ROUNDS} warm-up round not counted)"
                 if "isolation" in report else "") + ".", ""]
     node = report.get("node")
@@ -898,6 +924,19 @@ def markdown(report: dict) -> str:
                     f"{value['idle']['rtt_p99_us']:.0f} {word[checks['p99']]} | "
                     f"{verdict['throughput_share']:.0%} {word[checks['throughput']]} | "
                     f"**{word[verdict['pass']]}** |")
+        if all("steal_pct" in r for value in isolation.values()
+               for r in value["rounds_loaded"]):
+            lines += ["", "Per round, p99 µs idle / loaded (CPU time the host stole during "
+                      "each stream, %):", "", "| FD served by | "
+                      + " | ".join(f"round {i + 1}" for i in range(len(
+                          next(iter(isolation.values()))["rounds_loaded"]))) + " |",
+                      "|---|" + "---|" * len(next(iter(isolation.values()))["rounds_loaded"])]
+            for value in isolation.values():
+                cells = [f"{idle['rtt_p99_us']:.0f} ({idle['steal_pct']:.1f}) / "
+                         f"{loaded['rtt_p99_us']:.0f} ({loaded['steal_pct']:.1f})"
+                         for idle, loaded in zip(value["rounds_idle"],
+                                                 value["rounds_loaded"], strict=True)]
+                lines.append(f"| {value['label']} | " + " | ".join(cells) + " |")
         if any("big_request" in value for value in isolation.values()):
             lines += ["", f"## B2. one {BIG_POINTS}-point FD request sent 0.5 s into a 4 s "
                       "stream", "",
@@ -934,6 +973,9 @@ def main(argv: list[str] | None = None) -> int:
                         "as a ros2_control deployment runs its control loop (chrt -f); the "
                         "forward-dynamics client stays at SCHED_OTHER and the node's worker "
                         "drops itself to SCHED_BATCH. Needs CAP_SYS_NICE or an rtprio limit")
+    parser.add_argument("--node-parameter", action="append", default=[],
+                        metavar="NAME:=VALUE", help="with --target1: one more parameter of "
+                        "the nodes that serve the stream (e.g. realtime_priority:=50)")
     parser.add_argument("--output", type=Path, default=BENCH_DIR / "results" / "local")
     options = parser.parse_args(argv[1:])
     if options.realtime:  # before any thread: DDS's threads and every server inherit it
@@ -944,6 +986,7 @@ def main(argv: list[str] | None = None) -> int:
 
     RATE[0] = options.rate
     ONLY[:] = options.only
+    NODE_PARAMETERS[:] = options.node_parameter
 
     rounds = options.rounds or (2 if options.quick else 4)
     per_round = options.per_round or (1500 if options.quick else 3000)
@@ -956,7 +999,8 @@ def main(argv: list[str] | None = None) -> int:
         "load_before": " ".join(f"{x:.2f}" for x in os.getloadavg()),
         "cpu_ticks_before": cpu_ticks(),
         "rounds": rounds, "per_round": per_round, "rate_hz": options.rate,
-        "realtime_priority": options.realtime}}
+        "realtime_priority": options.realtime,
+        "node_parameters": options.node_parameter}}
     print(f"[raw-path] logs in {log_dir}", flush=True)
     report["meta"]["sleep"] = bench.sleep_lateness(2000)
     message = bench.joint_state_message("panda")

@@ -14,7 +14,6 @@ from pathlib import Path
 import shutil
 import subprocess
 import sys
-import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -28,26 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 PRIORITY = 7  # low: below the kernel's threaded IRQs (50) and any real-time task here
 
 
-def _fifo_allowed() -> bool:
-    """Whether this process may put a thread at SCHED_FIFO (tried on a throwaway thread)."""
-    if not sys.platform.startswith("linux"):
-        return False
-    allowed = []
-
-    def probe() -> None:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            allowed.append(True)
-        except OSError:
-            allowed.append(False)
-    thread = threading.Thread(target=probe)
-    thread.start()
-    thread.join()
-    return allowed[0]
-
-
 needs_fifo = pytest.mark.skipif(
-    not _fifo_allowed(),
+    not scheduling.fifo_allowed(),
     reason="this user may not set SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit >= 1)")
 
 _THREADS_SCRIPT = f"""
@@ -190,7 +171,7 @@ def _without_realtime_rights() -> list[str] | None:
     """A command prefix under which SCHED_FIFO is refused (None: none found here)."""
     if not sys.platform.startswith("linux"):
         return None
-    if not _fifo_allowed():
+    if not scheduling.fifo_allowed():
         return []  # refused as things are
     prlimit, setpriv = shutil.which("prlimit"), shutil.which("setpriv")
     if prlimit is None or setpriv is None:

@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 import contextlib
 import os
+import threading
 
 #: Names of the Linux scheduling policies, for logs and diagnostics.
 POLICY_NAMES = {getattr(os, name): name for name in (
@@ -35,6 +36,27 @@ def thread_ids() -> list[int]:
         return sorted(int(entry) for entry in os.listdir("/proc/self/task"))
     except OSError:
         return [0]  # 0 = the calling thread
+
+
+def fifo_allowed() -> bool:
+    """Whether this process may put a thread at ``SCHED_FIFO`` (tried on a throwaway thread).
+
+    The probe thread takes priority 1 and ends; no other thread's policy changes.
+    """
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
+        return False
+    allowed = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+    thread = threading.Thread(target=probe, name="fifo_probe")
+    thread.start()
+    thread.join()
+    return allowed[0]
 
 
 def set_fifo_priority(priority: int) -> str | None:
