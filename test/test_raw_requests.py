@@ -423,10 +423,15 @@ def test_a_million_point_request_is_refused_while_the_torque_stream_is_served(
     # cores, so not every input is answered (typed: 609 in 36.5 s, 8 % of 200 Hz).
     assert len(during) >= 0.25 * 200 * (finished - started), (len(during), finished - started)
     assert gaps.max() < (MAX_GAP_WORKER if worker else MAX_GAP_IN_PROCESS), gaps.max()
-    # Who took the 200 MB: the worker's node alone, or the node itself.
-    takers = {info.node_name for info in rig.probe.get_subscriptions_info_by_topic(
-        f"{ros_namespace}/robot_dynamics/forward_dynamics/request")}
-    assert takers == ({"robot_dynamics_fd_worker"} if worker else {"robot_dynamics"}), takers
+    # Who took the 200 MB: the worker's node alone, or the node itself. The probe's graph is
+    # rebuilt from discovery, which the 200 MB on loopback delays: once (make test) it listed
+    # no subscription at all 0.3 s after the answer; it is asked again until it settles.
+    expected = {"robot_dynamics_fd_worker"} if worker else {"robot_dynamics"}
+
+    def takers() -> set[str]:
+        return {info.node_name for info in rig.probe.get_subscriptions_info_by_topic(
+            f"{ros_namespace}/robot_dynamics/forward_dynamics/request")}
+    assert rig.spin_until(lambda: takers() == expected, timeout=10.0), takers()
     # Counted once (joint_states that waited out a stall may add too_old: not asserted here).
     assert rig.spin_until(lambda: first_rejections(rig).get("bad_forward_dynamics_request")
                           == 1, timeout=5.0), first_rejections(rig)
