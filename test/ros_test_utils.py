@@ -16,6 +16,8 @@ import signal
 import subprocess
 import time
 
+import psutil
+
 #: Escalation used when a test is done with a node: SIGINT (its clean shutdown path), then
 #: SIGKILL if it has not exited after 10 s. Pairs of (signal, seconds to wait for the exit).
 STOP_SIGINT_THEN_SIGKILL = ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0))
@@ -82,6 +84,17 @@ def wait_until_node_is_up(name: str, timeout: float, message: str | Callable[[],
             shutdown(executor, node)
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def worker_of(node_process: psutil.Process, timeout: float) -> psutil.Process:
+    """The forward-dynamics worker child of ``node_process``, once it appears (or raise)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for child in node_process.children():
+            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
+                return child
+        time.sleep(0.1)
+    raise AssertionError("no worker process appeared")
 
 
 def collect(node, message_type, topic: str, qos) -> list:

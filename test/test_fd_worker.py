@@ -339,16 +339,6 @@ def test_the_lifecycle_gate_reaches_the_worker(ros_context, ros_rig, ur5):
                    lambda response, error: error is not None and "not active" in error.message)
 
 
-def _worker_of(node_process: psutil.Process, timeout: float) -> psutil.Process:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for child in node_process.children():
-            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
-                return child
-        time.sleep(0.1)
-    raise AssertionError("no worker process appeared")
-
-
 def _gone(process: psutil.Process, timeout: float) -> bool:
     try:
         process.wait(timeout)
@@ -366,7 +356,7 @@ def test_the_worker_never_outlives_its_node(ros_env, venv_bin, tmp_path, ros_nam
                 "-r", f"__ns:={ros_namespace}"]
     node = ros_test_utils.start_in_session(command, ros_env, tmp_path / "node.log", cwd=REPO)
     try:
-        worker = _worker_of(psutil.Process(node.pid), WORKER_START)
+        worker = ros_test_utils.worker_of(psutil.Process(node.pid), WORKER_START)
         # It runs on the node's network settings.
         environment = worker.environ()
         assert environment["ROS_DOMAIN_ID"] == ros_env["ROS_DOMAIN_ID"]
@@ -400,7 +390,7 @@ def test_ctrl_c_to_the_process_group_stops_node_and_worker_quietly(
     log = tmp_path / "node.log"
     node = ros_test_utils.start_in_session(command, ros_env, log, cwd=REPO)
     try:
-        worker = _worker_of(psutil.Process(node.pid), WORKER_START)
+        worker = ros_test_utils.worker_of(psutil.Process(node.pid), WORKER_START)
         if when == "running":
             time.sleep(5.0)  # its imports and model load take 1-3 s here
         os.killpg(node.pid, signal.SIGINT)  # what the terminal does on Ctrl-C

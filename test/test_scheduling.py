@@ -14,7 +14,6 @@ from pathlib import Path
 import shutil
 import subprocess
 import sys
-import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import psutil
@@ -102,16 +101,6 @@ def _policies(process: psutil.Process) -> set[str]:
     return {scheduling.describe(thread.id) for thread in process.threads()}
 
 
-def _worker_of(node: psutil.Process, timeout: float) -> psutil.Process:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for child in node.children():
-            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
-                return child
-        time.sleep(0.1)
-    raise AssertionError("no worker process appeared")
-
-
 def _node_command(venv_bin: Path, namespace: str, *prefix: str) -> list[str]:
     script = venv_bin / "dynamics_node"
     command = ([str(script)] if script.exists()
@@ -158,7 +147,7 @@ def test_the_node_runs_at_the_priority_and_its_worker_at_sched_batch(
                                            log, cwd=REPO)
     try:
         process = psutil.Process(node.pid)
-        worker = _worker_of(process, 30.0)
+        worker = ros_test_utils.worker_of(process, 30.0)
         assert _reported_scheduling(ros_context, log) == f"SCHED_FIFO {PRIORITY}"
         assert _policies(process) == {f"SCHED_FIFO {PRIORITY}"}, log.read_text()
         assert _policies(worker) == {"SCHED_BATCH"}
