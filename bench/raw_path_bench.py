@@ -260,7 +260,7 @@ def build_groups(bench, kind: str) -> dict[str, Group]:
         # The driver's stamps are sequence numbers, not times: no stamp age check.
         more = [argument for parameter in NODE_PARAMETERS for argument in ("-p", parameter)]
         fifo = {}
-        if scheduling.fifo_allowed():  # else the node would only warn: a default row
+        if scheduling.fifo_allowed(T1_PRIORITY):  # else the node only warns: a default row
             fifo["node-worker-fifo"] = Group(
                 f"node, forward_dynamics.worker: true, realtime_priority: {T1_PRIORITY}",
                 "/t1_fifo", [bench.node_server("/t1_fifo", "panda", "events",

@@ -14,6 +14,7 @@ from pathlib import Path
 import shutil
 import subprocess
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import psutil
@@ -27,7 +28,7 @@ PRIORITY = 7  # low: below the kernel's threaded IRQs (50) and any real-time tas
 
 
 needs_fifo = pytest.mark.skipif(
-    not scheduling.fifo_allowed(),
+    not scheduling.fifo_allowed(PRIORITY),
     reason="this user may not set SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit >= 1)")
 
 _THREADS_SCRIPT = f"""
@@ -97,6 +98,42 @@ def test_a_refusal_is_reported_and_the_threads_already_set_are_set_back(monkeypa
                      (13, os.SCHED_FIFO, 30), (11, os.SCHED_OTHER, 0)]
 
 
+@pytest.mark.parametrize("policies, expected", [
+    (["SCHED_FIFO 40"] * 3, "SCHED_FIFO 40 (all 3 threads)"),
+    (["SCHED_OTHER"], "SCHED_OTHER"),
+    (["SCHED_FIFO 40"] + ["SCHED_OTHER"] * 17, "SCHED_OTHER: 17 threads, SCHED_FIFO 40: 1 thread"),
+])
+def test_the_summary_counts_every_thread(monkeypatch, policies, expected):
+    """``chrt -p PID`` changes the main thread only: one policy per thread would hide that."""
+    monkeypatch.setattr(scheduling, "thread_ids", lambda: list(range(len(policies))))
+    monkeypatch.setattr(scheduling, "describe", lambda thread: policies[thread])
+    assert scheduling.summary() == expected
+
+
+def test_a_chrt_on_the_process_id_shows_as_mixed_threads():
+    """The real thing: ``chrt -f -p`` on a process with threads moves its main thread alone."""
+    if not scheduling.fifo_allowed() or shutil.which("chrt") is None:
+        pytest.skip("needs chrt and the right to SCHED_FIFO")
+    script = ("import sys, threading, time\n"
+              "from robot_dynamics_ros.ros import scheduling\n"
+              "stop = threading.Event()\n"
+              "for _ in range(2): threading.Thread(target=stop.wait).start()\n"
+              "print('ready', flush=True); sys.stdin.readline()\n"
+              "print(scheduling.summary(), flush=True); stop.set()\n")
+    child = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        assert child.stdout.readline().strip() == "ready"
+        subprocess.run(["chrt", "-f", "-p", str(PRIORITY), str(child.pid)], check=True)
+        child.stdin.write("\n")
+        child.stdin.flush()
+        assert child.stdout.readline().strip() == (
+            f"SCHED_OTHER: 2 threads, SCHED_FIFO {PRIORITY}: 1 thread")
+    finally:
+        child.kill()
+        child.wait()
+
+
 def _policies(process: psutil.Process) -> set[str]:
     return {scheduling.describe(thread.id) for thread in process.threads()}
 
@@ -148,10 +185,15 @@ def test_the_node_runs_at_the_priority_and_its_worker_at_sched_batch(
     try:
         process = psutil.Process(node.pid)
         worker = ros_test_utils.worker_of(process, 30.0)
-        assert _reported_scheduling(ros_context, log) == f"SCHED_FIFO {PRIORITY}"
+        reported = _reported_scheduling(ros_context, log)
+        assert reported.startswith(f"SCHED_FIFO {PRIORITY} (all "), reported
         assert _policies(process) == {f"SCHED_FIFO {PRIORITY}"}, log.read_text()
         assert _policies(worker) == {"SCHED_BATCH"}
-        assert f"every thread at SCHED_FIFO {PRIORITY}" in log.read_text()
+        text = log.read_text()
+        assert f"every thread at SCHED_FIFO {PRIORITY}" in text
+        # Jazzy's controller manager runs its loop at SCHED_FIFO only on a PREEMPT_RT kernel:
+        # elsewhere this node would run above it, and says so.
+        assert ("on a kernel that is not PREEMPT_RT" in text) is not scheduling.realtime_kernel()
     finally:
         ros_test_utils.kill_process_group(node)
 
@@ -181,11 +223,92 @@ def test_a_refused_priority_is_a_warning_and_the_node_runs_on(
                                            ros_env, log, cwd=REPO)
     try:
         process = psutil.Process(node.pid)
-        assert _reported_scheduling(ros_context, log) == "SCHED_OTHER"
+        reported = _reported_scheduling(ros_context, log)
+        assert reported.startswith("SCHED_OTHER (all "), reported
+        assert reported.endswith(
+            f"; realtime_priority {PRIORITY} refused: Operation not permitted"), reported
         assert _policies(process) == {"SCHED_OTHER"}
         text = log.read_text()
         assert (f"realtime_priority {PRIORITY} refused (Operation not permitted): running at "
                 "SCHED_OTHER") in text, text
         assert "rtprio" in text and "Traceback" not in text
+    finally:
+        ros_test_utils.kill_process_group(node)
+
+
+_INHERITED_SCRIPT = """
+from robot_dynamics_ros.ros import scheduling
+print(scheduling.describe(), scheduling.fifo_allowed(), flush=True)
+with scheduling.normal_policy():
+    pass
+print(scheduling.describe(), flush=True)
+"""
+
+
+def test_a_policy_inherited_without_the_right_to_it_is_kept():
+    """``chrt -f 30`` by root, then the right dropped (a service manager's way to start it).
+
+    The thread may keep SCHED_FIFO 30 but not take it again: normal_policy used to drop it
+    to SCHED_OTHER around the worker's start and fail, silently, to restore it (found by
+    review). fifo_allowed now answers for taking the policy, not for keeping it, and
+    ``chrt -R`` (reset on fork) is read as the policy it flags. The node's own threads under
+    the same prefix: :func:`test_an_inherited_policy_survives_the_worker_start`.
+    """
+    prefix = _without_realtime_rights()
+    if not prefix or shutil.which("chrt") is None:
+        pytest.skip("needs chrt, prlimit and setpriv, as root")
+    for flags, policy in ((["-f"], "SCHED_FIFO 30"), (["-R", "-f"], "SCHED_FIFO 30")):
+        run = subprocess.run(["chrt", *flags, "30", *prefix, sys.executable, "-c",
+                              _INHERITED_SCRIPT], capture_output=True, text=True, cwd=REPO,
+                             timeout=60)
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.split("\n")[:2] == [f"{policy} False", policy], (flags, run.stdout)
+
+
+@pytest.mark.parametrize("priority", [0, PRIORITY], ids=["as_started", "lowered"])
+def test_an_inherited_policy_survives_the_worker_start(
+        ros_env, venv_bin, tmp_path, ros_namespace, ros_context, priority):
+    """The node under ``chrt -f 30`` without the right to SCHED_FIFO: its threads keep it.
+
+    Before the fix the executor's thread was at SCHED_OTHER after the worker started, as
+    were the threads it started later, and /diagnostics said SCHED_OTHER.
+    """
+    prefix = _without_realtime_rights()
+    if not prefix or shutil.which("chrt") is None:
+        pytest.skip("needs chrt, prlimit and setpriv, as root")
+    command = _node_command(venv_bin, ros_namespace, "chrt", "-f", "30", *prefix)
+    command[command.index(f"realtime_priority:={PRIORITY}")] = f"realtime_priority:={priority}"
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(command, ros_env, log, cwd=REPO)
+    expected = f"SCHED_FIFO {priority or 30}"
+    try:
+        process = psutil.Process(node.pid)
+        worker = ros_test_utils.worker_of(process, 30.0)
+        reported = _reported_scheduling(ros_context, log)
+        assert reported.startswith(f"{expected} (all "), reported
+        assert _policies(process) == {expected}, log.read_text()
+        assert _policies(worker) == {"SCHED_BATCH"}
+    finally:
+        ros_test_utils.kill_process_group(node)
+
+
+@pytest.mark.skipif(not scheduling.fifo_allowed(50), reason="needs the right to SCHED_FIFO 50")
+def test_a_priority_that_can_take_the_cpu_from_the_loop_is_warned_about(
+        ros_env, venv_bin, tmp_path, ros_namespace):
+    """At 50 (ros2_control's default loop priority) and with the batch in process: warnings."""
+    command = _node_command(venv_bin, ros_namespace)
+    command[command.index(f"realtime_priority:={PRIORITY}")] = "realtime_priority:=50"
+    command += ["-p", "forward_dynamics.worker:=false", "-p", "forward_dynamics.threads:=1"]
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(command, ros_env, log, cwd=REPO)
+    try:
+        deadline = time.monotonic() + 30.0
+        while "thread(s), each holding a core" not in log.read_text():
+            assert node.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        text = log.read_text()
+        assert "realtime_priority 50 is not below 50, ros2_control's default" in text
+        assert ("a batch runs at SCHED_FIFO 50 in this process, on 1 thread(s)") in text
+        assert _policies(psutil.Process(node.pid)) == {"SCHED_FIFO 50"}
     finally:
         ros_test_utils.kill_process_group(node)

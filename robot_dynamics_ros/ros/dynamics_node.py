@@ -78,6 +78,7 @@ from robot_dynamics_ros.server.dynamics_server import (
     DynamicsServer,
     Outputs,
     Rejection,
+    batch_threads,
     stale_check_period,
 )
 from robot_dynamics_ros.server.lifecycle import ACTIVATION_RAMP
@@ -187,7 +188,8 @@ class DynamicsTransport:
         self.on_parameters_applied: Callable[[list], None] = lambda parameters: None
         self.decorate_status: Callable[[DiagnosticStatus], None] = lambda status: None
         self._create_entities(settings.qos_depth, settings.raw_transport)
-        self._set_realtime_priority(settings.realtime_priority)  # the worker drops it
+        self._set_realtime_priority(settings.realtime_priority,
+                                    settings.forward_dynamics_worker)  # the worker drops it
         if configured and not self.server.load_initial(time.monotonic()) \
                 and settings.has_model_source:
             raise StartupError(self.server.model_error)
@@ -205,23 +207,48 @@ class DynamicsTransport:
         self._start_stale_timer()
         node.create_timer(settings.diagnostics_period, self.diagnostics_callback, clock=steady)
 
-    def _set_realtime_priority(self, priority: int) -> None:
+    def _set_realtime_priority(self, priority: int, worker: bool) -> None:
         """Every thread of the process at ``SCHED_FIFO`` ``priority`` (0: left as started).
 
         After the entities: the middleware's threads exist by then. Refused, the node warns
-        once and runs on (as ros2_control's controller manager does).
+        once and runs on (as ros2_control's controller manager does). Set, it warns where
+        the setting may take the CPU from what it should not: the control loop it feeds (a
+        kernel that is not PREEMPT_RT, or a priority not below ros2_control's default 50),
+        or every core but one for a whole batch (forward dynamics in this process).
         """
+        self._scheduling_refused = ""  # appended to /diagnostics' scheduling value
         if not priority:
             return
         refusal = scheduling.set_fifo_priority(priority)
         if refusal is None:
             self._logger.info(f"realtime_priority: every thread at SCHED_FIFO {priority}")
+            if priority >= 50:
+                self._logger.warning(
+                    f"realtime_priority {priority} is not below 50, ros2_control's default "
+                    "thread_priority (and the kernel's threaded interrupts on PREEMPT_RT): "
+                    "this node may delay the control loop it feeds")
+            if not worker:
+                self._logger.warning(
+                    f"realtime_priority with forward_dynamics.worker false: a batch runs "
+                    f"at SCHED_FIFO {priority} in this process, on "
+                    f"{batch_threads(self.server.settings.forward_dynamics_threads)} "
+                    "thread(s), each holding a core until the batch ends")
+            if not scheduling.realtime_kernel():
+                self._logger.warning(
+                    "realtime_priority on a kernel that is not PREEMPT_RT "
+                    "(/sys/kernel/realtime): ros2_control's controller manager (Jazzy) runs "
+                    "its loop at SCHED_FIFO only on a real-time kernel, so here it runs at "
+                    f"SCHED_OTHER, below this node at SCHED_FIFO {priority}. Keep "
+                    "realtime_priority below the loop it feeds, or at 0")
             return
+        self._scheduling_refused = f"; realtime_priority {priority} refused: {refusal}"
         self._logger.warning(
             f"realtime_priority {priority} refused ({refusal}): running at "
             f"{scheduling.describe()}. Grant CAP_SYS_NICE or an rtprio limit of at least "
-            f"{priority} (/etc/security/limits.conf: '@realtime - rtprio 99'), or set "
-            "realtime_priority: 0")
+            f"{priority} (/etc/security/limits.conf: '@realtime - rtprio 99' for a group "
+            "'realtime' the user is in, then log in again; systemd: LimitRTPRIO=99; docker: "
+            "--cap-add SYS_NICE --ulimit rtprio=99), or set realtime_priority: 0. See "
+            "docs/ros2_control.md")
 
     def _start_stale_timer(self) -> None:
         """(Re)start the stale watchdog at :func:`stale_check_period` of ``stale_timeout``."""
@@ -537,7 +564,8 @@ class DynamicsTransport:
         """The node's DiagnosticStatus: model, rates, latency, staleness, rejections."""
         status = messages.diagnostic_status(self.server.diagnostics(time.monotonic()),
                                             f"{self.node.get_name()}: dynamics")
-        status.values.append(KeyValue(key="scheduling", value=scheduling.describe()))
+        status.values.append(KeyValue(key="scheduling", value=scheduling.summary()
+                                      + self._scheduling_refused))
         if self._worker is not None:
             self._worker.decorate(status)
         self.decorate_status(status)

@@ -18,9 +18,11 @@ the policy it was started with, saying so once.
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterator
 import contextlib
 import os
+from pathlib import Path
 import threading
 
 #: Names of the Linux scheduling policies, for logs and diagnostics.
@@ -28,6 +30,13 @@ POLICY_NAMES = {getattr(os, name): name for name in (
     "SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE", "SCHED_FIFO", "SCHED_RR")
     if hasattr(os, name)}
 _REALTIME = {getattr(os, name) for name in ("SCHED_FIFO", "SCHED_RR") if hasattr(os, name)}
+#: The flag ``chrt -R`` adds to a policy (children start at the normal policy); not a policy.
+_RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+
+def policy_of(thread: int = 0) -> int:
+    """The scheduling policy of ``thread`` (0: the caller), without ``SCHED_RESET_ON_FORK``."""
+    return os.sched_getscheduler(thread) & ~_RESET_ON_FORK
 
 
 def thread_ids() -> list[int]:
@@ -38,10 +47,13 @@ def thread_ids() -> list[int]:
         return [0]  # 0 = the calling thread
 
 
-def fifo_allowed() -> bool:
-    """Whether this process may put a thread at ``SCHED_FIFO`` (tried on a throwaway thread).
+def fifo_allowed(priority: int = 1) -> bool:
+    """Whether a thread of this process may go from the normal policy to ``SCHED_FIFO``.
 
-    The probe thread takes priority 1 and ends; no other thread's policy changes.
+    Tried at ``priority`` on a throwaway thread. The probe first drops to ``SCHED_OTHER``
+    (always allowed): a process that inherited a real-time policy may keep it without the
+    right to take it again, and that right is what :func:`normal_policy` and
+    :func:`set_fifo_priority` need. No other thread changes.
     """
     if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
         return False
@@ -49,7 +61,8 @@ def fifo_allowed() -> bool:
 
     def probe() -> None:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             allowed.append(True)
         except OSError:
             allowed.append(False)
@@ -89,11 +102,43 @@ def describe(thread: int = 0) -> str:
     """The policy and priority of ``thread`` (0: the caller), e.g. ``"SCHED_FIFO 50"``."""
     if not hasattr(os, "sched_getscheduler"):
         return "unknown"
-    policy = os.sched_getscheduler(thread)
+    policy = policy_of(thread)
     name = POLICY_NAMES.get(policy, str(policy))
     if policy in _REALTIME:
         return f"{name} {os.sched_getparam(thread).sched_priority}"
     return name
+
+
+def summary() -> str:
+    """The policies of all threads of this process, for ``/diagnostics``.
+
+    ``"SCHED_FIFO 40 (all 18 threads)"`` when they agree, else each policy with its count,
+    most threads first (``"SCHED_OTHER: 17 threads, SCHED_FIFO 40: 1 thread"``: e.g. after
+    ``chrt -p`` on the process id, which changes its main thread only).
+    """
+    counts: Counter[str] = Counter()
+    for thread in thread_ids():
+        try:
+            counts[describe(thread)] += 1
+        except OSError:  # the thread ended since the listing
+            continue
+    if len(counts) == 1:
+        (policy, count), = counts.items()
+        return f"{policy} (all {count} threads)" if count > 1 else policy
+    return ", ".join(f"{policy}: {count} thread{'s' if count > 1 else ''}"
+                     for policy, count in counts.most_common())
+
+
+def realtime_kernel() -> bool:
+    """Whether the kernel is PREEMPT_RT (``/sys/kernel/realtime`` reads 1).
+
+    realtime_tools' ``has_realtime_kernel`` reads the same file; ros2_control's Jazzy
+    controller manager puts its loop at ``SCHED_FIFO`` only when it reads 1.
+    """
+    try:
+        return Path("/sys/kernel/realtime").read_text().strip() == "1"
+    except OSError:
+        return False
 
 
 @contextlib.contextmanager
@@ -101,20 +146,21 @@ def normal_policy() -> Iterator[None]:
     """The calling thread at ``SCHED_OTHER`` inside the block, then as before.
 
     A process inherits the policy of the thread that forks it: a child started in this block
-    does not start at a real-time priority. Outside a real-time policy (or where the policy
-    cannot be changed) the block runs unchanged.
+    does not start at a real-time priority. The block runs unchanged outside a real-time
+    policy, and where the thread could not take its policy back afterwards: a process that
+    inherited ``SCHED_FIFO`` (``chrt``, then privileges dropped) without the right to set
+    it. Its thread keeps the policy; the child then starts at it (a forward-dynamics worker
+    lowers itself within ~50 ms).
     """
-    if not hasattr(os, "sched_getscheduler") or os.sched_getscheduler(0) not in _REALTIME:
+    if not hasattr(os, "sched_getscheduler") or policy_of(0) not in _REALTIME:
         yield
         return
     policy, parameters = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    except OSError:
+    if not fifo_allowed(parameters.sched_priority):
         yield
         return
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     try:
         yield
     finally:
-        with contextlib.suppress(OSError):  # back up needs the same right that set it
-            os.sched_setscheduler(0, policy, parameters)
+        os.sched_setscheduler(0, policy, parameters)  # allowed: fifo_allowed said so

@@ -277,12 +277,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "joint_states messages with more names are refused unread.",
               int_range=(1, 1_000_000)),
     ParamSpec("realtime_priority", 0, T.INTEGER,
-              "SCHED_FIFO priority (1-99) of every thread of this node, as ros2_control's "
-              "thread_priority runs its loop; 0: the policy it was started with (e.g. by "
-              "chrt). Needs CAP_SYS_NICE or an rtprio limit (limits.conf); refused, the node "
-              "warns and runs on as started. The forward-dynamics worker lowers itself to "
-              "SCHED_BATCH either way; with forward_dynamics.worker false a batch runs at "
-              "this priority.", read_only=True, int_range=(0, 99)),
+              "SCHED_FIFO priority (1-99) of every thread of the node's process, set once at "
+              "start-up, as ros2_control's thread_priority runs its loop; keep it below that "
+              "loop's. 0: the policy it was started with (e.g. by chrt). Needs CAP_SYS_NICE "
+              "or an rtprio limit (limits.conf); refused, the node warns and runs on as "
+              "started. The forward-dynamics worker lowers itself to SCHED_BATCH either way; "
+              "with forward_dynamics.worker false a batch runs at this priority.",
+              read_only=True, int_range=(0, 99)),
     ParamSpec("diagnostics_period", 1.0, T.DOUBLE,
               "Period of /diagnostics, s.", read_only=True, float_range=(0.05, 60.0)),
     ParamSpec("stamp_check", True, T.BOOL,
