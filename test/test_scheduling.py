@@ -112,7 +112,7 @@ def test_the_summary_counts_every_thread(monkeypatch, policies, expected):
 
 def test_a_chrt_on_the_process_id_shows_as_mixed_threads():
     """The real thing: ``chrt -f -p`` on a process with threads moves its main thread alone."""
-    if not scheduling.fifo_allowed() or shutil.which("chrt") is None:
+    if not scheduling.fifo_allowed(PRIORITY) or shutil.which("chrt") is None:
         pytest.skip("needs chrt and the right to SCHED_FIFO")
     script = ("import sys, threading, time\n"
               "from robot_dynamics_ros.ros import scheduling\n"
@@ -134,8 +134,54 @@ def test_a_chrt_on_the_process_id_shows_as_mixed_threads():
         child.wait()
 
 
+def test_a_rollback_that_is_refused_names_the_threads(monkeypatch):
+    """A thread lowered from an inherited priority may not go back up: said, not hidden."""
+    reset = getattr(os, "SCHED_RESET_ON_FORK", 0)
+
+    def fake_setscheduler(thread, policy, parameters):
+        if thread == 12 or (thread == 11 and parameters.sched_priority == 30):
+            raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(scheduling, "thread_ids", lambda: [11, 12])
+    monkeypatch.setattr(scheduling.os, "sched_setscheduler", fake_setscheduler)
+    monkeypatch.setattr(scheduling.os, "sched_getscheduler", lambda thread: os.SCHED_FIFO | reset)
+    monkeypatch.setattr(scheduling.os, "sched_getparam", lambda thread: os.sched_param(30))
+    assert scheduling.set_fifo_priority(7) == (
+        "Operation not permitted; threads 11 stay at SCHED_FIFO 7: not allowed back to their "
+        "policy")
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_RESET_ON_FORK"), reason="Linux only")
+def test_reset_on_fork_is_kept_and_needs_no_drop(monkeypatch):
+    """``chrt -R``: children start at SCHED_OTHER anyway, and the flag cannot be cleared.
+
+    Without CAP_SYS_NICE the kernel refuses to clear it: normal_policy used to try (found by
+    review), and set_fifo_priority now asks for SCHED_FIFO with the flag kept.
+    """
+    flagged = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+    calls = []
+    monkeypatch.setattr(scheduling, "thread_ids", lambda: [21])
+    monkeypatch.setattr(scheduling.os, "sched_getscheduler", lambda thread: flagged)
+    monkeypatch.setattr(scheduling.os, "sched_getparam", lambda thread: os.sched_param(30))
+    monkeypatch.setattr(scheduling.os, "sched_setscheduler",
+                        lambda thread, policy, parameters: calls.append(
+                            (thread, policy, parameters.sched_priority)))
+    with scheduling.normal_policy():
+        pass
+    assert calls == []
+    assert scheduling.describe() == "SCHED_FIFO 30"
+    assert scheduling.set_fifo_priority(20) is None
+    assert calls == [(21, flagged, 20)]
+
+
 def _policies(process: psutil.Process) -> set[str]:
-    return {scheduling.describe(thread.id) for thread in process.threads()}
+    policies = set()
+    for thread in process.threads():
+        try:
+            policies.add(scheduling.describe(thread.id))
+        except OSError:  # it ended since the listing (a probe thread, a worker's start)
+            continue
+    return policies
 
 
 def _node_command(venv_bin: Path, namespace: str, *prefix: str) -> list[str]:
@@ -191,9 +237,6 @@ def test_the_node_runs_at_the_priority_and_its_worker_at_sched_batch(
         assert _policies(worker) == {"SCHED_BATCH"}
         text = log.read_text()
         assert f"every thread at SCHED_FIFO {PRIORITY}" in text
-        # Jazzy's controller manager runs its loop at SCHED_FIFO only on a PREEMPT_RT kernel:
-        # elsewhere this node would run above it, and says so.
-        assert ("on a kernel that is not PREEMPT_RT" in text) is not scheduling.realtime_kernel()
     finally:
         ros_test_utils.kill_process_group(node)
 
@@ -255,8 +298,8 @@ def test_a_policy_inherited_without_the_right_to_it_is_kept():
     the same prefix: :func:`test_an_inherited_policy_survives_the_worker_start`.
     """
     prefix = _without_realtime_rights()
-    if not prefix or shutil.which("chrt") is None:
-        pytest.skip("needs chrt, prlimit and setpriv, as root")
+    if not prefix or not scheduling.fifo_allowed(30) or shutil.which("chrt") is None:
+        pytest.skip("needs chrt, prlimit and setpriv, and the right to SCHED_FIFO 30")
     for flags, policy in ((["-f"], "SCHED_FIFO 30"), (["-R", "-f"], "SCHED_FIFO 30")):
         run = subprocess.run(["chrt", *flags, "30", *prefix, sys.executable, "-c",
                               _INHERITED_SCRIPT], capture_output=True, text=True, cwd=REPO,
@@ -274,8 +317,8 @@ def test_an_inherited_policy_survives_the_worker_start(
     were the threads it started later, and /diagnostics said SCHED_OTHER.
     """
     prefix = _without_realtime_rights()
-    if not prefix or shutil.which("chrt") is None:
-        pytest.skip("needs chrt, prlimit and setpriv, as root")
+    if not prefix or not scheduling.fifo_allowed(30) or shutil.which("chrt") is None:
+        pytest.skip("needs chrt, prlimit and setpriv, and the right to SCHED_FIFO 30")
     command = _node_command(venv_bin, ros_namespace, "chrt", "-f", "30", *prefix)
     command[command.index(f"realtime_priority:={PRIORITY}")] = f"realtime_priority:={priority}"
     log = tmp_path / "node.log"

@@ -213,8 +213,8 @@ class DynamicsTransport:
         After the entities: the middleware's threads exist by then. Refused, the node warns
         once and runs on (as ros2_control's controller manager does). Set, it warns where
         the setting may take the CPU from what it should not: the control loop it feeds (a
-        kernel that is not PREEMPT_RT, or a priority not below ros2_control's default 50),
-        or every core but one for a whole batch (forward dynamics in this process).
+        priority not below ros2_control's default 50), or every core but one for a whole
+        batch (forward dynamics in this process).
         """
         self._scheduling_refused = ""  # appended to /diagnostics' scheduling value
         if not priority:
@@ -233,18 +233,11 @@ class DynamicsTransport:
                     f"at SCHED_FIFO {priority} in this process, on "
                     f"{batch_threads(self.server.settings.forward_dynamics_threads)} "
                     "thread(s), each holding a core until the batch ends")
-            if not scheduling.realtime_kernel():
-                self._logger.warning(
-                    "realtime_priority on a kernel that is not PREEMPT_RT "
-                    "(/sys/kernel/realtime): ros2_control's controller manager (Jazzy) runs "
-                    "its loop at SCHED_FIFO only on a real-time kernel, so here it runs at "
-                    f"SCHED_OTHER, below this node at SCHED_FIFO {priority}. Keep "
-                    "realtime_priority below the loop it feeds, or at 0")
             return
         self._scheduling_refused = f"; realtime_priority {priority} refused: {refusal}"
         self._logger.warning(
             f"realtime_priority {priority} refused ({refusal}): running at "
-            f"{scheduling.describe()}. Grant CAP_SYS_NICE or an rtprio limit of at least "
+            f"{scheduling.summary()}. Grant CAP_SYS_NICE or an rtprio limit of at least "
             f"{priority} (/etc/security/limits.conf: '@realtime - rtprio 99' for a group "
             "'realtime' the user is in, then log in again; systemd: LimitRTPRIO=99; docker: "
             "--cap-add SYS_NICE --ulimit rtprio=99), or set realtime_priority: 0. See "

@@ -236,7 +236,7 @@ class WorkerSupervisor:
         # and the worker's lifetime is the node's (SIGTERM from close(), PDEATHSIG, EOF).
         # Not at the node's real-time priority, even while it starts up (realtime_priority,
         # chrt): it lowers itself to SCHED_BATCH only once its interpreter runs.
-        with scheduling.normal_policy():
+        with scheduling.normal_policy(self._logger.warning):
             self._process = subprocess.Popen(command, env=environment,
                                              pass_fds=(child.fileno(),),
                                              start_new_session=True)

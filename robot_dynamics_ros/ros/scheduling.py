@@ -19,10 +19,9 @@ the policy it was started with, saying so once.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 import contextlib
 import os
-from pathlib import Path
 import threading
 
 #: Names of the Linux scheduling policies, for logs and diagnostics.
@@ -75,26 +74,40 @@ def fifo_allowed(priority: int = 1) -> bool:
 def set_fifo_priority(priority: int) -> str | None:
     """Every thread of this process at ``SCHED_FIFO`` ``priority`` (1-99).
 
+    A thread's ``SCHED_RESET_ON_FORK`` flag (``chrt -R``) is kept: without ``CAP_SYS_NICE``
+    the kernel refuses to clear it.
+
     :returns: None when every thread took it, else why not (``"Operation not permitted"``,
-        or that this platform has no ``SCHED_FIFO``); the threads are then as they were,
-        except any taken before the refusal, which are set back to the calling thread's
-        policy. A thread that ends meanwhile is skipped.
+        or that this platform has no ``SCHED_FIFO``); the threads are then as they were: those
+        taken before the refusal are set back to their own policy, and any that cannot be
+        (one lowered from a higher inherited priority, without the right to raise it again)
+        are named in the reason. A thread that ends meanwhile is skipped.
     """
     if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_FIFO"):
         return "this platform has no SCHED_FIFO"
-    before = os.sched_getscheduler(0), os.sched_getparam(0)
-    done = []
+    done = []  # (thread, its policy and parameters before)
     for thread in thread_ids():
         try:
-            os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(priority))
+            policy, parameters = os.sched_getscheduler(thread), os.sched_getparam(thread)
+            os.sched_setscheduler(thread, os.SCHED_FIFO | (policy & _RESET_ON_FORK),
+                                  os.sched_param(priority))
         except ProcessLookupError:  # the thread ended since the listing
             continue
         except OSError as error:
-            for taken in done:
-                with contextlib.suppress(OSError):
-                    os.sched_setscheduler(taken, before[0], before[1])
-            return error.strerror or str(error)
-        done.append(thread)
+            reason = error.strerror or str(error)
+            stuck = []
+            for taken, policy, parameters in done:
+                try:
+                    os.sched_setscheduler(taken, policy, parameters)
+                except ProcessLookupError:
+                    continue
+                except OSError:
+                    stuck.append(str(taken))
+            if stuck:
+                reason += (f"; threads {', '.join(stuck)} stay at SCHED_FIFO {priority}: "
+                           "not allowed back to their policy")
+            return reason
+        done.append((thread, policy, parameters))
     return None
 
 
@@ -102,11 +115,14 @@ def describe(thread: int = 0) -> str:
     """The policy and priority of ``thread`` (0: the caller), e.g. ``"SCHED_FIFO 50"``."""
     if not hasattr(os, "sched_getscheduler"):
         return "unknown"
-    policy = policy_of(thread)
+    return describe_policy(os.sched_getscheduler(thread), os.sched_getparam(thread))
+
+
+def describe_policy(policy: int, parameters: os.sched_param) -> str:
+    """``"SCHED_FIFO 50"``, ``"SCHED_OTHER"``: a policy (its reset-on-fork flag ignored)."""
+    policy &= ~_RESET_ON_FORK
     name = POLICY_NAMES.get(policy, str(policy))
-    if policy in _REALTIME:
-        return f"{name} {os.sched_getparam(thread).sched_priority}"
-    return name
+    return f"{name} {parameters.sched_priority}" if policy in _REALTIME else name
 
 
 def summary() -> str:
@@ -129,30 +145,21 @@ def summary() -> str:
                      for policy, count in counts.most_common())
 
 
-def realtime_kernel() -> bool:
-    """Whether the kernel is PREEMPT_RT (``/sys/kernel/realtime`` reads 1).
-
-    realtime_tools' ``has_realtime_kernel`` reads the same file; ros2_control's Jazzy
-    controller manager puts its loop at ``SCHED_FIFO`` only when it reads 1.
-    """
-    try:
-        return Path("/sys/kernel/realtime").read_text().strip() == "1"
-    except OSError:
-        return False
-
-
 @contextlib.contextmanager
-def normal_policy() -> Iterator[None]:
+def normal_policy(warn: Callable[[str], object] = lambda text: None) -> Iterator[None]:
     """The calling thread at ``SCHED_OTHER`` inside the block, then as before.
 
     A process inherits the policy of the thread that forks it: a child started in this block
     does not start at a real-time priority. The block runs unchanged outside a real-time
-    policy, and where the thread could not take its policy back afterwards: a process that
+    policy; with ``SCHED_RESET_ON_FORK`` set (children start at the normal policy anyway);
+    and where the thread could not take its policy back afterwards: a process that
     inherited ``SCHED_FIFO`` (``chrt``, then privileges dropped) without the right to set
     it. Its thread keeps the policy; the child then starts at it (a forward-dynamics worker
-    lowers itself within ~50 ms).
+    lowers itself within ~50 ms). Should the policy still not come back (the right taken
+    away meanwhile), ``warn`` is called with what happened.
     """
-    if not hasattr(os, "sched_getscheduler") or policy_of(0) not in _REALTIME:
+    if (not hasattr(os, "sched_getscheduler") or policy_of(0) not in _REALTIME
+            or os.sched_getscheduler(0) & _RESET_ON_FORK):
         yield
         return
     policy, parameters = os.sched_getscheduler(0), os.sched_getparam(0)
@@ -163,4 +170,8 @@ def normal_policy() -> Iterator[None]:
     try:
         yield
     finally:
-        os.sched_setscheduler(0, policy, parameters)  # allowed: fifo_allowed said so
+        try:
+            os.sched_setscheduler(0, policy, parameters)
+        except OSError as error:
+            warn(f"this thread stays at SCHED_OTHER: its {describe_policy(policy, parameters)} "
+                 f"could not be set again ({error.strerror or error})")
