@@ -25,7 +25,11 @@ B. **Isolation**: loss and RTT percentiles of the 1 kHz gravity stream while a c
    the gravity server then doing gravity only (raw),
    ``worker-nice``  the same with the worker at ``nice 10`` (the control path wins the CPU).
    With ``--target1``: the real ``dynamics_node`` with ``forward_dynamics.worker`` true and
-   false, judged PASS/FAIL against issue 12 target 1's limits.
+   false (and, where SCHED_FIFO 40 is allowed, with ``realtime_priority: 40``), judged
+   PASS/FAIL against issue 12 target 1's limits, with the host's steal of CPU time per
+   stream (``/proc/stat``). ``--realtime N`` runs the driver and every server at SCHED_FIFO
+   N (the FD client at SCHED_OTHER); ``--node-parameter NAME:=VALUE`` adds a parameter to
+   the nodes that serve target 1's stream.
 
 Run: ``.venv/bin/python bench/raw_path_bench.py [--quick]`` (``--skip cost isolation big
 micro``: part N alone). Results go to ``bench/results/local/`` (or ``--output``):
