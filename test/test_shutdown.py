@@ -180,16 +180,62 @@ def main():
 """
 
 
+
+
+#: A module whose import gets the interrupt inside a weakref callback, where Python cannot
+#: raise it (as in importlib's module locks): the interpreter printed "Exception ignored in:
+#: <function on_collected ...>" with a KeyboardInterrupt traceback (CI, 3.12, 1 run in ~100).
+UNRAISABLE_MODULE = """
+import os, signal, weakref
+
+
+class Referent:
+    pass
+
+
+def on_collected(reference):
+    os.kill(os.getpid(), signal.{signal_name})
+    for _ in range(100000):  # the handler runs here, inside the callback
+        pass
+
+
+referent = Referent()
+reference = weakref.ref(referent, on_collected)
+del referent
+
+
+def main():
+    print("main ran", flush=True)
+    return 7
+"""
+
+
+@pytest.mark.parametrize("module", ["swallowing", "unraisable"])
 @pytest.mark.parametrize("runner, signal_name, status", [
     ("_run_node", "SIGTERM", 0), ("_run_node", "SIGINT", 0), ("_run_cli", "SIGINT", -2)])
 def test_an_interrupt_an_import_swallowed_still_stops_before_main(runner, signal_name, status,
-                                                                   tmp_path):
-    """The stop request is looked at once the imports are done: ``main`` never starts."""
-    result = run_entry_point(runner, SWALLOWING_MODULE.format(signal_name=signal_name),
-                             tmp_path)
+                                                                   module, tmp_path):
+    """The stop request is looked at once the imports are done: ``main`` never starts.
+
+    Swallowed by an ``except`` or by the interpreter (a weakref callback): either way no
+    traceback and no "Exception ignored" (that one printed before the unraisable hook).
+    """
+    text = {"swallowing": SWALLOWING_MODULE, "unraisable": UNRAISABLE_MODULE}[module]
+    result = run_entry_point(runner, text.format(signal_name=signal_name), tmp_path)
     assert result.returncode == status, (result.returncode, result.stdout, result.stderr)
     assert "main ran" not in result.stdout, result.stdout
-    assert "Traceback" not in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr, \
+        result.stderr
+
+
+def test_an_unraisable_error_that_is_not_a_stop_is_still_printed(tmp_path):
+    """The hook keeps only the stop's interrupt quiet: a real error in a callback prints."""
+    module = UNRAISABLE_MODULE.replace(
+        "    os.kill(os.getpid(), signal.{signal_name})\n", "    raise ValueError('broken')\n")
+    result = run_entry_point("_run_node", module, tmp_path)
+    assert result.returncode == 7, (result.returncode, result.stderr)
+    assert "main ran" in result.stdout
+    assert "Exception ignored" in result.stderr and "ValueError: broken" in result.stderr
 
 
 def test_a_stop_swallowed_before_run_node_took_over_still_stops_the_node(ros_env):

@@ -49,11 +49,30 @@ def _request_stop(signal_number, frame) -> None:
 def _install_stop_handler(numbers=STOP_SIGNALS) -> None:
     """Raise ``KeyboardInterrupt`` (and remember the request) on these signals.
 
-    Only where Python's default is in force: a signal the parent ignored stays ignored.
+    Only where Python's default is in force: a signal the parent ignored stays ignored. The
+    interrupt can land where Python cannot raise it, in a weakref callback of importlib's
+    module locks: the interpreter then printed "Exception ignored in: ... KeyboardInterrupt"
+    with a traceback (CI, 3.12). :func:`_quiet_unraisable` keeps that one quiet; the request
+    is remembered and honoured once the imports are done.
     """
     for number in numbers:
         if signal.getsignal(number) in (signal.SIG_DFL, signal.default_int_handler):
             signal.signal(number, _request_stop)
+    if sys.unraisablehook is not _quiet_unraisable:
+        global _previous_unraisablehook
+        _previous_unraisablehook = sys.unraisablehook
+        sys.unraisablehook = _quiet_unraisable
+
+
+#: The ``sys.unraisablehook`` that :func:`_quiet_unraisable` passes everything else on to.
+_previous_unraisablehook = sys.unraisablehook
+
+
+def _quiet_unraisable(unraisable) -> None:
+    """``sys.unraisablehook``: this module's own stop interrupt is not printed, all else is."""
+    if _stop_requested and isinstance(unraisable.exc_value, KeyboardInterrupt):
+        return
+    _previous_unraisablehook(unraisable)
 
 
 def _ignore_stop_signals() -> None:
