@@ -180,8 +180,6 @@ def main():
 """
 
 
-
-
 #: A module whose import gets the interrupt inside a weakref callback, where Python cannot
 #: raise it (as in importlib's module locks): the interpreter printed "Exception ignored in:
 #: <function on_collected ...>" with a KeyboardInterrupt traceback (CI, 3.12, 1 run in ~100).
@@ -194,9 +192,7 @@ class Referent:
 
 
 def on_collected(reference):
-    os.kill(os.getpid(), signal.{signal_name})
-    for _ in range(100000):  # the handler runs here, inside the callback
-        pass
+    os.kill(os.getpid(), signal.{signal_name})  # the handler runs as this returns
 
 
 referent = Referent()
@@ -231,7 +227,9 @@ def test_an_interrupt_an_import_swallowed_still_stops_before_main(runner, signal
 def test_an_unraisable_error_that_is_not_a_stop_is_still_printed(tmp_path):
     """The hook keeps only the stop's interrupt quiet: a real error in a callback prints."""
     module = UNRAISABLE_MODULE.replace(
-        "    os.kill(os.getpid(), signal.{signal_name})\n", "    raise ValueError('broken')\n")
+        "    os.kill(os.getpid(), signal.{signal_name})  # the handler runs as this returns\n",
+        "    raise ValueError('broken')\n")
+    assert "ValueError" in module
     result = run_entry_point("_run_node", module, tmp_path)
     assert result.returncode == 7, (result.returncode, result.stderr)
     assert "main ran" in result.stdout
@@ -455,3 +453,20 @@ def test_a_node_under_a_joint_states_flood_stops_on_sigterm(came_up, ros_context
         thread.join(timeout=FLOOD_S)
         flooder.destroy_node()
         ros_test_utils.kill_process_group(process)
+
+
+def test_the_unraisable_hook_is_installed_once_and_put_back(tmp_path):
+    """Two installs do not chain the hook to itself; after the program it is Python's again."""
+    (tmp_path / "plain.py").write_text("def main():\n    return 7\n")
+    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+              "from robot_dynamics_ros.tools import entry_points as e\n"
+              "e._install_stop_handler(); e._install_stop_handler()\n"
+              "print(sys.unraisablehook is e._quiet_unraisable,\n"
+              "      e._previous_unraisablehook is sys.__unraisablehook__)\n"
+              "e._restore_unraisablehook()\n"
+              "status = e._run_node('plain')\n"
+              "print(status, sys.unraisablehook is sys.__unraisablehook__)\n")
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:2] == ["True True", "7 True"], result.stdout

@@ -163,8 +163,9 @@ def stop_taken_before() -> bool:
 
     ``tools.entry_points`` raises ``KeyboardInterrupt`` on a stop signal until this module's
     handler replaces its own; something may swallow that interrupt (a weakref callback
-    prints "Exception ignored" and drops it), and the request would be lost. It is
-    remembered there, and honoured here. False when the program did not start through it.
+    drops it, and ``entry_points`` keeps Python from printing it), and the request would be
+    lost. It is remembered there, and honoured here. False when the program did not start
+    through it.
     """
     entry_points = sys.modules.get("robot_dynamics_ros.tools.entry_points")
     return bool(getattr(entry_points, "_stop_requested", False))

@@ -55,24 +55,38 @@ def _install_stop_handler(numbers=STOP_SIGNALS) -> None:
     with a traceback (CI, 3.12). :func:`_quiet_unraisable` keeps that one quiet; the request
     is remembered and honoured once the imports are done.
     """
+    global _previous_unraisablehook
     for number in numbers:
         if signal.getsignal(number) in (signal.SIG_DFL, signal.default_int_handler):
             signal.signal(number, _request_stop)
-    if sys.unraisablehook is not _quiet_unraisable:
-        global _previous_unraisablehook
+    if _previous_unraisablehook is None:  # once: a second call must not chain it to itself
         _previous_unraisablehook = sys.unraisablehook
         sys.unraisablehook = _quiet_unraisable
 
 
-#: The ``sys.unraisablehook`` that :func:`_quiet_unraisable` passes everything else on to.
-_previous_unraisablehook = sys.unraisablehook
+#: The ``sys.unraisablehook`` that :func:`_quiet_unraisable` passes everything else on to,
+#: while it is installed (None: not installed).
+_previous_unraisablehook = None
 
 
 def _quiet_unraisable(unraisable) -> None:
-    """``sys.unraisablehook``: this module's own stop interrupt is not printed, all else is."""
+    """``sys.unraisablehook`` while this module's handler is in place.
+
+    Once a stop was requested, a ``KeyboardInterrupt`` that Python could not raise (the
+    handler's, in all likelihood) is not printed; everything else is passed on.
+    """
     if _stop_requested and isinstance(unraisable.exc_value, KeyboardInterrupt):
         return
-    _previous_unraisablehook(unraisable)
+    (_previous_unraisablehook or sys.__unraisablehook__)(unraisable)
+
+
+def _restore_unraisablehook() -> None:
+    """Put back the hook :func:`_install_stop_handler` replaced (once the program is done)."""
+    global _previous_unraisablehook
+    if _previous_unraisablehook is not None:
+        if sys.unraisablehook is _quiet_unraisable:
+            sys.unraisablehook = _previous_unraisablehook
+        _previous_unraisablehook = None
 
 
 def _ignore_stop_signals() -> None:
@@ -103,6 +117,7 @@ def _run_node(module: str) -> int:
         raise
     finally:
         _ignore_stop_signals()
+        _restore_unraisablehook()
 
 
 def dynamics_node() -> int:
@@ -139,6 +154,8 @@ def _run_cli(module: str) -> int:
     except BaseException:
         if not _stop_requested:
             raise
+    finally:
+        _restore_unraisablehook()  # the handler stays: a Ctrl-C after main still ends here
     if not _stop_requested:
         return status
     print("robot-dynamics: interrupted", file=sys.stderr, flush=True)
