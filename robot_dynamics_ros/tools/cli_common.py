@@ -199,15 +199,14 @@ class OutputSet:
                 shutil.copyfile(temporary, target)  # a bind-mounted file: in place
 
 
-def print_skipped(recording) -> None:
-    """Say how many messages or rows were not usable, if any."""
+def print_unused_samples(recording) -> None:
+    """Say how many messages or rows were not usable, and how many samples repeated a time.
+
+    Each line only if there are any; of samples with the same time the first was kept.
+    """
     if recording.skipped:
         print(f"skipped {recording.skipped} messages or rows without a finite time, position "
               "and effort for every joint")
-
-
-def print_repeated_times(recording) -> None:
-    """Say how many samples were dropped for repeating an earlier sample's time, if any."""
     if recording.repeated_times:
         print(f"dropped {recording.repeated_times} samples whose time an earlier sample has "
               "(kept the first of each time)")

@@ -48,8 +48,7 @@ from robot_dynamics_ros.tools.cli_common import (
     OutputSet,
     load_robot,
     make_parent,
-    print_repeated_times,
-    print_skipped,
+    print_unused_samples,
 )
 
 NOT_IDENTIFIED_EXIT = 3
@@ -333,8 +332,7 @@ def run_full_identify(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_summary(result, loaded.name)
-        print_skipped(recording)
-        print_repeated_times(recording)
+        print_unused_samples(recording)
         for path in written:
             print(f"wrote {path}")
         if args.output and not written:

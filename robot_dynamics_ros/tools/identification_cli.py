@@ -50,9 +50,8 @@ from robot_dynamics_ros.tools.cli_common import (
     load_robot,
     make_parent,
     output_argument,
-    print_repeated_times,
-    print_skipped,
     print_table,
+    print_unused_samples,
     write_text_atomically,
 )
 from robot_dynamics_ros.tools.full_identification_cli import add_full_arguments, run_full_identify
@@ -231,8 +230,7 @@ def run_identify(args) -> int:
         print(json.dumps(report, indent=2))
     else:
         _print_report(result, loaded.name, options)
-        print_skipped(recording)
-        print_repeated_times(recording)
+        print_unused_samples(recording)
         if written:
             print(f"wrote {written}")
         elif args.output:
