@@ -33,11 +33,6 @@ _REALTIME = {getattr(os, name) for name in ("SCHED_FIFO", "SCHED_RR") if hasattr
 _RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
 
 
-def policy_of(thread: int = 0) -> int:
-    """The scheduling policy of ``thread`` (0: the caller), without ``SCHED_RESET_ON_FORK``."""
-    return os.sched_getscheduler(thread) & ~_RESET_ON_FORK
-
-
 def thread_ids() -> list[int]:
     """The kernel thread ids of this process (``/proc/self/task``; ``[0]`` where absent)."""
     try:
@@ -158,11 +153,11 @@ def normal_policy(warn: Callable[[str], object] = lambda text: None) -> Iterator
     lowers itself within ~50 ms). Should the policy still not come back (the right taken
     away meanwhile), ``warn`` is called with what happened.
     """
-    if (not hasattr(os, "sched_getscheduler") or policy_of(0) not in _REALTIME
-            or os.sched_getscheduler(0) & _RESET_ON_FORK):
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    if policy not in _REALTIME:  # the normal policy, or a real-time one reset on fork
         yield
         return
-    policy, parameters = os.sched_getscheduler(0), os.sched_getparam(0)
+    parameters = os.sched_getparam(0)
     if not fifo_allowed(parameters.sched_priority):
         yield
         return
