@@ -48,7 +48,7 @@ from rclpy.utilities import remove_ros_args
 
 #: Executor names accepted by :func:`run_node` (the first is the default).
 EXECUTORS = ("events", "single")
-#: Longest time (s) between two checks of the stop flag while spinning the EventsExecutor.
+#: The ``single`` executor's ``spin_once`` slice (s), and how often ``run_node`` asks ``done``.
 SPIN_SLICE = 0.1
 #: Longest time (s) one ``spin_until_future_complete`` call of :func:`spin_events_until` lasts
 #: when nothing completes it: a backstop only. Each return from the C++ spin and re-entry is
@@ -90,7 +90,8 @@ def cannot_start(logger_name: str, error: BaseException) -> int:
 
 def run_node(make_node: Callable[[], Node], executor: str = "events",
              args: list[str] | None = None, *,
-             done: Callable[[Node], bool] | None = None, linger: float = 0.0,
+             done: Callable[[Node], bool] | None = None, done_period: float = SPIN_SLICE,
+             linger: float = 0.0,
              setup_errors: tuple[type[BaseException], ...] = (),
              logger_name: str = "robot_dynamics_ros") -> int:
     """Initialise rclpy, build the node with ``make_node()`` and spin until SIGINT/SIGTERM.
@@ -99,6 +100,7 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
     :param executor: ``"events"`` or ``"single"``, see the module docstring.
     :param args: command-line arguments for ``rclpy.init`` (None = ``sys.argv``).
     :param done: also stop once ``done(node)`` is True (e.g. a finalized lifecycle node).
+    :param done_period: how often ``done`` is asked, s (a steady-clock timer of the node).
     :param linger: after ``done``, keep spinning this long (s) so that replies still go out.
     :param setup_errors: exceptions of ``make_node`` that mean "cannot start" (besides
         :data:`STARTUP_ERRORS`): one FATAL line with the message, and the exit status is 1.
@@ -133,7 +135,8 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
             return stop.is_set() or not rclpy.ok() or (done is not None and done(node))
 
         if executor == "events":
-            spin_events_until(spinner, node, stop, should_stop)
+            spin_events_until(spinner, node, stop,
+                              None if done is None else (lambda: done(node)), done_period)
         else:
             while not should_stop():
                 spinner.spin_once(timeout_sec=SPIN_SLICE)
@@ -221,30 +224,42 @@ class StopRequest:
 
 
 def spin_events_until(spinner, node: Node, stop: StopRequest,
-                      should_stop: Callable[[], bool]) -> None:
-    """Spin an EventsExecutor in one call until ``stop`` is set or ``should_stop()`` holds.
+                      done: Callable[[], bool] | None = None,
+                      done_period: float = SPIN_SLICE) -> None:
+    """Spin an EventsExecutor in one call until ``stop`` is set (or ``done()`` holds).
 
     ``spin_once`` slices returned to Python after every event: at 1 kHz joint_states that loop
     (its checks, the C++ spin's set-up and tear-down) cost ~7 us of the process per message
     (A/B, issue 12). Here ``spin_until_future_complete(stop)`` runs every event in C++. A
-    signal ends it at once (:class:`StopRequest`); the other reasons to stop (an external
-    shutdown, ``done(node)``) are checked by a steady-clock timer of the node at SPIN_SLICE,
-    independent of sim time, which then sets ``stop``. A timeout alone would not do for them:
-    rclpy 7.1's event queue looks at the deadline only when it is empty
-    (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``). The call's
-    own timeout, SPIN_BACKSTOP, only bounds a stop that the timer missed (a context shut down
-    under it). Once ``stop`` is set the loop ends, whatever ``should_stop()`` says later.
+    signal ends it at once (:class:`StopRequest`), and so does a shutdown of the node's
+    context from anywhere (``Context.on_shutdown`` sets ``stop``): neither is polled. Only
+    ``done`` (e.g. the worker's "my node is gone") is asked, by a steady-clock timer of the
+    node every ``done_period`` s, independent of sim time; without ``done`` there is no timer.
+    Each timer expiry is an executor wake-up, ~0.1 ms CPU of the process on the benchmark
+    machine: the 10 Hz poll of the stop reasons was ~1 % of the 1 kHz torque path's CPU, in
+    every process (issue 12). The call's own timeout, SPIN_BACKSTOP, only bounds a stop that
+    was missed: rclpy 7.1's event queue looks at the deadline only when it is empty
+    (``test_shutdown::test_a_node_under_a_joint_states_flood_stops_on_sigterm``). Once
+    ``stop`` is set the loop ends, whatever ``done()`` says later; it also ends, with ``stop``
+    set, when the context is shut down.
     """
     def check() -> None:
-        if should_stop():
+        if done():
             stop.set()
 
-    watchdog = node.create_timer(SPIN_SLICE, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+    # A bound method: the context keeps a weak reference (dropped with ``stop``). A context
+    # shut down already calls it at once.
+    node.context.on_shutdown(stop.set)
+    watchdog = None if done is None else node.create_timer(
+        done_period, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
     try:
-        while not stop.is_set() and not should_stop():
+        while not stop.is_set() and node.context.ok() and not (done is not None and done()):
             spinner.spin_until_future_complete(stop, timeout_sec=SPIN_BACKSTOP)
+    except ExternalShutdownException:  # the shutdown came during a spin: a stop like any
+        stop.set()
     finally:
-        node.destroy_timer(watchdog)
+        if watchdog is not None:
+            node.destroy_timer(watchdog)
 
 
 def freeze_startup_heap() -> int:
