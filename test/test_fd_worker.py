@@ -30,7 +30,7 @@ from urdf_factory import serial_chain
 from robot_dynamics_ros.core.dynamics import RobotDynamics
 from robot_dynamics_ros.core.example_models import planar_2r_urdf
 from robot_dynamics_ros.core.model_loading import load_model
-from robot_dynamics_ros.ros import fd_worker_process
+from robot_dynamics_ros.ros import fd_worker, fd_worker_process
 from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer
@@ -224,7 +224,14 @@ def test_only_the_worker_publishes_the_answer_topics(ros_context, ros_rig):
 
 
 def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
+    """Also: the node looks at a running worker once a second, at a starting one 10 times.
+
+    Each look is a wake-up of the node's executor (~0.1 ms CPU, issue 12 target 2): at 10 Hz
+    for a worker that runs steady they were 1 % of the 1 kHz torque path's CPU.
+    """
     rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
+    supervisor = rig.node.transport._worker
+    assert rig.spin_until(lambda: supervisor.poll_period == fd_worker.STEADY_POLL_PERIOD)
     rng = np.random.default_rng(1)
     q, v, tau = (rng.uniform(-1, 1, (3, ur5.dof)) for _ in range(3))
     response, error = rig.ask("before", ur5.joint_names, q, v, tau)
@@ -237,6 +244,7 @@ def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
     before = rig.endpoints()
     os.kill(pid, signal.SIGKILL)
     assert rig.spin_until(lambda: rig.diagnostics()["forward_dynamics_worker"] != "running")
+    assert supervisor.poll_period == fd_worker.BUSY_POLL_PERIOD  # the restart is under way
     down = rig.node.diagnostics_status()
     assert down.level == DiagnosticStatus.WARN
     assert "worker not running" in down.message
@@ -250,14 +258,16 @@ def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
     assert error is None
     np.testing.assert_array_equal(accelerations(again), accelerations(response))
     assert "worker not running" not in rig.node.diagnostics_status().message
+    assert rig.spin_until(lambda: supervisor.poll_period == fd_worker.STEADY_POLL_PERIOD)
 
 
 def test_an_idle_worker_keeps_saying_it_is_alive(ros_context, ros_rig, ur5):
     """Without requests the worker's poll (``run_node``'s watchdog asks it) sends heartbeats.
 
-    Silent for SILENT_AFTER = 2 s, the node would report "worker silent". Heartbeats come
-    every HEARTBEAT_PERIOD = 0.5 s, so over 3.5 s idle the silence never exceeds ~0.6 s
-    (a poll period late at most); 1.5 s leaves room for a loaded CI machine.
+    Silent for SILENT_AFTER = 3 s, the node would report "worker silent". Heartbeats come
+    every HEARTBEAT_PERIOD = 1 s (the poll's period), so over 3.5 s idle the silence stays
+    near 1 s (the node reads the socket when asked for its diagnostics); 2.5 s leaves room
+    for a loaded CI machine.
     """
     rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
     rng = np.random.default_rng(4)
@@ -268,7 +278,7 @@ def test_an_idle_worker_keeps_saying_it_is_alive(ros_context, ros_rig, ur5):
     while time.monotonic() < deadline:
         rig.spin_for(0.1)
         longest = max(longest, float(rig.diagnostics()["forward_dynamics_worker_silent_s"]))
-    assert longest < 1.5, longest
+    assert longest < 2.5, longest
     assert "worker silent" not in rig.node.diagnostics_status().message
 
 
@@ -276,9 +286,10 @@ def until_answered(rig: WorkerRig, prefix: str, names, q, v, tau, accepted,
                    timeout: float = 10.0):
     """Ask again (ids ``prefix-0``, ``prefix-1``, ...) until ``accepted(response, error)``.
 
-    A change reaches the worker within its 0.1 s poll; a request that arrives before that is
-    answered with the state of before, as in process a request is answered with the model
-    of the moment. Returns the accepted (response, error).
+    A change reaches the worker before its next request is served (or within its 1 s poll);
+    a request that arrives before the change was sent is answered with the state of before,
+    as in process a request is answered with the model of the moment. Returns the accepted
+    (response, error).
     """
     deadline = time.monotonic() + timeout
     for attempt in range(1000):
@@ -547,7 +558,8 @@ def test_a_worker_that_does_not_read_never_blocks_the_node(ros_context, ros_rig,
             rig.spin_for(0.02)
         assert rig.spin_until(lambda: len(gravity) >= 30, timeout=5.0), len(gravity)
         assert rig.spin_until(lambda: float(rig.diagnostics()
-                                            ["forward_dynamics_worker_silent_s"]) > 2.0,
+                                            ["forward_dynamics_worker_silent_s"])
+                              > fd_worker.SILENT_AFTER,
                               timeout=10.0)
         status = rig.node.diagnostics_status()
         assert status.level >= DiagnosticStatus.WARN and "worker silent" in status.message

@@ -17,7 +17,8 @@ pickled tuples):
 * node → worker: ``("state", ServingState)``
   (:class:`~robot_dynamics_ros.server.mirror.ServingState`: parameter values, the URDF text
   of the served model, the lifecycle gate) at start and after every change (settings, model
-  swap from parameters or ``robot_description``, activate/deactivate, checked every 0.1 s);
+  swap from parameters or ``robot_description``, activate/deactivate; also checked at each
+  look of the node at its worker);
   the worker's :class:`~robot_dynamics_ros.server.mirror.ServerMirror` follows it. A request
   that arrives before a change reached the worker is answered with the model of before, as
   in process a request is answered with the model of the moment.
@@ -27,8 +28,8 @@ pickled tuples):
 :class:`WorkerSupervisor` (in the node) starts the worker, restarts it with a backoff (0.5 s
 doubling to 10 s, reset after 30 s of running) when it exits, logs each exit and reports the
 worker in ``/diagnostics`` (WARN while it is down after an exit; its first start is part of
-the node's). The worker never outlives the node: it exits when the socket
-closes (checked every 0.1 s while idle; the node also sends SIGTERM when it stops) and it asks
+the node's). The worker never outlives the node: the node sends SIGTERM when it stops, the
+worker exits when the socket closes (checked every second while idle) and it asks
 the kernel for SIGTERM when the node's process dies (``prctl(PR_SET_PDEATHSIG)``; strictly, when
 the thread that started it ends: the node starts it from its executor's thread). It inherits
 the node's environment with ``ROS_DOMAIN_ID`` set to the node's domain, so
@@ -62,14 +63,18 @@ from robot_dynamics_ros.server.mirror import ServerMirror, ServingState
 
 #: Restart delays after an exit: first, factor, largest (s); reset after RESET_AFTER s up.
 BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
-#: How often the node looks at its worker (exit, messages, a state still to send), s. Each
-#: look is an executor wake-up of the node (~0.14 ms CPU here: 7 % of the 1 kHz path at 50 Hz).
-SUPERVISOR_POLL_PERIOD = 0.1
+#: How often the node looks at its worker (exit, messages, a state still to send), s: BUSY
+#: while something is under way (the worker starting, a restart due, a state not written
+#: whole), STEADY while it runs (an exit is then noticed within 1 s). Each look is an executor
+#: wake-up of the node (~0.1 ms CPU on the benchmark machine: at 10 Hz, 1 % of the 1 kHz
+#: torque path's CPU, issue 12 target 2). Changes are sent when they are made (``push``).
+BUSY_POLL_PERIOD, STEADY_POLL_PERIOD = 0.1, 1.0
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
-#: The worker says it is alive this often, s; silent for longer than SILENT_AFTER s, it is
-#: reported (WARN): busy with a long batch (which holds its GIL), stopped, or hung.
-HEARTBEAT_PERIOD, SILENT_AFTER = 0.5, 2.0
+#: The worker says it is alive this often, s (its only timer: also its look at the node's
+#: states and at its node's end); silent for longer than SILENT_AFTER s (three beats missed),
+#: it is reported (WARN): busy with a long batch (which holds its GIL), stopped, or hung.
+HEARTBEAT_PERIOD, SILENT_AFTER = 1.0, 3.0
 
 
 def frame(message) -> bytes:
@@ -213,8 +218,9 @@ class WorkerSupervisor:
         #: The summed counts of the workers that exited (a new one counts from zero).
         self._previous: dict = {}
         self._closed = False
+        self._timer = None
         self._start()
-        self._timer = node.create_timer(SUPERVISOR_POLL_PERIOD, self.poll)
+        self._schedule()
 
     @property
     def pid(self) -> int | None:
@@ -258,10 +264,33 @@ class WorkerSupervisor:
             return
         self._sent_token = token
 
+    def _schedule(self) -> None:
+        """(Re)create the poll timer at the period the worker's condition calls for."""
+        busy = (self._process is None or not self.ready
+                or (self._sender is not None and self._sender.pending))
+        period = BUSY_POLL_PERIOD if busy else STEADY_POLL_PERIOD
+        if self._timer is not None and self._timer.timer_period_ns == round(period * 1e9):
+            return
+        if self._timer is not None:
+            self._node.destroy_timer(self._timer)
+        self._timer = self._node.create_timer(period, self.poll)
+
+    @property
+    def poll_period(self) -> float:
+        """The period of the poll timer now, s (BUSY_POLL_PERIOD or STEADY_POLL_PERIOD)."""
+        return self._timer.timer_period_ns / 1e9
+
     def poll(self) -> None:
         """Timer: read the worker's messages, notice its exit, restart, send a new state."""
         if self._closed:
             return
+        try:
+            self._poll()
+        finally:
+            if not self._closed:
+                self._schedule()
+
+    def _poll(self) -> None:
         now = time.monotonic()
         if self._process is None:
             if self._restart_at is not None and now >= self._restart_at:
@@ -298,6 +327,7 @@ class WorkerSupervisor:
         if self._sent_token is None or any(
                 new is not old for new, old in zip(token, self._sent_token, strict=True)):
             self._send_state()
+            self._schedule()  # a state the socket did not take whole: looked at every 0.1 s
 
     def counts(self) -> dict:
         """The worker's counts (of every worker so far): requests, errors, rejections.
@@ -424,7 +454,6 @@ class _WorkerNode(Node):
             topics=raw_requests.BatchTopics(**json.loads(options.topics)),
             on_receive=self.before_request, on_answered=self.send_stats)
         self._sent_stats = None
-        self._said_alive_at = 0.0
         try:
             connection.send(("ready", os.getpid()))  # the first frame: the socket is empty
         except OSError:  # the node stopped while this worker was starting
@@ -444,27 +473,19 @@ class _WorkerNode(Node):
             logger.info(text)
 
     def poll(self) -> bool:
-        """Apply new states, notice that the node is gone, say alive (and counts).
+        """Apply new states, notice that the node is gone, say alive (with the counts).
 
-        Called by ``run_node``'s watchdog as its ``done`` check, every ``SPIN_SLICE`` (0.1 s;
-        a timer of its own was another wake-up of the same period: ~2 ms/s of the idle
-        worker's 6.5): returns ``parent_gone`` (True ends the spin). A state that matters to
-        a request is read before the request is served (``before_request``), so the period
-        only bounds how soon an idle worker sees a change or its node's end (at 50 Hz the
-        looks were two thirds of the idle worker's CPU: 15 against 5 ms/s at 10 Hz, Panda).
-        The counts are sent with each answer (``on_answered``) and with the heartbeat: they
-        only change while requests are served.
+        Called by ``run_node``'s watchdog as its ``done`` check, every HEARTBEAT_PERIOD
+        (1 s): returns ``parent_gone`` (True ends the spin). It is the idle worker's only
+        wake-up besides the spin's backstop; each is ~0.1 ms of CPU on the benchmark machine,
+        and at 10 Hz they were a third of the node's CPU beyond the typed echo's (issue 12
+        target 2). Nothing waits on this period: a state that matters to a request is read
+        before the request is served (``before_request``); the node's end arrives as SIGTERM
+        (its ``close``, or ``PR_SET_PDEATHSIG`` if it dies), and the closed socket is seen
+        here as a backstop. The counts are also sent with each answer (``on_answered``).
         """
         self.read_states()
-        now = time.monotonic()
-        if now - self._said_alive_at >= HEARTBEAT_PERIOD:
-            self._said_alive_at = now
-            self.send_stats(heartbeat=True)
-        else:
-            try:
-                self._sender.flush()
-            except OSError:
-                self.parent_gone = True
+        self.send_stats(heartbeat=True)
         self._check_parent()
         return self.parent_gone
 
@@ -547,4 +568,5 @@ def main(argv: list[str] | None = None) -> int:
     if kind != "state":
         return 1
     return run_node(lambda: _WorkerNode(options, connection, first), "events", ["fd_worker"],
-                    done=_WorkerNode.poll, logger_name="fd_worker")
+                    done=_WorkerNode.poll, done_period=HEARTBEAT_PERIOD,
+                    logger_name="fd_worker")
