@@ -89,21 +89,21 @@ class Server:
         return process
 
     def cpu_seconds(self) -> float:
-        """User + system CPU time of the process and its children (running or ended), s.
+        """CPU time of the process and its children (running or ended), s.
 
-        A running child (the dynamics node's forward-dynamics worker) is counted too: its
-        CPU is the node's.
+        :func:`process_cpu_seconds` for the process and each running child; ended children
+        are in ``/proc``'s ``children_*`` times (ticks) once reaped. A running child (the
+        dynamics node's forward-dynamics worker) is counted too: its CPU is the node's.
         """
         times = self.psutil_process.cpu_times()
         running = 0.0
         for child in self.psutil_process.children(recursive=True):
             try:
-                child_times = child.cpu_times()
-            except psutil.Error:  # ended meanwhile: it is in children_* once reaped
+                running += process_cpu_seconds(child.pid)
+            except (OSError, psutil.Error):  # ended meanwhile: in children_* once reaped
                 continue
-            running += child_times.user + child_times.system
-        return (times.user + times.system + times.children_user + times.children_system
-                + running)
+        return (process_cpu_seconds(self.psutil_process.pid) + times.children_user
+                + times.children_system + running)
 
     def rss_mib(self) -> float:
         """Resident set size, MiB."""
@@ -126,6 +126,20 @@ class Server:
             except subprocess.TimeoutExpired:
                 continue
         return self.process.poll()
+
+
+def process_cpu_seconds(pid: int) -> float:
+    """CPU time of process ``pid`` (all its threads, also the ended ones), s, to the ns.
+
+    The kernel's per-process CPU clock (``clock_gettime`` on the id ``(~pid << 3) | 2``,
+    CPUCLOCK_SCHED, what ``clock_getcpuclockid`` returns), not ``/proc``'s user + system
+    times: those count in ticks of 10 ms, ±3 % of a 3000-message round at 100 µs per message.
+    Off Linux: psutil's user + system.
+    """
+    if sys.platform.startswith("linux"):
+        return time.clock_gettime_ns((~pid << 3) | 2) / 1e9
+    times = psutil.Process(pid).cpu_times()
+    return times.user + times.system
 
 
 def node_server(namespace: str, robot: str, executor: str, extra=()) -> Server:
