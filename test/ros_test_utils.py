@@ -91,7 +91,11 @@ def worker_of(node_process: psutil.Process, timeout: float) -> psutil.Process:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for child in node_process.children():
-            if "robot_dynamics_ros.ros.fd_worker" in " ".join(child.cmdline()):
+            try:
+                command = " ".join(child.cmdline())
+            except psutil.Error:  # exited already (a zombie until its node reaps it)
+                continue
+            if "robot_dynamics_ros.ros.fd_worker" in command:
                 return child
         time.sleep(0.1)
     raise AssertionError("no worker process appeared")

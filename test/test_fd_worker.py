@@ -383,6 +383,42 @@ def test_the_worker_never_outlives_its_node(ros_env, venv_bin, tmp_path, ros_nam
         ros_test_utils.kill_process_group(node)
 
 
+def test_the_worker_imports_what_its_node_imports(ros_env, venv_bin, tmp_path, ros_namespace):
+    """A node started in a folder that holds another ``robot_dynamics_ros`` (a source tree).
+
+    The worker was ``python -m ...``, which puts the current folder first on ``sys.path``:
+    started in a checkout (``cd src/robot_dynamics_ros; ros2 run ...``) it ran the code
+    there, not the node's (an installed build, maybe another version: another protocol).
+    Here that folder's package would write a marker and refuse to import; the worker must
+    run the node's code and answer.
+    """
+    decoy = tmp_path / "cwd" / "robot_dynamics_ros"
+    decoy.mkdir(parents=True)
+    marker = tmp_path / "decoy_imported"
+    (decoy / "__init__.py").write_text(
+        f"open({str(marker)!r}, 'w').close()\n"
+        "raise ImportError('the decoy package of the current folder was imported')\n")
+    script = venv_bin / "dynamics_node"
+    if not script.exists():
+        pytest.skip(f"console script not installed at {script} (run `make venv`)")
+    command = [str(script), "--ros-args", "-p", "robot:=ur5",
+               "-p", "forward_dynamics.worker:=true", "-r", f"__ns:={ros_namespace}"]
+    log = tmp_path / "node.log"
+    node = ros_test_utils.start_in_session(command, ros_env, log, cwd=tmp_path / "cwd")
+    try:
+        worker = ros_test_utils.worker_of(psutil.Process(node.pid), WORKER_START)
+        # The package is the first import of the worker's interpreter, well within 5 s.
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not marker.exists():
+            time.sleep(0.1)
+        assert not marker.exists(), log.read_text(errors="replace")
+        assert worker.is_running() and worker.status() != psutil.STATUS_ZOMBIE, \
+            log.read_text(errors="replace")
+        assert "stopped:" not in log.read_text(errors="replace")
+    finally:
+        ros_test_utils.kill_process_group(node)
+
+
 @pytest.mark.parametrize("when", ["worker_starting", "running"])
 def test_ctrl_c_to_the_process_group_stops_node_and_worker_quietly(
         ros_env, venv_bin, tmp_path, ros_namespace, when):

@@ -3,8 +3,9 @@
 A batch holds the GIL for its whole compute (``docs/performance-design.md`` C3), so in the
 node's process every 1000-point request stalls the 1 kHz torque path. With
 ``forward_dynamics.worker`` the node starts this module as a second process of the same
-package (``python -m robot_dynamics_ros.ros.fd_worker_process``, which sets the process up
-before the heavy imports and runs :func:`main`). It owns an rclpy node
+package (:data:`WORKER_BOOTSTRAP`: the node's ``sys.path``, then
+``robot_dynamics_ros.ros.fd_worker_process``, which sets the process up before the heavy
+imports and runs :func:`main`). It owns an rclpy node
 (``<node>_fd_worker``, same namespace) that subscribes *raw* to the node's resolved
 ``~/forward_dynamics/request`` and ``~/trajectory`` and publishes ``~/forward_dynamics/response``,
 ``~/forward_dynamics/error`` and ``~/trajectory_with_effort`` itself, with
@@ -75,6 +76,16 @@ FIRST_STATE_TIMEOUT = 60.0
 #: states and at its node's end); silent for longer than SILENT_AFTER s (three beats missed),
 #: it is reported (WARN): busy with a long batch (which holds its GIL), stopped, or hung.
 HEARTBEAT_PERIOD, SILENT_AFTER = 1.0, 3.0
+
+
+#: The worker's ``python -c`` program: this process's ``sys.path``, then
+#: ``fd_worker_process``. ``python -m`` would put the current folder first, and a node started
+#: in a source checkout (``cd src/robot_dynamics_ros``) would have a worker running the code
+#: there instead of its own (an installed build, perhaps of another version).
+WORKER_PATH_VARIABLE = "ROBOT_DYNAMICS_WORKER_PATH"
+WORKER_BOOTSTRAP = (
+    f"import json, os, sys; sys.path[:] = json.loads(os.environ.pop({WORKER_PATH_VARIABLE!r}));"
+    " from robot_dynamics_ros.ros.fd_worker_process import main; sys.exit(main())")
 
 
 def frame(message) -> bytes:
@@ -232,7 +243,8 @@ class WorkerSupervisor:
         node = self._node
         environment = dict(os.environ)
         environment["ROS_DOMAIN_ID"] = str(node.context.get_domain_id())
-        command = [sys.executable, "-m", "robot_dynamics_ros.ros.fd_worker_process",
+        environment[WORKER_PATH_VARIABLE] = json.dumps(sys.path)
+        command = [sys.executable, "-c", WORKER_BOOTSTRAP,
                    "--fd", str(child.fileno()), "--parent", str(os.getpid()),
                    "--name", f"{node.get_name()}_fd_worker",
                    "--namespace", node.get_namespace(),

@@ -1,4 +1,4 @@
-"""Entry point of the forward-dynamics worker process (``python -m`` of this module).
+"""Entry point of the forward-dynamics worker process (``fd_worker.WORKER_BOOTSTRAP`` runs it).
 
 First of all the worker ignores SIGINT: its lifetime is the node's (SIGTERM from the node,
 the parent's death, the end of the socket). Before anything heavy is imported (rclpy,
