@@ -38,6 +38,7 @@ from robot_dynamics_ros.server.dynamics_server import (
     WARN,
     DynamicsServer,
     Outputs,
+    stale_check_period,
 )
 from robot_dynamics_ros.server.settings import settings_from_values
 
@@ -242,17 +243,53 @@ def test_age_check_skipped_unstamped_unknown_clock_disabled_or_other_robot():
 
 
 def test_a_stall_of_the_tick_is_counted_and_reported():
+    """Without ``due``: a gap between two ticks longer than ``stale_timeout`` is a stall."""
     server, _ = make_server(stale_timeout=0.5)
     for k in range(50):
         server.tick(1.0 + 0.02 * k)
-    values = server.diagnostics(2.0).values
-    assert values["stalls"] == 0 and values["longest_stall_s"] == pytest.approx(0.02)
-    server.tick(1.98 + 1.2)  # the timer came 1.2 s late
-    server.tick(3.2)
-    report = server.diagnostics(3.2)
+    server.tick(1.98 + 0.5)  # 0.5 s: the longest gap that is not a stall
+    values = server.diagnostics(2.5).values
+    assert values["stalls"] == 0 and values["longest_stall_s"] == 0.0
+    server.tick(2.48 + 1.2)  # the timer came 1.2 s late
+    server.tick(3.7)
+    report = server.diagnostics(3.7)
     assert report.values["stalls"] == 1
     assert report.values["longest_stall_s"] == pytest.approx(1.2)
     assert report.level >= WARN
+
+
+def test_the_stale_check_is_planned_at_the_stale_moment_and_a_late_one_is_a_stall():
+    """The stale check is planned at the stale moment; one run too late is a stall.
+
+    ``next_check_delay``: just after the newest joint_states would go stale, at most
+    ``stale_timeout``/2 away; a tick more than that period later than planned is a stall,
+    as long as the time since the plan.
+
+    stale_timeout 0.5 s: period 0.25 s, margin 1 ms. The numbers are sums of a few doubles
+    of order 1: ``approx``'s default relative 1e-6 is far above their rounding (~1e-15).
+    """
+    server, _ = make_server(stale_timeout=0.5)
+    assert stale_check_period(0.5) == 0.25 and stale_check_period(0.0) == 0.25
+    assert stale_check_period(0.004) == 0.01
+    assert server.next_check_delay(1.0) == 0.25  # nothing received: the period
+    feed(server, Q, now=1.0)
+    assert server.next_check_delay(1.0) == 0.25  # fresh: stale at 1.5, after the period
+    assert server.next_check_delay(1.3) == pytest.approx(0.201)  # 1.5 + 0.001 - 1.3
+    assert server.tick(1.501) is None and server.stale  # seen 1 ms after 1.5
+    assert server.next_check_delay(1.501) == 0.25  # stale already: the period again
+    # Planned at 1.75 and run at 2.0: 0.25 s late, not more than the period: no stall,
+    # although the gap since the previous tick (0.499 s) is close to stale_timeout.
+    server.tick(2.0)
+    assert server.diagnostics(2.0).values["stalls"] == 0
+    server.next_check_delay(2.0)  # planned for 2.25, run at 2.6: a stall of 0.6 s
+    server.tick(2.6)
+    values = server.diagnostics(2.6).values
+    assert values["stalls"] == 1 and values["longest_stall_s"] == pytest.approx(0.6)
+    # The first tick of a node counts too: planned at start, run 0.7 s late.
+    fresh, _ = make_server(stale_timeout=0.5)
+    fresh.next_check_delay(0.0)
+    fresh.tick(0.95)
+    assert fresh.diagnostics(0.95).values["longest_stall_s"] == pytest.approx(0.95)
 
 
 # ------------------------------------------------------------------ item 9: out of limits

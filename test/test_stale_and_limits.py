@@ -6,6 +6,8 @@ executor the test spins, so staleness is detected by the node itself, not simula
 
 from __future__ import annotations
 
+import time
+
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
@@ -172,6 +174,35 @@ def test_older_stamps_refused_while_fresh_accepted_after_stale(ros_rig, core):
     assert node.rejection_counts == {"stamp_backwards": 2}
 
 
+def test_under_a_stream_the_watchdog_runs_twice_per_timeout_and_sees_the_stop_on_time(
+        ros_rig):
+    """The watchdog's wake-ups: about 2 per ``stale_timeout`` while joint_states flow.
+
+    Each is an executor wake-up (~0.1 ms CPU on the benchmark machine, issue 12); at a fixed
+    tenth of the timeout they were 20 per second. Over 1.5 s of a 50 Hz stream (0.3 s
+    timeout: planned every 0.15 s) it runs about 10 times, not 50; a wake-up too many per
+    0.15 s would be 20. The stop is then seen at its stale moment, not up to a period late:
+    within the timeout plus scheduling (1 s for a busy CI machine).
+    """
+    harness = ros_rig(rig_type=Harness)
+    node, ticks = harness.node, []
+    tick = node.transport.server.tick
+    node.transport.server.tick = lambda now: ticks.append(now) or tick(now)
+    harness.feed(Q)
+    assert harness.spin_until(lambda: harness.gravity)
+    started = time.monotonic()
+    while time.monotonic() - started < 1.5:
+        harness.feed(Q)
+        harness.spin_for(0.02)
+    streamed = time.monotonic() - started
+    during = [t for t in ticks if started <= t <= started + streamed]
+    assert not node.stale
+    assert len(during) <= streamed / (STALE_TIMEOUT / 2) + 2, during
+    stopped = time.monotonic()
+    assert harness.spin_until(lambda: node.stale, timeout=5.0)
+    assert time.monotonic() - stopped < STALE_TIMEOUT + 1.0
+
+
 def test_stale_timeout_zero_disables_the_check(ros_rig):
     harness = ros_rig(rig_type=Harness, stale_timeout=0.0)
     harness.feed(Q)
@@ -181,21 +212,22 @@ def test_stale_timeout_zero_disables_the_check(ros_rig):
 
 
 def test_stale_timeout_changed_at_runtime_retimes_the_watchdog(ros_rig):
-    """The watchdog is re-timed when stale_timeout changes.
+    """The watchdog is re-planned when stale_timeout changes.
 
-    It ticks every stale_timeout / 10 (within 20-100 ms): after raising the timeout to 30 s
-    (ticks every 0.1 s) and lowering it to 0.1 s (every 20 ms), a stop of joint_states is
-    detected within the new timeout (plus scheduling), not the old one.
+    With nothing received it runs every stale_timeout / 2: 15 s for 30 s. Lowered to 0.1 s,
+    it must run within 0.05 s, not 15 s later, and a stop of joint_states is detected within
+    the new timeout (plus scheduling), not the old one.
     """
     harness = ros_rig(rig_type=Harness, stale_timeout=30.0)
     node = harness.node
     timer = node.transport._stale_timer
-    assert timer.timer_period_ns == 100_000_000
+    assert timer.timer_period_ns == 15_000_000_000
     for value in (30.0, 0.1):
         result = node.set_parameters([Parameter("stale_timeout", value=value)])[0]
         assert result.successful, result.reason
-    assert node.transport._stale_timer.timer_period_ns == 20_000_000
-    assert node.transport._stale_timer is not timer
+    assert node.transport._stale_timer is timer  # one timer, re-planned
+    assert timer.timer_period_ns == 50_000_000
+    assert timer.time_until_next_call() <= 50_000_000
     harness.feed(Q)
     assert harness.spin_until(lambda: harness.gravity)
     harness.feed(Q)

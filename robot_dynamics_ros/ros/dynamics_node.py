@@ -244,15 +244,22 @@ class DynamicsTransport:
             "docs/ros2_control.md")
 
     def _start_stale_timer(self) -> None:
-        """(Re)start the stale watchdog at :func:`stale_check_period` of ``stale_timeout``."""
-        period = stale_check_period(self.server.settings.stale_timeout)
-        timer = self._stale_timer
-        if timer is not None:
-            if timer.timer_period_ns == int(period * 1e9):
-                return
-            self.node.destroy_timer(timer)
-        self._stale_timer = self.node.create_timer(period, self.stale_check_callback,
-                                                   clock=self._steady_clock)
+        """(Re)plan the stale watchdog (after a parameter change: ``stale_timeout``)."""
+        if self._stale_timer is None:
+            period = stale_check_period(self.server.settings.stale_timeout)
+            self._stale_timer = self.node.create_timer(period, self.stale_check_callback,
+                                                       clock=self._steady_clock)
+        self._plan_stale_check(time.monotonic())
+
+    def _plan_stale_check(self, now: float) -> None:
+        """Run the stale watchdog next when the server says (``next_check_delay``).
+
+        One timer, its period set and restarted each time: under a stream the watchdog wakes
+        about twice per ``stale_timeout`` instead of at a fixed tenth of it (issue 12).
+        """
+        delay = self.server.next_check_delay(now)
+        self._stale_timer.timer_period_ns = max(1, round(delay * 1e9))
+        self._stale_timer.reset()
 
     def _create_entities(self, depth: int, raw: bool) -> None:
         node, keep_all = self.node, request_qos()
@@ -549,7 +556,9 @@ class DynamicsTransport:
         # Also after a parameter set that rclpy's TimeSource took and a later callback refused
         # (rclpy then switches the clock without a post-set callback): at most one period late.
         self._sim_time = self._clock.ros_time_is_active
-        outputs = self.server.tick(time.monotonic())
+        now = time.monotonic()
+        outputs = self.server.tick(now)
+        self._plan_stale_check(now)
         if outputs is not None:
             self.publish(outputs, self._clock_stamp())
 

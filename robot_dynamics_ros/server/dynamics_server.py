@@ -68,7 +68,7 @@ ORDERING_RESET_AFTER_S = 0.1
 ORDERING_RESET_AFTER_MESSAGES = 3
 #: Refusals of this robot's joint_states for their stamp alone: diagnostics WARN meanwhile.
 STAMP_REJECTIONS = frozenset({"stamp_backwards", "too_old", "future_stamp"})
-#: A stall is a gap between two stale-check ticks longer than stale_timeout (this when it is 0).
+#: stale_timeout for the stall check when it is 0 (disabled): see stale_check_period.
 STALL_THRESHOLD_WITHOUT_TIMEOUT = 0.5
 
 
@@ -106,17 +106,24 @@ def all_within(values: np.ndarray, bounds) -> bool:
 
 
 def stale_check_period(stale_timeout: float) -> float:
-    """How often the node calls :meth:`DynamicsServer.tick`, s.
+    """The longest interval between two calls of :meth:`DynamicsServer.tick` by the node, s.
 
-    ``stale_timeout`` / 10 within [0.02, 0.1] (0.1 when disabled). Staleness is then detected
-    at most 10 % of the timeout late (20 ms for timeouts under 0.2 s), and the watchdog costs
-    what it must: each tick is an executor wake-up of ~0.1 ms CPU on the benchmark machine,
-    5 % of the 1 kHz torque path's CPU at 50 Hz (issue 12). Example: the default 0.5 s gives
-    0.05 s.
+    ``stale_timeout`` / 2, at least 0.01 (with the timeout disabled, 0 s:
+    STALL_THRESHOLD_WITHOUT_TIMEOUT / 2). The node calls ``tick`` sooner when the newest
+    joint_states would go stale sooner (:meth:`DynamicsServer.next_check_delay`), so
+    staleness is seen STALE_CHECK_MARGIN after the timeout, however long this period. Each
+    tick is an executor wake-up of ~0.1 ms CPU on the benchmark machine: the 20 Hz of a fixed
+    period of timeout / 10 were 2 % of the 1 kHz torque path's CPU (issue 12); under a
+    stream the node now ticks about twice per ``stale_timeout``. A tick later than planned
+    by more than this period is a stall (:meth:`DynamicsServer.tick`). Example: the default
+    0.5 s gives 0.25 s.
     """
-    if stale_timeout <= 0.0:
-        return 0.1
-    return min(0.1, max(0.02, stale_timeout / 10.0))
+    return max(0.01, (stale_timeout or STALL_THRESHOLD_WITHOUT_TIMEOUT) / 2.0)
+
+
+#: How long after the newest joint_states' stale moment the stale check is planned, s: the
+#: check must find them older than ``stale_timeout``, not equal.
+STALE_CHECK_MARGIN = 0.001
 
 
 #: Parameter names, longest first: the one a refusal's text starts with is the one it is about.
@@ -250,6 +257,8 @@ class DynamicsServer:
         self._last_rejection: tuple[float, str, str] | None = None
         self._last_stamp_rejection: tuple[float, str, str] | None = None
         self._last_tick: float | None = None
+        #: (when, for when) the node planned its next tick (next_check_delay), or None.
+        self._planned_tick: tuple[float, float] | None = None
         self._stalls, self._longest_stall, self._last_stall = 0, 0.0, None
         #: (model, lower, upper, counts, last warning time) of the URDF position-limit check.
         self._limits_state: tuple | None = None
@@ -1097,24 +1106,48 @@ class DynamicsServer:
         return torques
 
     # ------------------------------------------------------------------ time and diagnostics
+    def next_check_delay(self, now: float) -> float:
+        """Plan the next :meth:`tick`: the node calls it this many s after ``now``.
+
+        While joint_states are fresh, just after the newest would go stale
+        (``+ STALE_CHECK_MARGIN``); never later than :func:`stale_check_period`. The plan is
+        what :meth:`tick` judges stalls by. Example: ``stale_timeout`` 0.5 s, the newest
+        joint_states 0.2 s old: 0.301 s.
+        """
+        timeout = self._settings.stale_timeout
+        period = stale_check_period(timeout)
+        last = self._last_joint_state_time
+        if not self._active or not timeout or last is None or self._stale:
+            delay = period
+        else:
+            delay = min(period, max(0.0, last + timeout - now) + STALE_CHECK_MARGIN)
+        self._planned_tick = (now, now + delay)
+        return delay
+
     def tick(self, now: float) -> Outputs | None:
         """Stale detection at ``now``: on going stale, zeros once (``on_stale: zero``) or None.
 
-        Only while active (an inactive node publishes nothing, not even zeros). Called
-        periodically (the node: every :func:`stale_check_period`); a gap between two calls
-        longer than ``stale_timeout`` is a stall of this node (counted, warned, in diagnostics).
+        Only while active (an inactive node publishes nothing, not even zeros). The node
+        calls it when :meth:`next_check_delay` planned. Later than planned by more than
+        :func:`stale_check_period` is a stall of this node (counted, warned, in diagnostics;
+        its length is the time since the plan was made, when the node last ran): every
+        stall of ``stale_timeout`` or longer is one, since a tick was planned within it.
+        Without a plan: a gap between two calls longer than ``stale_timeout``.
         """
         timeout = self._settings.stale_timeout
+        period = stale_check_period(timeout)
         previous, self._last_tick = self._last_tick, now
-        if previous is not None:
-            gap = now - previous
+        planned, self._planned_tick = self._planned_tick, None
+        if planned is None and previous is not None:
+            planned = (previous, previous + period)
+        if planned is not None and now - planned[1] > period:
+            gap = now - planned[0]
+            self._stalls += 1
             self._longest_stall = max(self._longest_stall, gap)
-            if gap > (timeout or STALL_THRESHOLD_WITHOUT_TIMEOUT):
-                self._stalls += 1
-                self._last_stall = (now, gap)
-                self._log("warning", f"this node stalled for {gap:.3f} s (stale-check timer "
-                          "late); joint_states older than stale_timeout by their stamp are "
-                          "refused")
+            self._last_stall = (now, gap)
+            self._log("warning", f"this node stalled for {gap:.3f} s (stale-check timer "
+                      "late); joint_states older than stale_timeout by their stamp are "
+                      "refused")
         last = self._last_joint_state_time
         if not self._active or not timeout or last is None or self._stale:
             return None
