@@ -275,3 +275,54 @@ def test_a_parameter_set_that_raises_inside_is_refused_and_the_node_serves_on(
     finally:
         ros_test_utils.shutdown(executor, probe)
         ros_test_utils.stop_process_group(process)
+
+
+def graph_names(context, wait: float = 1.5) -> set[str]:
+    """The fully qualified node names a new participant of ``context`` sees after ``wait`` s."""
+    import rclpy
+
+    probe = rclpy.create_node("graph_probe", context=context)
+    executor = ros_test_utils.executor_with(context, probe)
+    try:
+        ros_test_utils.spin_until(executor, lambda: False, wait)
+        return {f"{namespace.rstrip('/')}/{name}"
+                for name, namespace in probe.get_node_names_and_namespaces()}
+    finally:
+        ros_test_utils.shutdown(executor, probe)
+
+
+@pytest.mark.parametrize("node_type, parameters, error", [
+    ("DynamicsNode", {"urdf_path": "/nonexistent/robot.urdf"}, "StartupError"),
+    ("DynamicsNode", {"stale_timeout": -1.0}, "ParameterException"),
+    ("LifecycleDynamicsNode", {"stale_timeout": -1.0}, "ParameterException"),
+    ("SimNode", {"robot": "no_such_robot"}, "SimSetupError"),
+])
+def test_a_node_that_cannot_start_leaves_nothing_on_the_graph(node_type, parameters, error):
+    """A constructor that raises destroys the node it made (an in-process user, a test).
+
+    The half-built node stayed on the graph for as long as something referenced it (the
+    exception's traceback): a probe then saw ``/robot_dynamics`` up while no such node ran,
+    and a test that waits for the next process of that name signalled it during its
+    imports (``test_doc_snippets`` after ``test_diagnostics``, found by a run in another
+    order). The context is shut down only after the check, and the exception is kept alive.
+    """
+    import importlib
+
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    modules = {"DynamicsNode": "dynamics_node", "LifecycleDynamicsNode": "lifecycle_dynamics_node",
+               "SimNode": "sim_node"}
+    cls = getattr(importlib.import_module(f"robot_dynamics_ros.ros.{modules[node_type]}"),
+                  node_type)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    name = f"cannot_start_{node_type.lower()}"
+    try:
+        with pytest.raises(Exception) as raised:  # noqa: PT011 - the type is checked below
+            cls(node_name=name, context=context, parameter_overrides=[
+                Parameter(key, value=value) for key, value in parameters.items()])
+        assert error in {kind.__name__ for kind in type(raised.value).__mro__}, raised.value
+        assert graph_names(context) & {f"/{name}"} == set()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -73,7 +73,7 @@ from robot_dynamics_ros.ros.raw_transport import (
     joint_state_refusal,
     typed_to_decoded,
 )
-from robot_dynamics_ros.ros.spinning import StartupError, main_with_executor
+from robot_dynamics_ros.ros.spinning import StartupError, destroyed_on_error, main_with_executor
 from robot_dynamics_ros.server.dynamics_server import (
     DynamicsServer,
     Outputs,
@@ -197,15 +197,20 @@ class DynamicsTransport:
         if settings.forward_dynamics_worker:
             self._worker = WorkerSupervisor(node, self._worker_state, lambda: (
                 self.server.serving, self.server.active, self.server.settings))
-        # Like robot_state_publisher: parameter callbacks only after the initial setup.
-        node.add_on_set_parameters_callback(self.validate_parameters_callback)
-        node.add_post_set_parameters_callback(self.apply_parameters_callback)
-        # Watchdogs on the steady clock: with use_sim_time a paused or dead simulator stops
-        # the ROS clock, and staleness must still be detected.
-        self._steady_clock = steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._stale_timer = None
-        self._start_stale_timer()
-        node.create_timer(settings.diagnostics_period, self.diagnostics_callback, clock=steady)
+        try:
+            # Like robot_state_publisher: parameter callbacks only after the initial setup.
+            node.add_on_set_parameters_callback(self.validate_parameters_callback)
+            node.add_post_set_parameters_callback(self.apply_parameters_callback)
+            # Watchdogs on the steady clock: with use_sim_time a paused or dead simulator
+            # stops the ROS clock, and staleness must still be detected.
+            self._steady_clock = steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self._stale_timer = None
+            self._start_stale_timer()
+            node.create_timer(settings.diagnostics_period, self.diagnostics_callback,
+                              clock=steady)
+        except BaseException:
+            self.close()  # a worker already started must not outlive a node not made
+            raise
 
     def _set_realtime_priority(self, priority: int, worker: bool) -> None:
         """Every thread of the process at ``SCHED_FIFO`` ``priority`` (0: left as started).
@@ -632,7 +637,8 @@ class DynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
         # command_groups.*) through the public API: see parameters.take_overrides
         kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(node_name, **kwargs)
-        self.transport = DynamicsTransport(self)
+        with destroyed_on_error(self):
+            self.transport = DynamicsTransport(self)
 
 
 def main(args: list[str] | None = None) -> int:

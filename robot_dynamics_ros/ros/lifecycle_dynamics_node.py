@@ -43,7 +43,7 @@ from rclpy.node import Node
 from robot_dynamics_ros.ros.dynamics_node import NODE_NAME, DynamicsFacade, DynamicsTransport
 from robot_dynamics_ros.ros.lifecycle_interface import LifecycleInterface
 from robot_dynamics_ros.ros.parameters import AcceptsUntypedOverrides
-from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.ros.spinning import destroyed_on_error, main_with_executor
 from robot_dynamics_ros.server import lifecycle
 from robot_dynamics_ros.server.lifecycle import (
     ACTIVATION_RAMP,
@@ -72,8 +72,9 @@ class LifecycleDynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
         # see DynamicsNode: the user-named parameters are read from the declared overrides
         kwargs.setdefault("automatically_declare_parameters_from_overrides", True)
         super().__init__(node_name, **kwargs)
-        self.transport = DynamicsTransport(self, active=False, configured=False,
-                                           extra_specs=(ACTIVATION_RAMP,))
+        with destroyed_on_error(self):
+            self.transport = DynamicsTransport(self, active=False, configured=False,
+                                               extra_specs=(ACTIVATION_RAMP,))
         self._server = self.transport.server
         self.transport.on_parameters_applied = self._parameters_applied
         self.transport.decorate_status = self._decorate_status
@@ -82,7 +83,8 @@ class LifecycleDynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
                 "configure": self._on_configure, "activate": self._on_activate,
                 "deactivate": self._on_deactivate, "cleanup": self._release_all,
                 "shutdown": self._release_all, "error": self._release_all}.items()})
-        self._interface = LifecycleInterface(self, self._machine)
+        with destroyed_on_error(self, self.transport.close):
+            self._interface = LifecycleInterface(self, self._machine)
 
     def _then_tell_the_worker(self, callback):
         """``callback``, then the new model or gate to the forward-dynamics worker at once."""

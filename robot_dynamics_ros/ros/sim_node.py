@@ -57,7 +57,7 @@ from robot_dynamics_ros.core.model_loading import ModelLoadError
 from robot_dynamics_ros.core.simulation import INTEGRATORS, SimState, Simulator
 from robot_dynamics_ros.ros.messages import to_float_array
 from robot_dynamics_ros.ros.parameters import declare_from_spec, warn_params_files_not_applying
-from robot_dynamics_ros.ros.spinning import main_with_executor
+from robot_dynamics_ros.ros.spinning import destroyed_on_error, main_with_executor
 from robot_dynamics_ros.server.runtime_stats import RejectionLog
 from robot_dynamics_ros.server.serving import load_from_settings
 from robot_dynamics_ros.server.settings import (
@@ -137,6 +137,11 @@ class SimNode(Node):
 
     def __init__(self, node_name: str = NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
+        with destroyed_on_error(self):  # a refused start leaves no node on the graph
+            self._set_up()
+
+    def _set_up(self) -> None:
+        """The parameters, the model, the simulator and the entities (from ``__init__``)."""
         self._logger = self.get_logger()
         for spec in SIM_PARAMETERS:
             declare_from_spec(self, spec)

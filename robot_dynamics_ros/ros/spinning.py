@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from contextlib import contextmanager
 import gc
 import re
 import signal
@@ -159,6 +160,26 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
+
+
+@contextmanager
+def destroyed_on_error(node: Node, release: Callable[[], None] | None = None):
+    """Destroy ``node`` (rclpy's ``Node.destroy_node``) if the block raises, then re-raise.
+
+    For the set-up in a node's ``__init__`` after ``super().__init__``: the rcl node exists
+    from there on, and a constructor that raises leaves it on the graph for as long as
+    anything references it (the exception's traceback): a peer sees the node's name up
+    while no such node runs. rclpy's own ``destroy_node``, not the class's (which may need
+    what the set-up did not make); ``release()`` first, for what the set-up did make (a
+    worker process).
+    """
+    try:
+        yield
+    except BaseException:
+        if release is not None:
+            release()
+        Node.destroy_node(node)
+        raise
 
 
 def stop_taken_before() -> bool:
