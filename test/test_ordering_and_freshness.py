@@ -250,12 +250,34 @@ def test_a_stall_of_the_tick_is_counted_and_reported():
     server.tick(1.98 + 0.5)  # 0.5 s: the longest gap that is not a stall
     values = server.diagnostics(2.5).values
     assert values["stalls"] == 0 and values["longest_stall_s"] == 0.0
-    server.tick(2.48 + 1.2)  # the timer came 1.2 s late
+    server.tick(2.48 + 1.2)  # 1.2 s after the previous: 0.95 s after it was due (+ 0.25)
     server.tick(3.7)
     report = server.diagnostics(3.7)
     assert report.values["stalls"] == 1
-    assert report.values["longest_stall_s"] == pytest.approx(1.2)
+    assert report.values["longest_stall_s"] == pytest.approx(0.95)
     assert report.level >= WARN
+
+
+def test_stale_and_fresh_again_lines_are_throttled_when_the_state_flips_at_every_message():
+    """``stale_timeout`` 15 ms, joint_states at 50 Hz: stale and fresh at every message.
+
+    Each transition logged a line: 340 lines in ~4 s (a new-user walkthrough). Now each
+    kind at most once a second, the next one with the number left out; the state itself
+    still flips (the outputs stop and resume as before).
+    """
+    server, log = make_server(stale_timeout=0.015)
+    flips = 0
+    for k in range(100):  # 2 s at 50 Hz
+        now = 1.0 + 0.02 * k
+        feed(server, Q, now=now)
+        server.tick(now + 0.019)
+        flips += server.stale
+    assert flips == 100
+    stale = log.containing("joint_states stale", "error")
+    fresh = log.containing("fresh again", "info")
+    assert len(stale) == 2 and len(fresh) == 2, (stale, fresh)  # at 1.0 (1.019) and 2.0 s
+    assert "(49 more since the last report)" in stale[1]
+    assert "(49 more since the last report)" in fresh[1]
 
 
 def test_the_stale_check_is_planned_at_the_stale_moment_and_a_late_one_is_a_stall():
@@ -263,7 +285,8 @@ def test_the_stale_check_is_planned_at_the_stale_moment_and_a_late_one_is_a_stal
 
     ``next_check_delay``: just after the newest joint_states would go stale, at most
     ``stale_timeout``/2 away; a tick more than that period later than planned is a stall,
-    as long as the time since the plan.
+    as long as its lateness (a lower bound: the stall may have begun up to a period
+    earlier).
 
     stale_timeout 0.5 s: period 0.25 s, margin 1 ms. The numbers are sums of a few doubles
     of order 1: ``approx``'s default relative 1e-6 is far above their rounding (~1e-15).
@@ -281,15 +304,15 @@ def test_the_stale_check_is_planned_at_the_stale_moment_and_a_late_one_is_a_stal
     # although the gap since the previous tick (0.499 s) is close to stale_timeout.
     server.tick(2.0)
     assert server.diagnostics(2.0).values["stalls"] == 0
-    server.next_check_delay(2.0)  # planned for 2.25, run at 2.6: a stall of 0.6 s
+    server.next_check_delay(2.0)  # planned for 2.25, run at 2.6: a stall of at least 0.35 s
     server.tick(2.6)
     values = server.diagnostics(2.6).values
-    assert values["stalls"] == 1 and values["longest_stall_s"] == pytest.approx(0.6)
-    # The first tick of a node counts too: planned at start, run 0.7 s late.
+    assert values["stalls"] == 1 and values["longest_stall_s"] == pytest.approx(0.35)
+    # The first tick of a node counts too: planned at start (due 0.25), run 0.7 s late.
     fresh, _ = make_server(stale_timeout=0.5)
     fresh.next_check_delay(0.0)
     fresh.tick(0.95)
-    assert fresh.diagnostics(0.95).values["longest_stall_s"] == pytest.approx(0.95)
+    assert fresh.diagnostics(0.95).values["longest_stall_s"] == pytest.approx(0.7)
 
 
 # ------------------------------------------------------------------ item 9: out of limits
@@ -434,7 +457,9 @@ def test_node_other_robot_ahead_blocks_nothing_and_old_data_after_a_stall_is_ref
     rig.spin_for(0.1)
     assert len(gravity) == 1  # the 0.8 s old message did not become a torque
     values = {kv.key: kv.value for kv in node.diagnostics_status().values}
-    assert int(values["stalls"]) >= 1 and float(values["longest_stall_s"]) >= 0.75
+    # At least the sleep less one stale-check period (0.25 s): the check may have been due
+    # up to a period after the sleep began.
+    assert int(values["stalls"]) >= 1 and float(values["longest_stall_s"]) >= 0.8 - 0.25
     age = float(values["last_rejection"].removeprefix("too_old: stamp is ").split(" s ")[0])
     assert age >= 0.8  # s: the sleep, plus the time to publish and spin
     publisher.publish(message(PANDA_NAMES, PANDA_READY))  # fresh data is served again

@@ -105,6 +105,11 @@ def all_within(values: np.ndarray, bounds) -> bool:
     return floats_within(values.tolist(), bounds)
 
 
+def _left_out(suppressed: int) -> str:
+    """`` (N more since the last report)`` for a throttled log line, or nothing."""
+    return f" ({suppressed} more since the last report)" if suppressed else ""
+
+
 def stale_check_period(stale_timeout: float) -> float:
     """The longest interval between two calls of :meth:`DynamicsServer.tick` by the node, s.
 
@@ -241,6 +246,8 @@ class DynamicsServer:
         self._ignored_description_logged = False
         self._unconfigured_logged = False
         self._rejections = RejectionLog(period=1.0)
+        #: Throttle of the stale / fresh-again log lines (see _go_stale).
+        self._transitions = RejectionLog(period=1.0)
         self._warned_unknown: set[str] = set()
         self._input_rate, self._output_rate = RateMeter(now), RateMeter(now)
         self._compute_latency = LatencyWindow()
@@ -315,8 +322,7 @@ class DynamicsServer:
         if reason in STAMP_REJECTIONS:
             self._last_stamp_rejection = self._last_rejection
         if suppressed is not None:
-            more = f" ({suppressed} more since the last report)" if suppressed else ""
-            self._log("warning", f"rejected {reason}: {detail}{more}")
+            self._log("warning", f"rejected {reason}: {detail}{_left_out(suppressed)}")
         return Rejection(reason, detail)
 
     def record_compute_latency(self, seconds: float) -> None:
@@ -523,7 +529,7 @@ class DynamicsServer:
         merger, timeout = serving.merger, self._settings.stale_timeout
         last = self._last_joint_state_time
         if timeout and last is not None and not self._stale and now - last > timeout:
-            self._go_stale(now - last, None)  # a gap the tick has not seen (a stall)
+            self._go_stale(now - last, None, now)  # a gap the tick has not seen (a stall)
         update = merger.update(names, positions, velocities, efforts, stamp_ns, now, clock_ns,
                                int(timeout * 1e9) if self._settings.stamp_check else 0)
         if not update.accepted and update.reason == "stamp_backwards":
@@ -540,7 +546,10 @@ class DynamicsServer:
         self._last_joint_state_time = now
         if self._stale:
             self._stale = False
-            self._log("info", "joint_states fresh again: torque outputs resume")
+            suppressed = self._transitions.reject("fresh", now)
+            if suppressed is not None:
+                self._log("info", "joint_states fresh again: torque outputs resume"
+                          + _left_out(suppressed))
         if not self._active:
             return None  # inactive (lifecycle): the state is kept up to date, nothing published
         if not merger.complete:
@@ -1129,10 +1138,12 @@ class DynamicsServer:
 
         Only while active (an inactive node publishes nothing, not even zeros). The node
         calls it when :meth:`next_check_delay` planned. Later than planned by more than
-        :func:`stale_check_period` is a stall of this node (counted, warned, in diagnostics;
-        its length is the time since the plan was made, when the node last ran): every
-        stall of ``stale_timeout`` or longer is one, since a tick was planned within it.
-        Without a plan: a gap between two calls longer than ``stale_timeout``.
+        :func:`stale_check_period` is a stall of this node (counted, warned, in diagnostics,
+        its length the lateness: the executor ran nothing, or was behind, for at least that
+        long; the stall may have begun up to a period earlier). Every stall of
+        ``stale_timeout`` or longer is one, since a tick was planned within its first half.
+        Without a plan the tick was due a period after the previous one: a gap between two
+        calls longer than ``stale_timeout``.
         """
         timeout = self._settings.stale_timeout
         period = stale_check_period(timeout)
@@ -1140,21 +1151,22 @@ class DynamicsServer:
         planned, self._planned_tick = self._planned_tick, None
         if planned is None and previous is not None:
             planned = (previous, previous + period)
-        if planned is not None and now - planned[1] > period:
-            gap = now - planned[0]
+        late = None if planned is None else now - planned[1]
+        if late is not None and late > period:
             self._stalls += 1
-            self._longest_stall = max(self._longest_stall, gap)
-            self._last_stall = (now, gap)
-            self._log("warning", f"this node stalled for {gap:.3f} s (stale-check timer "
-                      "late); joint_states older than stale_timeout by their stamp are "
-                      "refused")
+            self._longest_stall = max(self._longest_stall, late)
+            self._last_stall = (now, late)
+            refused = ("; joint_states older than stale_timeout by their stamp are refused"
+                       if timeout and self._settings.stamp_check else "")
+            self._log("warning", f"this node stalled for at least {late:.3f} s (its stale "
+                      f"check ran that much later than planned){refused}")
         last = self._last_joint_state_time
         if not self._active or not timeout or last is None or self._stale:
             return None
         age = now - last
         if age <= timeout:
             return None
-        zero = self._go_stale(age, self._settings.on_stale == "zero")
+        zero = self._go_stale(age, self._settings.on_stale == "zero", now)
         serving = self._serving
         if serving is None or not zero:
             return None
@@ -1166,13 +1178,20 @@ class DynamicsServer:
                        inverse_dynamics=zeros, inverse_dynamics_command=command,
                        gravity_groups=groups, inverse_dynamics_groups=groups)
 
-    def _go_stale(self, age: float, zero: bool | None) -> bool:
-        """Enter the stale state: every stored joint value is old (forgotten), log why."""
+    def _go_stale(self, age: float, zero: bool | None, now: float) -> bool:
+        """Enter the stale state: every stored joint value is old (forgotten), log why.
+
+        The stale and fresh-again lines share one throttle (a line per second at most, with
+        the number left out): a ``stale_timeout`` below the publisher's period flips the
+        state at every message.
+        """
         self._stale = True
         timeout = self._settings.stale_timeout
         what = {True: "zeroed", False: "stopped", None: "stopped until fresh data"}[zero]
-        self._log("error", f"joint_states stale ({age:.3f} s > stale_timeout {timeout} s): "
-                  f"torque outputs {what}")
+        suppressed = self._transitions.reject("stale", now)
+        if suppressed is not None:
+            self._log("error", f"joint_states stale ({age:.3f} s > stale_timeout {timeout} s): "
+                      f"torque outputs {what}{_left_out(suppressed)}")
         serving = self._serving
         if serving is not None:
             serving.merger.forget()
