@@ -9,6 +9,9 @@ bounded (``JOIN``) and are not what is asserted: a spin that never ends fails by
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -96,3 +99,40 @@ def test_a_stop_request_ends_the_spin_and_the_context_lives_on(spun, ros_context
     thread.join(JOIN)
     assert not thread.is_alive()
     assert ros_context.ok()
+
+
+SIGNAL_PROBE = """
+import sys
+from rclpy.node import Node
+from robot_dynamics_ros.ros import spinning
+spinning.SPIN_BACKSTOP = 60.0  # only the signal can end the spin in time
+
+def make():
+    node = Node('signal_probe')
+    print('built', flush=True)
+    return node
+
+sys.exit(spinning.run_node(make, 'events', ['signal_probe']))
+"""
+
+
+@pytest.mark.parametrize("number", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_an_events_spin_that_has_no_timer_to_run(ros_env, number):
+    """A node without timers: only the signal can end its spin (the backstop is 60 s here).
+
+    The Python handler runs only when the main thread runs Python, and the spin's main
+    thread waits in C++ for a callback that never comes: the stop waited for the backstop
+    (``signals_wake`` fixes it). ``JOIN`` is far below the 60 s backstop.
+    """
+    process = subprocess.Popen([sys.executable, "-c", SIGNAL_PROBE], env=ros_env,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               start_new_session=True)
+    try:
+        assert process.stdout.readline().strip() == "built"
+        time.sleep(1.0)  # inside the spin by now
+        process.send_signal(number)
+        assert process.wait(JOIN) == 0, process.stdout.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

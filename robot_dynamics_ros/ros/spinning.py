@@ -33,9 +33,11 @@ import argparse
 from collections.abc import Callable
 from contextlib import contextmanager
 import gc
+import os
 import re
 import signal
 import sys
+import threading
 import time
 
 import rclpy
@@ -136,8 +138,9 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
             return stop.is_set() or not rclpy.ok() or (done is not None and done(node))
 
         if executor == "events":
-            spin_events_until(spinner, node, stop,
-                              None if done is None else (lambda: done(node)), done_period)
+            with signals_wake(stop, tuple(previous)):
+                spin_events_until(spinner, node, stop,
+                                  None if done is None else (lambda: done(node)), done_period)
         else:
             while not should_stop():
                 spinner.spin_once(timeout_sec=SPIN_SLICE)
@@ -160,6 +163,48 @@ def run_node(make_node: Callable[[], Node], executor: str = "events",
         for number, handler in previous.items():
             signal.signal(number, handler)
     return 0
+
+
+@contextmanager
+def signals_wake(stop: StopRequest, numbers: tuple[int, ...]):
+    """While the block runs, ``numbers`` (SIGINT, SIGTERM) set ``stop`` from a thread at once.
+
+    A Python signal handler runs only when the main thread runs Python, and inside
+    ``spin_until_future_complete`` the EventsExecutor's main thread waits in C++ (the GIL
+    released) until a callback comes: with no timer to run (the idle worker's is 1 s), a
+    SIGTERM waited up to SPIN_BACKSTOP (0.1-0.8 s measured by a hostile review, 0.01-0.09 s
+    with the former 10 Hz poll). ``signal.set_wakeup_fd`` makes the C-level handler write
+    the signal's number to a pipe, where a thread that blocks on it (no CPU while it waits)
+    sets ``stop``; ``stop.set`` ends the spin from any thread. Only in the main thread (the
+    wake-up fd is the process's), and the previous one is put back.
+    """
+    if threading.current_thread() is not threading.main_thread() or not numbers:
+        yield
+        return
+    read_end, write_end = os.pipe()
+    os.set_blocking(write_end, False)
+    previous = signal.set_wakeup_fd(write_end)
+
+    def wait_for_signals() -> None:
+        while True:
+            try:
+                data = os.read(read_end, 64)
+            except OSError:
+                return
+            if not data:
+                return  # the write end closed: the block ended
+            if any(number in numbers for number in data):
+                stop.set()
+
+    thread = threading.Thread(target=wait_for_signals, name="signals_wake", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        signal.set_wakeup_fd(previous)
+        os.close(write_end)
+        thread.join(1.0)
+        os.close(read_end)
 
 
 @contextmanager
