@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import psutil
 import pytest
+from rclpy.clock import ClockType
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 import ros_test_utils
@@ -232,6 +233,8 @@ def test_a_killed_worker_is_restarted_and_reported(ros_context, ros_rig, ur5):
     rig = ros_rig(worker_node(ros_context, robot="ur5"), rig_type=WorkerRig)
     supervisor = rig.node.transport._worker
     assert rig.spin_until(lambda: supervisor.poll_period == fd_worker.STEADY_POLL_PERIOD)
+    # On the steady clock: with use_sim_time and no /clock a ROS-clock timer never runs.
+    assert supervisor._timer.clock.clock_type == ClockType.STEADY_TIME
     rng = np.random.default_rng(1)
     q, v, tau = (rng.uniform(-1, 1, (3, ur5.dof)) for _ in range(3))
     response, error = rig.ask("before", ur5.joint_names, q, v, tau)
@@ -398,6 +401,10 @@ def test_the_worker_imports_what_its_node_imports(ros_env, venv_bin, tmp_path, r
     (decoy / "__init__.py").write_text(
         f"open({str(marker)!r}, 'w').close()\n"
         "raise ImportError('the decoy package of the current folder was imported')\n")
+    # The bootstrap's own first import too (a hostile review: -c alone put '' first).
+    (decoy.parent / "json.py").write_text(
+        f"open({str(marker)!r}, 'w').close()\n"
+        "raise ImportError('the decoy json.py of the current folder was imported')\n")
     script = venv_bin / "dynamics_node"
     if not script.exists():
         pytest.skip(f"console script not installed at {script} (run `make venv`)")

@@ -293,11 +293,12 @@ def test_the_stale_check_is_planned_at_the_stale_moment_and_a_late_one_is_a_stal
     """
     server, _ = make_server(stale_timeout=0.5)
     assert stale_check_period(0.5) == 0.25 and stale_check_period(0.0) == 0.25
-    assert stale_check_period(0.004) == 0.01
+    assert stale_check_period(0.004) == 0.02 and stale_check_period(0.03) == 0.02
     assert server.next_check_delay(1.0) == 0.25  # nothing received: the period
     feed(server, Q, now=1.0)
     assert server.next_check_delay(1.0) == 0.25  # fresh: stale at 1.5, after the period
     assert server.next_check_delay(1.3) == pytest.approx(0.201)  # 1.5 + 0.001 - 1.3
+    assert server.next_check_delay(1.495) == 0.02  # due in 6 ms: not sooner than 20 ms
     assert server.tick(1.501) is None and server.stale  # seen 1 ms after 1.5
     assert server.next_check_delay(1.501) == 0.25  # stale already: the period again
     # Planned at 1.75 and run at 2.0: 0.25 s late, not more than the period: no stall,

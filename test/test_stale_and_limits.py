@@ -281,3 +281,36 @@ def test_outputs_clamped_to_effort_limits_and_saturations_counted(ros_rig):
     harness.feed(Q)
     assert harness.spin_until(lambda: len(harness.gravity) == 6)
     assert node.serving_model.saturation_counts.sum() == saturation_total
+
+
+def test_an_activation_that_finds_old_joint_states_plans_the_stale_check_at_once(ros_context):
+    """An activation plans the stale check again.
+
+    Planned while inactive (a period, 0.15 s here), the check came up to that long after
+    an activation that found the joint_states old already (a hostile review): outputs went
+    on meanwhile in reference mode. Every transition plans it again: overdue data are
+    looked at within the 20 ms floor.
+    """
+    from rclpy.parameter import Parameter
+
+    from robot_dynamics_ros.ros.lifecycle_dynamics_node import LifecycleDynamicsNode
+
+    node = LifecycleDynamicsNode(context=ros_context, parameter_overrides=[
+        Parameter(name, value=value) for name, value in (
+            ("robot", "panda"), ("locked_joints", list(LOCKED)),
+            ("locked_positions", list(LOCKED.values())), ("stale_timeout", STALE_TIMEOUT),
+            ("stamp_check", False), ("forward_dynamics.worker", False))])
+    try:
+        assert node.trigger_configure().success
+        message = JointState(name=list(node.serving_model.joint_names),
+                             position=[float(x) for x in Q])
+        message.header.stamp = Time(sec=1)
+        node.joint_states_callback(message)
+        time.sleep(STALE_TIMEOUT + 0.05)  # old by the time of the activation
+        node.transport.stale_check_callback()  # inactive: planned a full period away
+        timer = node.transport._stale_timer
+        assert timer.time_until_next_call() > 100_000_000
+        assert node.trigger_activate().success
+        assert timer.time_until_next_call() <= 20_000_000
+    finally:
+        node.destroy_node()

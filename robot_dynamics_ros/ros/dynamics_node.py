@@ -256,6 +256,11 @@ class DynamicsTransport:
                                                        clock=self._steady_clock)
         self._plan_stale_check(time.monotonic())
 
+    def plan_stale_check(self) -> None:
+        """Plan the stale watchdog again now (after a lifecycle transition)."""
+        if self._stale_timer is not None:
+            self._plan_stale_check(time.monotonic())
+
     def _plan_stale_check(self, now: float) -> None:
         """Run the stale watchdog next when the server says (``next_check_delay``).
 
@@ -562,8 +567,10 @@ class DynamicsTransport:
         # (rclpy then switches the clock without a post-set callback): at most one period late.
         self._sim_time = self._clock.ros_time_is_active
         now = time.monotonic()
-        outputs = self.server.tick(now)
-        self._plan_stale_check(now)
+        try:
+            outputs = self.server.tick(now)
+        finally:  # planned again even if the tick failed: never left at a 1 ms period
+            self._plan_stale_check(now)
         if outputs is not None:
             self.publish(outputs, self._clock_stamp())
 

@@ -57,6 +57,7 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from robot_dynamics_ros.ros import raw_requests, scheduling
@@ -78,10 +79,11 @@ FIRST_STATE_TIMEOUT = 60.0
 HEARTBEAT_PERIOD, SILENT_AFTER = 1.0, 3.0
 
 
-#: The worker's ``python -c`` program: this process's ``sys.path``, then
+#: The worker's ``python -P -c`` program: this process's ``sys.path``, then
 #: ``fd_worker_process``. ``python -m`` would put the current folder first, and a node started
 #: in a source checkout (``cd src/robot_dynamics_ros``) would have a worker running the code
-#: there instead of its own (an installed build, perhaps of another version).
+#: there instead of its own (an installed build, perhaps of another version); ``-c`` alone
+#: too, for the bootstrap's own ``import json`` (a hostile review's ``json.py``).
 WORKER_PATH_VARIABLE = "ROBOT_DYNAMICS_WORKER_PATH"
 WORKER_BOOTSTRAP = (
     f"import json, os, sys; sys.path[:] = json.loads(os.environ.pop({WORKER_PATH_VARIABLE!r}));"
@@ -230,6 +232,7 @@ class WorkerSupervisor:
         self._previous: dict = {}
         self._closed = False
         self._timer = None
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._start()
         self._schedule()
 
@@ -243,8 +246,10 @@ class WorkerSupervisor:
         node = self._node
         environment = dict(os.environ)
         environment["ROS_DOMAIN_ID"] = str(node.context.get_domain_id())
-        environment[WORKER_PATH_VARIABLE] = json.dumps(sys.path)
-        command = [sys.executable, "-c", WORKER_BOOTSTRAP,
+        environment[WORKER_PATH_VARIABLE] = json.dumps(
+            [entry for entry in sys.path if isinstance(entry, str)])
+        # -P: not even the bootstrap's own imports (json) from the current folder.
+        command = [sys.executable, "-P", "-c", WORKER_BOOTSTRAP,
                    "--fd", str(child.fileno()), "--parent", str(os.getpid()),
                    "--name", f"{node.get_name()}_fd_worker",
                    "--namespace", node.get_namespace(),
@@ -285,7 +290,9 @@ class WorkerSupervisor:
             return
         if self._timer is not None:
             self._node.destroy_timer(self._timer)
-        self._timer = self._node.create_timer(period, self.poll)
+        # The steady clock: with use_sim_time and /clock paused or absent, a ROS-clock
+        # timer never ran, and an exited worker was never noticed nor restarted.
+        self._timer = self._node.create_timer(period, self.poll, clock=self._steady)
 
     @property
     def poll_period(self) -> float:
@@ -493,8 +500,9 @@ class _WorkerNode(Node):
         and at 10 Hz they were a third of the node's CPU beyond the typed echo's (issue 12
         target 2). Nothing waits on this period: a state that matters to a request is read
         before the request is served (``before_request``); the node's end arrives as SIGTERM
-        (its ``close``, or ``PR_SET_PDEATHSIG`` if it dies), and the closed socket is seen
-        here as a backstop. The counts are also sent with each answer (``on_answered``).
+        (its ``close``, or ``PR_SET_PDEATHSIG`` if it dies), which ends the spin at once
+        (``spinning.signals_wake``), and the closed socket is seen here as a backstop. The
+        counts are also sent with each answer (``on_answered``).
         """
         self.read_states()
         self.send_stats(heartbeat=True)

@@ -87,12 +87,17 @@ class LifecycleDynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
             self._interface = LifecycleInterface(self, self._machine)
 
     def _then_tell_the_worker(self, callback):
-        """``callback``, then the new model or gate to the forward-dynamics worker at once."""
+        """``callback``, then the new model or gate to the forward-dynamics worker at once.
+
+        And the stale check planned again: planned while inactive, it could come up to
+        ``stale_timeout``/2 after an activation that finds the joint_states old already.
+        """
         def transition():
             try:
                 return callback()
             finally:
                 self.transport.state_changed()
+                self.transport.plan_stale_check()
         return transition
 
     # ------------------------------------------------------------------ transitions

@@ -113,22 +113,29 @@ def _left_out(suppressed: int) -> str:
 def stale_check_period(stale_timeout: float) -> float:
     """The longest interval between two calls of :meth:`DynamicsServer.tick` by the node, s.
 
-    ``stale_timeout`` / 2, at least 0.01 (with the timeout disabled, 0 s:
-    STALL_THRESHOLD_WITHOUT_TIMEOUT / 2). The node calls ``tick`` sooner when the newest
+    ``stale_timeout`` / 2, at least STALE_CHECK_MIN_INTERVAL (with the timeout disabled,
+    0 s: STALL_THRESHOLD_WITHOUT_TIMEOUT / 2). The node calls ``tick`` sooner when the newest
     joint_states would go stale sooner (:meth:`DynamicsServer.next_check_delay`), so
-    staleness is seen STALE_CHECK_MARGIN after the timeout, however long this period. Each
+    staleness is seen STALE_CHECK_MARGIN after the timeout, however long this period (but
+    never sooner than STALE_CHECK_MIN_INTERVAL after the previous tick). Each
     tick is an executor wake-up of ~0.1 ms CPU on the benchmark machine: the 20 Hz of a fixed
     period of timeout / 10 were 2 % of the 1 kHz torque path's CPU (issue 12); under a
     stream the node now ticks about twice per ``stale_timeout``. A tick later than planned
     by more than this period is a stall (:meth:`DynamicsServer.tick`). Example: the default
     0.5 s gives 0.25 s.
     """
-    return max(0.01, (stale_timeout or STALL_THRESHOLD_WITHOUT_TIMEOUT) / 2.0)
+    return max(STALE_CHECK_MIN_INTERVAL,
+               (stale_timeout or STALL_THRESHOLD_WITHOUT_TIMEOUT) / 2.0)
 
 
 #: How long after the newest joint_states' stale moment the stale check is planned, s: the
 #: check must find them older than ``stale_timeout``, not equal.
 STALE_CHECK_MARGIN = 0.001
+#: The shortest interval between two stale checks, s: under a stream with a small
+#: ``stale_timeout`` (10-40 ms) the stale moment is always that close, and planning at it
+#: woke the node up to 100 times a second (a hostile review); the fixed tenth of the timeout
+#: before had the same floor. Staleness is then seen up to 20 ms late for such timeouts.
+STALE_CHECK_MIN_INTERVAL = 0.02
 
 
 #: Parameter names, longest first: the one a refusal's text starts with is the one it is about.
@@ -1129,7 +1136,8 @@ class DynamicsServer:
         if not self._active or not timeout or last is None or self._stale:
             delay = period
         else:
-            delay = min(period, max(0.0, last + timeout - now) + STALE_CHECK_MARGIN)
+            delay = max(STALE_CHECK_MIN_INTERVAL,
+                        min(period, last + timeout - now + STALE_CHECK_MARGIN))
         self._planned_tick = (now, now + delay)
         return delay
 

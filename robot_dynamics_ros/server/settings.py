@@ -243,7 +243,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("stale_timeout", 0.5, T.DOUBLE,
               "joint_states older than this make the node stale: torque outputs stop, "
               "diagnostics report ERROR, s (0 = disabled). Checked 1 ms after the newest "
-              "joint_states would go stale, and at least every half of it.",
+              "joint_states would go stale (at least 20 ms after the previous check), and "
+              "at least every half of it.",
               float_range=(0.0, 60.0)),
     ParamSpec("on_stale", "stop", T.STRING,
               "What torque outputs do when stale: 'stop' publishing, or publish 'zero' once.",
