@@ -204,8 +204,10 @@ class DynamicsTransport:
             # Watchdogs on the steady clock: with use_sim_time a paused or dead simulator
             # stops the ROS clock, and staleness must still be detected.
             self._steady_clock = steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self._stale_timer = None
-            self._start_stale_timer()
+            self._stale_timer = node.create_timer(
+                stale_check_period(settings.stale_timeout), self.stale_check_callback,
+                clock=steady)
+            self.plan_stale_check()
             node.create_timer(settings.diagnostics_period, self.diagnostics_callback,
                               clock=steady)
         except BaseException:
@@ -248,26 +250,14 @@ class DynamicsTransport:
             "--cap-add SYS_NICE --ulimit rtprio=99), or set realtime_priority: 0. See "
             "docs/ros2_control.md")
 
-    def _start_stale_timer(self) -> None:
-        """(Re)plan the stale watchdog (after a parameter change: ``stale_timeout``)."""
-        if self._stale_timer is None:
-            period = stale_check_period(self.server.settings.stale_timeout)
-            self._stale_timer = self.node.create_timer(period, self.stale_check_callback,
-                                                       clock=self._steady_clock)
-        self._plan_stale_check(time.monotonic())
-
-    def plan_stale_check(self) -> None:
-        """Plan the stale watchdog again now (after a lifecycle transition)."""
-        if self._stale_timer is not None:
-            self._plan_stale_check(time.monotonic())
-
-    def _plan_stale_check(self, now: float) -> None:
+    def plan_stale_check(self, now: float | None = None) -> None:
         """Run the stale watchdog next when the server says (``next_check_delay``).
 
+        After each check, a parameter change (``stale_timeout``) and a lifecycle transition.
         One timer, its period set and restarted each time: under a stream the watchdog wakes
         about twice per ``stale_timeout`` instead of at a fixed tenth of it (issue 12).
         """
-        delay = self.server.next_check_delay(now)
+        delay = self.server.next_check_delay(time.monotonic() if now is None else now)
         self._stale_timer.timer_period_ns = max(1, round(delay * 1e9))
         self._stale_timer.reset()
 
@@ -384,7 +374,7 @@ class DynamicsTransport:
             self._sim_time = self._clock.ros_time_is_active
             self.server.commit()
             self._joint_states.decoder.max_names = self.server.settings.max_joint_names
-            self._start_stale_timer()
+            self.plan_stale_check()
             self.on_parameters_applied(parameters)
             self.state_changed()
         except Exception as error:  # noqa: BLE001 - logged; the node keeps serving
@@ -570,7 +560,7 @@ class DynamicsTransport:
         try:
             outputs = self.server.tick(now)
         finally:  # planned again even if the tick failed: never left at a 1 ms period
-            self._plan_stale_check(now)
+            self.plan_stale_check(now)
         if outputs is not None:
             self.publish(outputs, self._clock_stamp())
 

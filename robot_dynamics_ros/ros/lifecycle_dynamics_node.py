@@ -75,15 +75,15 @@ class LifecycleDynamicsNode(DynamicsFacade, AcceptsUntypedOverrides, Node):
         with destroyed_on_error(self):
             self.transport = DynamicsTransport(self, active=False, configured=False,
                                                extra_specs=(ACTIVATION_RAMP,))
-        self._server = self.transport.server
-        self.transport.on_parameters_applied = self._parameters_applied
-        self.transport.decorate_status = self._decorate_status
-        self._machine = LifecycleStateMachine({
-            label: self._then_tell_the_worker(callback) for label, callback in {
-                "configure": self._on_configure, "activate": self._on_activate,
-                "deactivate": self._on_deactivate, "cleanup": self._release_all,
-                "shutdown": self._release_all, "error": self._release_all}.items()})
         with destroyed_on_error(self, self.transport.close):
+            self._server = self.transport.server
+            self.transport.on_parameters_applied = self._parameters_applied
+            self.transport.decorate_status = self._decorate_status
+            self._machine = LifecycleStateMachine({
+                label: self._then_tell_the_worker(callback) for label, callback in {
+                    "configure": self._on_configure, "activate": self._on_activate,
+                    "deactivate": self._on_deactivate, "cleanup": self._release_all,
+                    "shutdown": self._release_all, "error": self._release_all}.items()})
             self._interface = LifecycleInterface(self, self._machine)
 
     def _then_tell_the_worker(self, callback):

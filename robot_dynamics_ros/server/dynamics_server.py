@@ -271,8 +271,8 @@ class DynamicsServer:
         self._last_rejection: tuple[float, str, str] | None = None
         self._last_stamp_rejection: tuple[float, str, str] | None = None
         self._last_tick: float | None = None
-        #: (when, for when) the node planned its next tick (next_check_delay), or None.
-        self._planned_tick: tuple[float, float] | None = None
+        #: When the node planned its next tick for (next_check_delay), or None.
+        self._tick_due: float | None = None
         self._stalls, self._longest_stall, self._last_stall = 0, 0.0, None
         #: (model, lower, upper, counts, last warning time) of the URDF position-limit check.
         self._limits_state: tuple | None = None
@@ -1132,14 +1132,18 @@ class DynamicsServer:
         """
         timeout = self._settings.stale_timeout
         period = stale_check_period(timeout)
-        last = self._last_joint_state_time
-        if not self._active or not timeout or last is None or self._stale:
+        if not self._may_go_stale():
             delay = period
         else:
-            delay = max(STALE_CHECK_MIN_INTERVAL,
-                        min(period, last + timeout - now + STALE_CHECK_MARGIN))
-        self._planned_tick = (now, now + delay)
+            delay = max(STALE_CHECK_MIN_INTERVAL, min(
+                period, self._last_joint_state_time + timeout - now + STALE_CHECK_MARGIN))
+        self._tick_due = now + delay
         return delay
+
+    def _may_go_stale(self) -> bool:
+        """Whether joint_states can go stale now: active, a timeout, fresh data received."""
+        return (self._active and bool(self._settings.stale_timeout)
+                and self._last_joint_state_time is not None and not self._stale)
 
     def tick(self, now: float) -> Outputs | None:
         """Stale detection at ``now``: on going stale, zeros once (``on_stale: zero``) or None.
@@ -1156,11 +1160,11 @@ class DynamicsServer:
         timeout = self._settings.stale_timeout
         period = stale_check_period(timeout)
         previous, self._last_tick = self._last_tick, now
-        planned, self._planned_tick = self._planned_tick, None
-        if planned is None and previous is not None:
-            planned = (previous, previous + period)
-        late = None if planned is None else now - planned[1]
-        if late is not None and late > period:
+        due, self._tick_due = self._tick_due, None
+        if due is None and previous is not None:
+            due = previous + period
+        late = now - due if due is not None else 0.0
+        if late > period:
             self._stalls += 1
             self._longest_stall = max(self._longest_stall, late)
             self._last_stall = (now, late)
@@ -1168,10 +1172,9 @@ class DynamicsServer:
                        if timeout and self._settings.stamp_check else "")
             self._log("warning", f"this node stalled for at least {late:.3f} s (its stale "
                       f"check ran that much later than planned){refused}")
-        last = self._last_joint_state_time
-        if not self._active or not timeout or last is None or self._stale:
+        if not self._may_go_stale():
             return None
-        age = now - last
+        age = now - self._last_joint_state_time
         if age <= timeout:
             return None
         zero = self._go_stale(age, self._settings.on_stale == "zero", now)
@@ -1189,9 +1192,9 @@ class DynamicsServer:
     def _go_stale(self, age: float, zero: bool | None, now: float) -> bool:
         """Enter the stale state: every stored joint value is old (forgotten), log why.
 
-        The stale and fresh-again lines share one throttle (a line per second at most, with
-        the number left out): a ``stale_timeout`` below the publisher's period flips the
-        state at every message.
+        The stale and fresh-again lines are throttled (a line per second of each kind at
+        most, with the number left out): a ``stale_timeout`` below the publisher's period
+        flips the state at every message.
         """
         self._stale = True
         timeout = self._settings.stale_timeout
