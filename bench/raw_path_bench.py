@@ -72,6 +72,9 @@ RATE = [1000.0]
 ONLY: list[str] = []
 #: ``--node-parameter``: more ``-p NAME:=VALUE`` for the nodes that serve target 1's stream.
 NODE_PARAMETERS: list[str] = []
+#: Rounds run again because the driver stalled: ``(group label, driver lateness ms)`` each
+#: (``run_bench.checked_stream``); the report lists them.
+VOIDED: list[tuple[str, float]] = []
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -490,6 +493,8 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
         for group in groups.values():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
+        bench.settle_discovery(driver, [server for group in groups.values()
+                                        for server in group.servers])
         for group in groups.values():  # warm-up
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
@@ -498,9 +503,9 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
             order = list(groups) if index % 2 == 0 else list(reversed(groups))
             for key in order:
                 group = groups[key]
-                runs[key].append(driver.stream(
-                    group, message, [f"{group.namespace}/robot_dynamics/gravity"], per_round,
-                    RATE[0]))
+                runs[key].append(bench.checked_stream(
+                    driver, group, VOIDED, message,
+                    [f"{group.namespace}/robot_dynamics/gravity"], per_round, RATE[0]))
         return {key: {"pooled": summarise(bench, runs[key]),
                       "rounds": [summarise(bench, [run])
                                  for run in runs[key]]}
@@ -534,6 +539,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
         loads = {key: ProcessFdLoad(group.fd_namespace, request, FD_POINTS,
                                     BIG_POINTS if big else 0)
                  for key, group in groups.items()}
+        loads_started = time.monotonic()
         for key, group in groups.items():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
@@ -545,6 +551,8 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                 raise RuntimeError(f"{group.label}: no FD response")
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
+        bench.settle_discovery(driver, [server for group in groups.values()
+                                        for server in group.servers], loads_started)
         runs = {key: {"idle": [], "loaded": []} for key in groups}
         throughput = {key: {"loaded": [], "alone": []} for key in groups}
         for index in range(ISOLATION_WARMUP_ROUNDS + rounds):
@@ -553,13 +561,13 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                 group, load = groups[key], loads[key]
                 topics = [f"{group.namespace}/robot_dynamics/gravity"]
                 ticks = cpu_ticks()
-                runs[key]["idle"].append(driver.stream(group, message, topics, per_round,
-                                                       RATE[0]))
+                runs[key]["idle"].append(bench.checked_stream(driver, group, VOIDED, message,
+                                                              topics, per_round, RATE[0]))
                 runs[key]["idle"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
                 load.start()
                 started, ticks = time.perf_counter(), cpu_ticks()
-                runs[key]["loaded"].append(driver.stream(group, message, topics, per_round,
-                                                         RATE[0]))
+                runs[key]["loaded"].append(bench.checked_stream(
+                    driver, group, VOIDED, message, topics, per_round, RATE[0]))
                 runs[key]["loaded"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
                 throughput[key]["loaded"].append(
                     load.responses * FD_POINTS / (time.perf_counter() - started))
@@ -851,6 +859,27 @@ def steal_percent(before: list[int], after: list[int]) -> float:
     return 100.0 * (after[7] - before[7]) / total if total > 0 else float("nan")
 
 
+def _voided_text(meta: dict) -> str:
+    """The sentence on rounds run again because the driver stalled (none: it says so)."""
+    voided = meta.get("voided_rounds")
+    if voided is None:  # a report from before the check
+        return ""
+    head = (f"Measured from {bench_module().DISCOVERY_SETTLE_S:.0f} s after the servers "
+            "started; rounds in which the driver sent a message more than "
+            f"{bench_module().DRIVER_STALL_MS:.0f} ms late are run again: ")
+    if not voided:
+        return head + "none was."
+    shown = ", ".join(f"{label} ({late:.0f} ms)" for label, late in voided)
+    return head + f"{len(voided)} ({shown})."
+
+
+def bench_module():
+    """``run_bench`` (bench/ is on the path once this module is imported)."""
+    import run_bench
+
+    return run_bench
+
+
 def markdown(report: dict) -> str:
     """The report as markdown tables."""
     meta = report["meta"]
@@ -866,7 +895,7 @@ def markdown(report: dict) -> str:
              + (f"; the stream's nodes with {', '.join(meta['node_parameters'])}"
                 if meta.get("node_parameters") else "")
              + (f" (part B: after {ISOLATION_WARMUP_ROUNDS} warm-up round not counted)"
-                if "isolation" in report else "") + ".", ""]
+                if "isolation" in report else "") + ". " + _voided_text(meta), ""]
     node = report.get("node")
     if node:
         lines += ["## N. Target 2: dynamics_node (raw_transport on / off) vs the typed echo, "
@@ -1031,6 +1060,7 @@ def main(argv: list[str] | None = None) -> int:
             report["target1"] = options.target1
     finally:
         driver.close()
+    report["meta"]["voided_rounds"] = VOIDED
     report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     report["meta"]["steal_pct"] = steal_percent(report["meta"].pop("cpu_ticks_before"),
                                                 cpu_ticks())

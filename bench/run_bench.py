@@ -239,6 +239,7 @@ class Driver:
         self.segment += 1
         segment = self.segment
         send_ns = np.full(count, -1, dtype=np.int64)
+        late_ns = np.zeros(count, dtype=np.int64)  # the driver's own lateness per send
         for topic in topics:
             self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
         publisher = self.publisher(f"{server.namespace}/joint_states", type(message),
@@ -262,6 +263,7 @@ class Driver:
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
                 send_ns[index] = time.perf_counter_ns()
+                late_ns[index] = send_ns[index] - deadline
                 publisher.publish(data)
             done.set()
 
@@ -277,7 +279,8 @@ class Driver:
         thread.join(5.0)
         result = {"messages": count, "rate_hz": rate,
                   "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
-                  "cpu_s": cpu, "wall_s": wall, "topics": {}}
+                  "cpu_s": cpu, "wall_s": wall, "topics": {},
+                  "driver_late_max_ms": float(late_ns.max()) / 1e6}
         for topic in topics:
             received = self.receive_ns.pop(topic)
             ok = received >= 0
@@ -293,6 +296,48 @@ class Driver:
         self.node.destroy_node()
         self.executor.shutdown()
         self._rclpy.try_shutdown(context=self.context)
+
+
+#: A round in which the driver sent a message this much after its deadline measured the
+#: driver, not the server: it is run again (:func:`checked_stream`). A healthy send is late by
+#: the sleep's overshoot, 0.06-0.1 ms, and by up to ~5 ms when the scheduler runs a server
+#: first; the stall seen is 333 ms, Fast DDS 2.14 blocking the driver's ``publish`` while its
+#: shared-memory transport checks a peer's port (see DISCOVERY_SETTLE_S).
+DRIVER_STALL_MS = 20.0
+#: Rounds of one stream run again at most, after which the stalled round counts as measured.
+DRIVER_STALL_RERUNS = 2
+#: Seconds from the last server's start to the first stream that counts. Fast DDS 2.14's
+#: shared-memory transport can block every publisher of a process for ~333 ms when it first
+#: opens a peer's port (eProsima/Fast-DDS#6535): on a participant's first periodic
+#: announcement (3 s after it starts) and when a new participant joins. Measured here
+#: (2026-12-24): the first round, ~3.5 s after the servers started, lost 10-22 % of its
+#: messages in about half of the runs (the driver's publish blocked 333 ms, then sent the
+#: backlog at once into the server's best-effort depth-10 queue); a ``ros2 topic echo``-like
+#: subscriber joining during a stream stalled the node and the echo alike.
+DISCOVERY_SETTLE_S = 10.0
+
+
+def settle_discovery(driver: Driver, servers, started: float = 0.0) -> None:
+    """Spin the driver until DISCOVERY_SETTLE_S after the last of ``servers`` started.
+
+    :param started: a later start (``time.monotonic()``) of another process to wait for.
+    """
+    until = max([started, *(server.spawned for server in servers)]) + DISCOVERY_SETTLE_S
+    driver.spin_until(lambda: time.monotonic() >= until, DISCOVERY_SETTLE_S + 1.0)
+
+
+def checked_stream(driver: Driver, server, voided: list, *arguments, **options) -> dict:
+    """:meth:`Driver.stream`, run again (at most DRIVER_STALL_RERUNS times) if the driver stalled.
+
+    Each voided round is appended to ``voided`` as ``(label, driver lateness ms)``: the report
+    says how many rounds were run again and why.
+    """
+    for attempt in range(DRIVER_STALL_RERUNS + 1):
+        result = driver.stream(server, *arguments, **options)
+        if result["driver_late_max_ms"] <= DRIVER_STALL_MS or attempt == DRIVER_STALL_RERUNS:
+            return result
+        voided.append((server.label, result["driver_late_max_ms"]))
+    return result
 
 
 def _no_signals():
@@ -452,6 +497,7 @@ def bench_streams(driver: Driver, robot: str, executor: str, messages: int, roun
                                                   topics["node_id"][1]), 10.0):
             raise RuntimeError("node_id never published ~/inverse_dynamics")
         result["startup_s"] = {"echo": startup["echo"], "node": startup["node"]}
+        settle_discovery(driver, servers.values())
         # Warm-up: one second each, not recorded.
         for key, server in servers.items():
             driver.stream(server, message, topics[key], 1000, 1000.0, measure_cpu=False)
