@@ -72,9 +72,9 @@ RATE = [1000.0]
 ONLY: list[str] = []
 #: ``--node-parameter``: more ``-p NAME:=VALUE`` for the nodes that serve target 1's stream.
 NODE_PARAMETERS: list[str] = []
-#: Rounds run again because the driver stalled: ``(group label, driver lateness ms)`` each
-#: (``run_bench.checked_stream``); the report lists them.
-VOIDED: list[tuple[str, float]] = []
+#: Void rounds (``run_bench.checked_stream``: which, why, and whether the last attempt was
+#: counted anyway); the report lists them.
+VOIDED: list[dict] = []
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -493,8 +493,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
         for group in groups.values():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
-        bench.settle_discovery(driver, [server for group in groups.values()
-                                        for server in group.servers])
+        bench.settle_discovery(driver)
         for group in groups.values():  # warm-up
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
@@ -505,7 +504,8 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
                 group = groups[key]
                 runs[key].append(bench.checked_stream(
                     driver, group, VOIDED, message,
-                    [f"{group.namespace}/robot_dynamics/gravity"], per_round, RATE[0]))
+                    [f"{group.namespace}/robot_dynamics/gravity"], per_round, RATE[0],
+                    label=f"part {kind}: {group.label}, round {index + 1}"))
         return {key: {"pooled": summarise(bench, runs[key]),
                       "rounds": [summarise(bench, [run])
                                  for run in runs[key]]}
@@ -539,7 +539,6 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
         loads = {key: ProcessFdLoad(group.fd_namespace, request, FD_POINTS,
                                     BIG_POINTS if big else 0)
                  for key, group in groups.items()}
-        loads_started = time.monotonic()
         for key, group in groups.items():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
@@ -551,8 +550,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                 raise RuntimeError(f"{group.label}: no FD response")
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
-        bench.settle_discovery(driver, [server for group in groups.values()
-                                        for server in group.servers], loads_started)
+        bench.settle_discovery(driver)
         runs = {key: {"idle": [], "loaded": []} for key in groups}
         throughput = {key: {"loaded": [], "alone": []} for key in groups}
         for index in range(ISOLATION_WARMUP_ROUNDS + rounds):
@@ -560,17 +558,30 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
             for key in order:
                 group, load = groups[key], loads[key]
                 topics = [f"{group.namespace}/robot_dynamics/gravity"]
-                ticks = cpu_ticks()
-                runs[key]["idle"].append(bench.checked_stream(driver, group, VOIDED, message,
-                                                              topics, per_round, RATE[0]))
-                runs[key]["idle"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
+                label = (f"part B: {group.label}, "
+                         + (f"round {index + 1 - ISOLATION_WARMUP_ROUNDS}"
+                            if index >= ISOLATION_WARMUP_ROUNDS else "warm-up round"))
+                # Each attempt restarts the windows: a void attempt's stream gap (the batch
+                # had the machine to itself) must not count in the loaded throughput.
+                window: dict = {}
+
+                def restart(window=window, load=None):
+                    window["ticks"], window["started"] = cpu_ticks(), time.perf_counter()
+                    window["responses"] = load.responses if load is not None else 0
+
+                runs[key]["idle"].append(bench.checked_stream(
+                    driver, group, VOIDED, message, topics, per_round, RATE[0],
+                    label=label + ", idle", before=restart))
+                runs[key]["idle"][-1]["steal_pct"] = steal_percent(window["ticks"], cpu_ticks())
                 load.start()
-                started, ticks = time.perf_counter(), cpu_ticks()
                 runs[key]["loaded"].append(bench.checked_stream(
-                    driver, group, VOIDED, message, topics, per_round, RATE[0]))
-                runs[key]["loaded"][-1]["steal_pct"] = steal_percent(ticks, cpu_ticks())
+                    driver, group, VOIDED, message, topics, per_round, RATE[0],
+                    label=label + ", loaded", before=lambda load=load: restart(load=load)))
+                runs[key]["loaded"][-1]["steal_pct"] = steal_percent(window["ticks"],
+                                                                     cpu_ticks())
                 throughput[key]["loaded"].append(
-                    load.responses * FD_POINTS / (time.perf_counter() - started))
+                    (load.responses - window["responses"]) * FD_POINTS
+                    / (time.perf_counter() - window["started"]))
                 driver.spin_until(lambda: False, 1.0)  # FD alone, no stream
                 responses, started = load.responses, time.perf_counter()
                 driver.spin_until(lambda: False, 2.0)
@@ -860,24 +871,26 @@ def steal_percent(before: list[int], after: list[int]) -> float:
 
 
 def _voided_text(meta: dict) -> str:
-    """The sentence on rounds run again because the driver stalled (none: it says so)."""
-    voided = meta.get("voided_rounds")
-    if voided is None:  # a report from before the check
+    """The sentence on void rounds (none: it says so); empty for a report without the rule."""
+    rule, voided = meta.get("void_rule"), meta.get("voided_rounds")
+    if rule is None or voided is None:  # a report from before the rule
         return ""
-    head = (f"Measured from {bench_module().DISCOVERY_SETTLE_S:.0f} s after the servers "
-            "started; rounds in which the driver sent a message more than "
-            f"{bench_module().DRIVER_STALL_MS:.0f} ms late are run again: ")
+    head = (f" Measured once no node had joined or left the ROS graph for {rule['settle_s']:.0f} "
+            f"s; a round in which a publish of the driver took more than "
+            f"{rule['driver_publish_ms']:.0f} ms, or the graph changed, is void and run "
+            "again: ")
     if not voided:
         return head + "none was."
-    shown = ", ".join(f"{label} ({late:.0f} ms)" for label, late in voided)
-    return head + f"{len(voided)} ({shown})."
+    def listed(entries) -> str:
+        return "; ".join(f"{entry['label']}: {entry['why']}" for entry in entries)
 
-
-def bench_module():
-    """``run_bench`` (bench/ is on the path once this module is imported)."""
-    import run_bench
-
-    return run_bench
+    rerun = [entry for entry in voided if not entry["counted"]]
+    kept = [entry for entry in voided if entry["counted"]]
+    text = head + f"{len(rerun)} run again ({listed(rerun)})" if rerun else head + "none run again"
+    if kept:
+        text += (f"; {len(kept)} counted although void, its last attempt void too "
+                 f"({listed(kept)})")
+    return text + "."
 
 
 def markdown(report: dict) -> str:
@@ -895,7 +908,7 @@ def markdown(report: dict) -> str:
              + (f"; the stream's nodes with {', '.join(meta['node_parameters'])}"
                 if meta.get("node_parameters") else "")
              + (f" (part B: after {ISOLATION_WARMUP_ROUNDS} warm-up round not counted)"
-                if "isolation" in report else "") + ". " + _voided_text(meta), ""]
+                if "isolation" in report else "") + "." + _voided_text(meta), ""]
     node = report.get("node")
     if node:
         lines += ["## N. Target 2: dynamics_node (raw_transport on / off) vs the typed echo, "
@@ -1019,6 +1032,7 @@ def main(argv: list[str] | None = None) -> int:
 
     RATE[0] = options.rate
     ONLY[:] = options.only
+    VOIDED.clear()
     NODE_PARAMETERS[:] = options.node_parameter
 
     rounds = options.rounds or (2 if options.quick else 4)
@@ -1061,6 +1075,8 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         driver.close()
     report["meta"]["voided_rounds"] = VOIDED
+    report["meta"]["void_rule"] = {"settle_s": bench.DISCOVERY_SETTLE_S,
+                                   "driver_publish_ms": bench.DRIVER_STALL_MS}
     report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())
     report["meta"]["steal_pct"] = steal_percent(report["meta"].pop("cpu_ticks_before"),
                                                 cpu_ticks())

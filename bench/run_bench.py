@@ -240,6 +240,7 @@ class Driver:
         segment = self.segment
         send_ns = np.full(count, -1, dtype=np.int64)
         late_ns = np.zeros(count, dtype=np.int64)  # the driver's own lateness per send
+        publish_ns = np.zeros(count, dtype=np.int64)  # how long each publish call took
         for topic in topics:
             self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
         publisher = self.publisher(f"{server.namespace}/joint_states", type(message),
@@ -265,6 +266,7 @@ class Driver:
                 send_ns[index] = time.perf_counter_ns()
                 late_ns[index] = send_ns[index] - deadline
                 publisher.publish(data)
+                publish_ns[index] = time.perf_counter_ns() - send_ns[index]
             done.set()
 
         cpu_before = server.cpu_seconds() if measure_cpu else 0.0
@@ -280,7 +282,8 @@ class Driver:
         result = {"messages": count, "rate_hz": rate,
                   "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
                   "cpu_s": cpu, "wall_s": wall, "topics": {},
-                  "driver_late_max_ms": float(late_ns.max()) / 1e6}
+                  "driver_late_max_ms": float(late_ns.max()) / 1e6,
+                  "driver_publish_max_ms": float(publish_ns.max()) / 1e6}
         for topic in topics:
             received = self.receive_ns.pop(topic)
             ok = received >= 0
@@ -298,45 +301,82 @@ class Driver:
         self._rclpy.try_shutdown(context=self.context)
 
 
-#: A round in which the driver sent a message this much after its deadline measured the
-#: driver, not the server: it is run again (:func:`checked_stream`). A healthy send is late by
-#: the sleep's overshoot, 0.06-0.1 ms, and by up to ~5 ms when the scheduler runs a server
-#: first; the stall seen is 333 ms, Fast DDS 2.14 blocking the driver's ``publish`` while its
-#: shared-memory transport checks a peer's port (see DISCOVERY_SETTLE_S).
+#: A round in which one ``publish`` call of the driver took this long measured the driver, not
+#: the server: it is run again (:func:`checked_stream`). A publish takes 0.02-0.2 ms here, up
+#: to ~5 ms when the scheduler runs a server first; the block seen is 333 ms, Fast DDS 2.14's
+#: shared-memory transport checking a peer's port (see DISCOVERY_SETTLE_S). Only the publish
+#: call is judged, not how late the driver's thread sent (a thread kept off the CPU by the
+#: servers or their load is part of what a loaded round measures, and re-running on it would
+#: keep the calmest of several rounds).
 DRIVER_STALL_MS = 20.0
-#: Rounds of one stream run again at most, after which the stalled round counts as measured.
+#: Rounds of one stream run again at most; the last attempt counts even if it stalled too
+#: (the report says so).
 DRIVER_STALL_RERUNS = 2
-#: Seconds from the last server's start to the first stream that counts. Fast DDS 2.14's
-#: shared-memory transport can block every publisher of a process for ~333 ms when it first
-#: opens a peer's port (eProsima/Fast-DDS#6535): on a participant's first periodic
-#: announcement (3 s after it starts) and when a new participant joins. Measured here
-#: (2026-12-24): the first round, ~3.5 s after the servers started, lost 10-22 % of its
-#: messages in about half of the runs (the driver's publish blocked 333 ms, then sent the
-#: backlog at once into the server's best-effort depth-10 queue); a ``ros2 topic echo``-like
-#: subscriber joining during a stream stalled the node and the echo alike.
+#: Seconds without a node joining or leaving the ROS graph before the first stream that
+#: counts. Fast DDS 2.14's shared-memory transport can block every publisher of a process for
+#: ~333 ms when it first opens a peer's port (eProsima/Fast-DDS#6535): on a participant's first
+#: periodic announcement (~3 s after it starts) and when a participant joins. Measured here
+#: (2026-12-24 15:08-15:40): 6 of 17 runs lost 315-662 messages in the first round (the
+#: driver's publish blocked 333 ms, one or two times, then it sent its backlog at once into
+#: the server's best-effort depth-10 queue; 0 of the 11 earlier runs that day). The servers'
+#: forward-dynamics workers and the FD load clients join seconds after the servers start:
+#: the quiet period is counted from the last change the driver sees in the graph.
 DISCOVERY_SETTLE_S = 10.0
+#: Longest wait for the graph to be quiet for DISCOVERY_SETTLE_S, s.
+DISCOVERY_SETTLE_LIMIT_S = 60.0
 
 
-def settle_discovery(driver: Driver, servers, started: float = 0.0) -> None:
-    """Spin the driver until DISCOVERY_SETTLE_S after the last of ``servers`` started.
+def graph_nodes(driver: Driver) -> frozenset:
+    """The ``(namespace, name)`` of every node the driver sees."""
+    return frozenset((namespace, name) for name, namespace
+                     in driver.node.get_node_names_and_namespaces())
 
-    :param started: a later start (``time.monotonic()``) of another process to wait for.
+
+def settle_discovery(driver: Driver, quiet: float = DISCOVERY_SETTLE_S,
+                     limit: float = DISCOVERY_SETTLE_LIMIT_S, clock=time.monotonic) -> bool:
+    """Spin the driver until no node joined or left the graph for ``quiet`` s (at most ``limit``).
+
+    :return: whether the graph was quiet for that long (False: ``limit`` passed first).
     """
-    until = max([started, *(server.spawned for server in servers)]) + DISCOVERY_SETTLE_S
-    driver.spin_until(lambda: time.monotonic() >= until, DISCOVERY_SETTLE_S + 1.0)
+    nodes, changed = graph_nodes(driver), clock()
+    deadline = changed + limit
+    while clock() - changed < quiet:
+        if clock() >= deadline:
+            return False
+        driver.spin_until(lambda: False, 0.1)
+        now = graph_nodes(driver)
+        if now != nodes:
+            nodes, changed = now, clock()
+    return True
 
 
-def checked_stream(driver: Driver, server, voided: list, *arguments, **options) -> dict:
-    """:meth:`Driver.stream`, run again (at most DRIVER_STALL_RERUNS times) if the driver stalled.
+def checked_stream(driver: Driver, server, voided: list, *arguments, label: str = "",
+                   before=None, **options) -> dict:
+    """:meth:`Driver.stream`, run again (at most DRIVER_STALL_RERUNS times) if it was void.
 
-    Each voided round is appended to ``voided`` as ``(label, driver lateness ms)``: the report
-    says how many rounds were run again and why.
+    A round is void when a ``publish`` of the driver took more than DRIVER_STALL_MS or a node
+    joined or left the graph during it (a worker restarted, a peer started). Each void
+    attempt is appended to ``voided`` as a dict (``label``, ``why``, ``counted``: the last
+    attempt, kept although void). ``before()``, if given, runs before each attempt (part B
+    restarts its throughput window there).
     """
+    label = label or server.label
     for attempt in range(DRIVER_STALL_RERUNS + 1):
+        if before is not None:
+            before()
+        nodes = graph_nodes(driver)
         result = driver.stream(server, *arguments, **options)
-        if result["driver_late_max_ms"] <= DRIVER_STALL_MS or attempt == DRIVER_STALL_RERUNS:
+        why = []
+        if result["driver_publish_max_ms"] > DRIVER_STALL_MS:
+            why.append(f"a publish of the driver took {result['driver_publish_max_ms']:.0f} ms")
+        if graph_nodes(driver) != nodes:
+            why.append("a node joined or left the graph")
+        if not why:
             return result
-        voided.append((server.label, result["driver_late_max_ms"]))
+        last = attempt == DRIVER_STALL_RERUNS
+        voided.append({"label": label, "why": "; ".join(why), "counted": last})
+        if last:
+            return result
     return result
 
 
@@ -497,7 +537,7 @@ def bench_streams(driver: Driver, robot: str, executor: str, messages: int, roun
                                                   topics["node_id"][1]), 10.0):
             raise RuntimeError("node_id never published ~/inverse_dynamics")
         result["startup_s"] = {"echo": startup["echo"], "node": startup["node"]}
-        settle_discovery(driver, servers.values())
+        settle_discovery(driver)
         # Warm-up: one second each, not recorded.
         for key, server in servers.items():
             driver.stream(server, message, topics[key], 1000, 1000.0, measure_cpu=False)

@@ -1,14 +1,18 @@
 """The benchmark's own validity checks (the bench is not a test; these parts decide what counts).
 
-A round in which the driver itself stalled measured the driver: ``run_bench.checked_stream``
-runs it again, and the report says so. Pure logic, no ROS: the driver is a stand-in that
-returns the lateness it is told to.
+A round in which the driver itself was blocked, or during which a node joined or left the ROS
+graph, measured the driver or the middleware's discovery: ``run_bench.checked_stream`` runs it
+again and the report says so; ``settle_discovery`` waits for a quiet graph before the first
+round. Pure logic, no ROS: the driver is a stand-in (its ``stream`` the real one where that is
+the point, with a publisher that blocks when told to).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 import sys
+import threading
+import time
 
 import pytest
 
@@ -18,49 +22,176 @@ run_bench = pytest.importorskip("run_bench", reason="bench/run_bench.py needs ps
                                 "(requirements-dev.txt)")
 raw_path_bench = pytest.importorskip("raw_path_bench")
 
+LIMIT = run_bench.DRIVER_STALL_MS
 
-class LateDriver:
-    """``stream`` returns the next of ``lateness`` (ms) as the driver's largest lateness."""
 
-    def __init__(self, lateness):
-        self.lateness, self.calls = list(lateness), 0
+class Graph:
+    """A stand-in for the driver's rclpy node: the graph it sees."""
+
+    def __init__(self, names):
+        self.names = list(names)
+
+    def get_node_names_and_namespaces(self):
+        return [(name, "/") for name in self.names]
+
+
+class FakeDriver:
+    """``stream`` returns the next of ``publish_ms`` as the driver's longest publish call."""
+
+    def __init__(self, publish_ms, graph_changes=()):
+        self.publish_ms, self.calls = list(publish_ms), 0
+        self.node = Graph(["robot_dynamics"])
+        self.graph_changes = set(graph_changes)  # attempts during which a node joins
 
     def stream(self, server, *arguments, **options):
         self.calls += 1
-        return {"driver_late_max_ms": self.lateness.pop(0), "attempt": self.calls}
+        if self.calls in self.graph_changes:
+            self.node.names.append(f"joiner{self.calls}")
+        return {"driver_publish_max_ms": self.publish_ms.pop(0), "attempt": self.calls}
 
 
 class Group:
     label = "node, raw_transport on"
 
 
-def test_a_round_in_which_the_driver_stalled_is_run_again_and_reported():
+def test_a_round_in_which_a_publish_of_the_driver_blocked_is_run_again_and_reported():
     voided = []
-    driver = LateDriver([333.2, 0.1])
+    driver = FakeDriver([333.2, 0.1])
     result = run_bench.checked_stream(driver, Group(), voided, "message", ["topic"], 3000,
-                                      1000.0)
-    assert result == {"driver_late_max_ms": 0.1, "attempt": 2}
-    assert voided == [("node, raw_transport on", 333.2)]
+                                      1000.0, label="part node: raw, round 1")
+    assert result == {"driver_publish_max_ms": 0.1, "attempt": 2}
+    assert voided == [{"label": "part node: raw, round 1",
+                       "why": "a publish of the driver took 333 ms", "counted": False}]
 
 
 def test_a_healthy_round_is_run_once():
     voided = []
-    driver = LateDriver([run_bench.DRIVER_STALL_MS])  # at the limit: still healthy
+    driver = FakeDriver([LIMIT])  # at the limit: still healthy
     run_bench.checked_stream(driver, Group(), voided)
     assert driver.calls == 1 and voided == []
 
 
-def test_a_driver_that_keeps_stalling_is_measured_after_the_last_rerun():
+def test_a_node_joining_during_a_round_voids_it():
     voided = []
-    driver = LateDriver([400.0] * (run_bench.DRIVER_STALL_RERUNS + 1))
+    driver = FakeDriver([0.1, 0.1], graph_changes={1})
+    result = run_bench.checked_stream(driver, Group(), voided)
+    assert result["attempt"] == 2
+    assert voided[0]["why"] == "a node joined or left the graph"
+
+
+def test_each_attempt_starts_with_the_before_hook():
+    starts = []
+    driver = FakeDriver([400.0, 0.1])
+    run_bench.checked_stream(driver, Group(), [], before=lambda: starts.append(driver.calls))
+    assert starts == [0, 1]  # before the first and before the second attempt
+
+
+def test_a_round_void_on_every_attempt_is_counted_and_flagged_as_such():
+    voided = []
+    driver = FakeDriver([400.0] * (run_bench.DRIVER_STALL_RERUNS + 1))
     result = run_bench.checked_stream(driver, Group(), voided)
     assert result["attempt"] == run_bench.DRIVER_STALL_RERUNS + 1
-    assert len(voided) == run_bench.DRIVER_STALL_RERUNS  # the last one counts: not voided
+    assert [entry["counted"] for entry in voided] == \
+        [False] * run_bench.DRIVER_STALL_RERUNS + [True]
 
 
-def test_the_report_says_how_many_rounds_were_run_again_and_why():
-    assert raw_path_bench._voided_text({}) == ""  # a report from before the check
-    assert raw_path_bench._voided_text({"voided_rounds": []}).endswith("none was.")
-    text = raw_path_bench._voided_text({"voided_rounds": [["echo", 333.4], ["echo", 333.0]]})
-    assert text.endswith("2 (echo (333 ms), echo (333 ms)).")
-    assert f"{run_bench.DRIVER_STALL_MS:.0f} ms late" in text
+class BlockingPublisher:
+    """Sleeps ``block_s`` in the ``block_at``-th publish call (Fast DDS's health check)."""
+
+    def __init__(self, block_at: int, block_s: float):
+        self.block_at, self.block_s, self.count = block_at, block_s, 0
+
+    def publish(self, data):
+        self.count += 1
+        if self.count == self.block_at:
+            time.sleep(self.block_s)
+
+
+def stub_stream_driver(publisher):
+    """A real ``Driver.stream`` on a stand-in: no rclpy, the publisher given."""
+    driver = object.__new__(run_bench.Driver)
+    driver.segment, driver.receive_ns, driver.best_effort = 0, {}, None
+    driver.publisher = lambda topic, message_type, qos=None: publisher
+    driver.outgoing = lambda message, segment: (lambda index: index)
+
+    def spin_until(condition, timeout):
+        deadline = time.monotonic() + timeout
+        while not condition() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        return condition()
+
+    driver.spin_until = spin_until
+    return driver
+
+
+class Server:
+    namespace, label = "/n", "server"
+
+
+@pytest.mark.parametrize("block_at", [10, 20])  # a block in the middle and in the last send
+def test_the_stream_measures_a_publish_that_blocks(block_at):
+    driver = stub_stream_driver(BlockingPublisher(block_at, 0.060))
+    result = driver.stream(Server(), object(), [], 20, 1000.0, measure_cpu=False)
+    # the sleep is at least 60 ms; a scheduler delay adds, never subtracts
+    assert result["driver_publish_max_ms"] >= 60.0
+    assert result["driver_publish_max_ms"] > LIMIT
+
+
+def test_the_stream_of_a_publisher_that_never_blocks_is_not_void():
+    driver = stub_stream_driver(BlockingPublisher(0, 0.0))
+    result = driver.stream(Server(), object(), [], 50, 1000.0, measure_cpu=False)
+    assert result["driver_publish_max_ms"] < LIMIT  # a no-op call: microseconds
+
+
+class SettleDriver:
+    """A driver whose graph changes at given (fake) times; ``spin_until`` advances the clock."""
+
+    def __init__(self, joins_at):
+        self.now, self.joins_at = 100.0, sorted(joins_at)
+        self.node = Graph(["robot_dynamics"])
+
+    def clock(self):
+        return self.now
+
+    def spin_until(self, condition, timeout):
+        self.now += timeout
+        while self.joins_at and self.joins_at[0] <= self.now:
+            self.node.names.append(f"worker{self.joins_at.pop(0)}")
+        return condition()
+
+
+def test_settle_waits_for_the_graph_to_be_quiet_after_the_last_join():
+    driver = SettleDriver(joins_at=[101.0, 104.0])  # e.g. two forward-dynamics workers
+    assert run_bench.settle_discovery(driver, quiet=10.0, limit=60.0, clock=driver.clock)
+    assert 114.0 <= driver.now <= 114.2  # 10 s after the join at 104 s (0.1 s steps)
+
+
+def test_settle_gives_up_at_its_limit_and_says_so():
+    driver = SettleDriver(joins_at=[100.0 + 5 * k for k in range(1, 20)])  # never quiet
+    assert not run_bench.settle_discovery(driver, quiet=10.0, limit=30.0, clock=driver.clock)
+    assert 130.0 <= driver.now <= 130.2
+
+
+def test_the_report_says_how_many_rounds_were_void_and_why():
+    rule = {"settle_s": 10.0, "driver_publish_ms": 20.0}
+    assert raw_path_bench._voided_text({}) == ""  # a report from before the rule
+    assert raw_path_bench._voided_text({"void_rule": rule,
+                                        "voided_rounds": []}).endswith("none was.")
+    voided = [{"label": "part B: echo, round 2, loaded", "why": "a publish of the driver "
+               "took 333 ms", "counted": False},
+              {"label": "part node: echo, round 3", "why": "a node joined or left the graph",
+               "counted": True}]
+    text = raw_path_bench._voided_text({"void_rule": rule, "voided_rounds": voided})
+    assert "1 run again (part B: echo, round 2, loaded: a publish of the driver took 333 ms)" \
+        in text
+    assert text.endswith("1 counted although void, its last attempt void too (part node: echo, "
+                         "round 3: a node joined or left the graph).")
+    assert "took more than 20 ms" in text and "for 10 s" in text
+
+
+def test_a_stub_publisher_thread_does_not_leak():
+    before = threading.active_count()
+    stub_stream_driver(BlockingPublisher(0, 0.0)).stream(Server(), object(), [], 5, 1000.0,
+                                                          measure_cpu=False)
+    time.sleep(0.05)
+    assert threading.active_count() == before
