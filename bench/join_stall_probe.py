@@ -2,11 +2,13 @@
 
 Starts ``dynamics_node`` (Panda, defaults; ``--echo``: the typed echo instead), waits until the
 ROS graph has been quiet for ``run_bench.DISCOVERY_SETTLE_S``, then streams 12 000 joint_states
-at 1 kHz from the bench's driver while another process starts three times, 2 s apart, and
-subscribes to ``~/gravity`` for 2 s (as ``ros2 topic echo`` would). Prints, per run: outputs
-received, the largest RTT, the driver's longest ``publish`` call (a block there is the source's,
-not the server's) and the node's stall warnings. Fast DDS 2.14 can block a process's publishers
-for ~333 ms when it first opens a peer's shared-memory port (eProsima/Fast-DDS#6535).
+at 1 kHz from the bench's driver while another process starts three times and subscribes to
+``~/gravity`` for 2 s (as ``ros2 topic echo`` would), each 2 s after the previous one ended
+(about 2, 6 and 10.5 s into the stream; a slow host may push the last one past its end).
+Prints, per run: outputs received, the largest RTT, the driver's longest ``publish`` call (a
+block there is the source's, not the server's) and the node's stall warnings. Fast DDS 2.14
+can block a process's publishers for ~333 ms when it first opens a peer's shared-memory port
+(eProsima/Fast-DDS#6535).
 
 Run: ``.venv/bin/python bench/join_stall_probe.py [--echo] [--runs N]``.
 """
@@ -57,7 +59,10 @@ def one_run(echo: bool) -> str:
         driver.watch(topic, JointState)
         if run_bench.wait_for_first_output(driver, server, message, topic, 90.0) is None:
             raise RuntimeError(f"no output; see {server.log}")
-        run_bench.settle_discovery(driver)
+        settled = run_bench.settle_discovery(driver)
+        if not settled["quiet"]:
+            print(f"the ROS graph was never quiet for {run_bench.DISCOVERY_SETTLE_S} s: "
+                  "another process is joining and leaving; measured anyway", flush=True)
 
         def joins() -> None:
             for _ in range(JOINS):
@@ -69,14 +74,16 @@ def one_run(echo: bool) -> str:
         result = driver.stream(server, message, [topic], MESSAGES, 1000.0, measure_cpu=False)
         joiner.join(30.0)
     finally:
-        server.process.terminate()
-        server.process.wait(10)
-        driver.close()
+        try:
+            server.stop()
+        finally:
+            driver.close()
     gravity = result["topics"]["gravity"]
     stalls = [line.split("]: ", 1)[-1] for line in server.log.read_text().splitlines()
               if "stalled" in line]
+    longest = f"{np.max(gravity['rtt_us']) / 1e3:.1f} ms" if gravity["rtt_us"] else "-"
     return (f"{server.label}: received {gravity['received']}/{MESSAGES}, RTT max "
-            f"{np.max(gravity['rtt_us']) / 1e3:.1f} ms, driver publish max "
+            f"{longest}, driver publish max "
             f"{result['driver_publish_max_ms']:.1f} ms, stall warnings {stalls or 'none'}")
 
 

@@ -75,6 +75,8 @@ NODE_PARAMETERS: list[str] = []
 #: Void rounds (``run_bench.checked_stream``: which, why, and whether the last attempt was
 #: counted anyway); the report lists them.
 VOIDED: list[dict] = []
+#: Each part's wait for a quiet graph (``run_bench.settle_discovery``): part, quiet, waited.
+SETTLED: list[dict] = []
 
 
 # ---------------------------------------------------------------------------------- servers
@@ -493,7 +495,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
         for group in groups.values():
             driver.watch(f"{group.namespace}/robot_dynamics/gravity", JointState)
             wait_answering(bench, driver, group, message)
-        bench.settle_discovery(driver)
+        SETTLED.append({"part": kind, **bench.settle_discovery(driver)})
         for group in groups.values():  # warm-up
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
@@ -550,7 +552,7 @@ def part_isolation(bench, driver, message, rounds: int, per_round: int, log_dir:
                 raise RuntimeError(f"{group.label}: no FD response")
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
-        bench.settle_discovery(driver)
+        SETTLED.append({"part": kind, **bench.settle_discovery(driver)})
         runs = {key: {"idle": [], "loaded": []} for key in groups}
         throughput = {key: {"loaded": [], "alone": []} for key in groups}
         for index in range(ISOLATION_WARMUP_ROUNDS + rounds):
@@ -871,26 +873,32 @@ def steal_percent(before: list[int], after: list[int]) -> float:
 
 
 def _voided_text(meta: dict) -> str:
-    """The sentence on void rounds (none: it says so); empty for a report without the rule."""
+    """The sentences on the settle and on void rounds; empty for a report without the rule."""
     rule, voided = meta.get("void_rule"), meta.get("voided_rounds")
     if rule is None or voided is None:  # a report from before the rule
         return ""
-    head = (f" Measured once no node had joined or left the ROS graph for {rule['settle_s']:.0f} "
-            f"s; a round in which a publish of the driver took more than "
-            f"{rule['driver_publish_ms']:.0f} ms, or the graph changed, is void and run "
-            "again: ")
+    settled = meta.get("settled", [])
+    waits = ", ".join(f"part {entry['part']} {entry['waited_s']:.0f} s" for entry in settled)
+    loud = [entry["part"] for entry in settled if not entry["quiet"]]
+    text = (f" Measured once no node had joined or left the ROS graph for {rule['settle_s']:.0f} s"
+            + (f" (waited {waits})" if waits else "")
+            + (f", except in part {', '.join(loud)}: the graph was never quiet that long and "
+               "the part was measured anyway" if loud else "")
+            + f". A round in which a publish of the driver took more than "
+            f"{rule['driver_publish_ms']:.0f} ms, or the graph changed, is void and run again: ")
     if not voided:
-        return head + "none was."
-    def listed(entries) -> str:
-        return "; ".join(f"{entry['label']}: {entry['why']}" for entry in entries)
-
-    rerun = [entry for entry in voided if not entry["counted"]]
-    kept = [entry for entry in voided if entry["counted"]]
-    text = head + f"{len(rerun)} run again ({listed(rerun)})" if rerun else head + "none run again"
-    if kept:
-        text += (f"; {len(kept)} counted although void, its last attempt void too "
-                 f"({listed(kept)})")
-    return text + "."
+        return text + "none was."
+    rounds: dict[str, list[dict]] = {}
+    for entry in voided:  # attempts, grouped by round in the order they happened
+        rounds.setdefault(entry["label"], []).append(entry)
+    described = []
+    for label, attempts in rounds.items():
+        reasons = "; ".join(dict.fromkeys(entry["why"] for entry in attempts))
+        outcome = ("counted although void on every attempt" if attempts[-1]["counted"]
+                   else "measured again")
+        described.append(f"{label}: {len(attempts)} void attempt"
+                         f"{'s' if len(attempts) > 1 else ''} ({reasons}), {outcome}")
+    return text + f"{len(rounds)} round{'s' if len(rounds) > 1 else ''} ({'; '.join(described)})."
 
 
 def markdown(report: dict) -> str:
@@ -1033,6 +1041,7 @@ def main(argv: list[str] | None = None) -> int:
     RATE[0] = options.rate
     ONLY[:] = options.only
     VOIDED.clear()
+    SETTLED.clear()
     NODE_PARAMETERS[:] = options.node_parameter
 
     rounds = options.rounds or (2 if options.quick else 4)
@@ -1074,7 +1083,8 @@ def main(argv: list[str] | None = None) -> int:
             report["target1"] = options.target1
     finally:
         driver.close()
-    report["meta"]["voided_rounds"] = VOIDED
+    report["meta"]["voided_rounds"] = list(VOIDED)
+    report["meta"]["settled"] = list(SETTLED)
     report["meta"]["void_rule"] = {"settle_s": bench.DISCOVERY_SETTLE_S,
                                    "driver_publish_ms": bench.DRIVER_STALL_MS}
     report["meta"]["load_after"] = " ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 import datetime
+import gc
 import json
 import os
 from pathlib import Path
@@ -272,13 +273,22 @@ class Driver:
         cpu_before = server.cpu_seconds() if measure_cpu else 0.0
         wall_before = time.perf_counter()
         thread = threading.Thread(target=publish_all, daemon=True)
-        thread.start()
-        self.spin_until(done.is_set, count / rate * 3 + 30)
-        sent_seconds = (send_ns[-1] - send_ns[0]) * 1e-9 if count > 1 else 0.0
-        self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in topics), 0.5)
-        cpu = server.cpu_seconds() - cpu_before if measure_cpu else float("nan")
-        wall = time.perf_counter() - wall_before
-        thread.join(5.0)
+        # No collection in the driver while it sends and timestamps: a full one took 10-32 ms
+        # here (2026-12-24), in either server's round. It runs between the rounds instead.
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            thread.start()
+            self.spin_until(done.is_set, count / rate * 3 + 30)
+            sent_seconds = (send_ns[-1] - send_ns[0]) * 1e-9 if count > 1 else 0.0
+            self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in topics), 0.5)
+            cpu = server.cpu_seconds() - cpu_before if measure_cpu else float("nan")
+            wall = time.perf_counter() - wall_before
+            thread.join(5.0)
+        finally:
+            if collecting:
+                gc.enable()
+        gc.collect()
         result = {"messages": count, "rate_hz": rate,
                   "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
                   "cpu_s": cpu, "wall_s": wall, "topics": {},
@@ -326,28 +336,33 @@ DISCOVERY_SETTLE_S = 10.0
 DISCOVERY_SETTLE_LIMIT_S = 60.0
 
 
-def graph_nodes(driver: Driver) -> frozenset:
-    """The ``(namespace, name)`` of every node the driver sees."""
-    return frozenset((namespace, name) for name, namespace
-                     in driver.node.get_node_names_and_namespaces())
+def graph_nodes(driver: Driver) -> tuple:
+    """The ``(namespace, name)`` of every node the driver sees, sorted, duplicates kept.
+
+    Duplicates matter: the bench's FD load clients share one name, and a restarted worker has
+    its predecessor's until the dead one's lease runs out.
+    """
+    return tuple(sorted((namespace, name) for name, namespace
+                        in driver.node.get_node_names_and_namespaces()))
 
 
 def settle_discovery(driver: Driver, quiet: float = DISCOVERY_SETTLE_S,
-                     limit: float = DISCOVERY_SETTLE_LIMIT_S, clock=time.monotonic) -> bool:
+                     limit: float = DISCOVERY_SETTLE_LIMIT_S, clock=time.monotonic) -> dict:
     """Spin the driver until no node joined or left the graph for ``quiet`` s (at most ``limit``).
 
-    :return: whether the graph was quiet for that long (False: ``limit`` passed first).
+    :return: ``{"quiet": whether the graph was quiet that long (False: ``limit`` passed
+        first), "waited_s": how long this took}``, for the report.
     """
     nodes, changed = graph_nodes(driver), clock()
-    deadline = changed + limit
+    started, deadline = changed, changed + limit
     while clock() - changed < quiet:
         if clock() >= deadline:
-            return False
+            return {"quiet": False, "waited_s": clock() - started}
         driver.spin_until(lambda: False, 0.1)
         now = graph_nodes(driver)
         if now != nodes:
             nodes, changed = now, clock()
-    return True
+    return {"quiet": True, "waited_s": clock() - started}
 
 
 def checked_stream(driver: Driver, server, voided: list, *arguments, label: str = "",

@@ -9,6 +9,7 @@ the point, with a publisher that blocks when told to).
 
 from __future__ import annotations
 
+import gc
 from pathlib import Path
 import sys
 import threading
@@ -143,6 +144,24 @@ def test_the_stream_of_a_publisher_that_never_blocks_is_not_void():
     assert result["driver_publish_max_ms"] < LIMIT  # a no-op call: microseconds
 
 
+class GcWatchingPublisher:
+    """Records whether the garbage collector was enabled at each publish."""
+
+    def __init__(self):
+        self.enabled = []
+
+    def publish(self, data):
+        self.enabled.append(gc.isenabled())
+
+
+def test_the_driver_does_not_collect_garbage_while_it_streams():
+    publisher = GcWatchingPublisher()
+    assert gc.isenabled()
+    stub_stream_driver(publisher).stream(Server(), object(), [], 20, 1000.0, measure_cpu=False)
+    assert publisher.enabled == [False] * 20
+    assert gc.isenabled()  # on again afterwards
+
+
 class SettleDriver:
     """A driver whose graph changes at given (fake) times; ``spin_until`` advances the clock."""
 
@@ -162,31 +181,55 @@ class SettleDriver:
 
 def test_settle_waits_for_the_graph_to_be_quiet_after_the_last_join():
     driver = SettleDriver(joins_at=[101.0, 104.0])  # e.g. two forward-dynamics workers
-    assert run_bench.settle_discovery(driver, quiet=10.0, limit=60.0, clock=driver.clock)
+    settled = run_bench.settle_discovery(driver, quiet=10.0, limit=60.0, clock=driver.clock)
+    assert settled["quiet"]
     assert 114.0 <= driver.now <= 114.2  # 10 s after the join at 104 s (0.1 s steps)
+    assert settled["waited_s"] == pytest.approx(driver.now - 100.0)
 
 
 def test_settle_gives_up_at_its_limit_and_says_so():
     driver = SettleDriver(joins_at=[100.0 + 5 * k for k in range(1, 20)])  # never quiet
-    assert not run_bench.settle_discovery(driver, quiet=10.0, limit=30.0, clock=driver.clock)
+    settled = run_bench.settle_discovery(driver, quiet=10.0, limit=30.0, clock=driver.clock)
+    assert not settled["quiet"]
     assert 130.0 <= driver.now <= 130.2
+
+
+def test_a_second_node_of_the_same_name_is_a_change_of_the_graph():
+    driver = FakeDriver([0.1, 0.1])
+    driver.node.names = ["fd_load"]
+    before = run_bench.graph_nodes(driver)
+    driver.node.names.append("fd_load")  # the bench's load clients share one name
+    assert run_bench.graph_nodes(driver) != before
 
 
 def test_the_report_says_how_many_rounds_were_void_and_why():
     rule = {"settle_s": 10.0, "driver_publish_ms": 20.0}
+    settled = [{"part": "node", "quiet": True, "waited_s": 12.3}]
     assert raw_path_bench._voided_text({}) == ""  # a report from before the rule
-    assert raw_path_bench._voided_text({"void_rule": rule,
-                                        "voided_rounds": []}).endswith("none was.")
-    voided = [{"label": "part B: echo, round 2, loaded", "why": "a publish of the driver "
-               "took 333 ms", "counted": False},
+    text = raw_path_bench._voided_text({"void_rule": rule, "voided_rounds": [],
+                                        "settled": settled})
+    assert "for 10 s (waited part node 12 s)." in text and text.endswith("none was.")
+    blocked = "a publish of the driver took 333 ms"
+    voided = [{"label": "part B: echo, round 2, loaded", "why": blocked, "counted": False},
+              {"label": "part node: echo, round 3", "why": blocked, "counted": False},
+              {"label": "part node: echo, round 3", "why": blocked, "counted": False},
               {"label": "part node: echo, round 3", "why": "a node joined or left the graph",
                "counted": True}]
-    text = raw_path_bench._voided_text({"void_rule": rule, "voided_rounds": voided})
-    assert "1 run again (part B: echo, round 2, loaded: a publish of the driver took 333 ms)" \
-        in text
-    assert text.endswith("1 counted although void, its last attempt void too (part node: echo, "
-                         "round 3: a node joined or left the graph).")
-    assert "took more than 20 ms" in text and "for 10 s" in text
+    text = raw_path_bench._voided_text({"void_rule": rule, "voided_rounds": voided,
+                                        "settled": settled})
+    assert text.endswith(
+        "2 rounds (part B: echo, round 2, loaded: 1 void attempt (" + blocked + "), measured "
+        "again; part node: echo, round 3: 3 void attempts (" + blocked + "; a node joined or "
+        "left the graph), counted although void on every attempt).")
+    assert "took more than 20 ms" in text
+
+
+def test_the_report_says_when_the_graph_never_settled():
+    rule = {"settle_s": 10.0, "driver_publish_ms": 20.0}
+    settled = [{"part": "isolation", "quiet": False, "waited_s": 60.0}]
+    text = raw_path_bench._voided_text({"void_rule": rule, "voided_rounds": [],
+                                        "settled": settled})
+    assert "except in part isolation: the graph was never quiet that long" in text
 
 
 def test_a_stub_publisher_thread_does_not_leak():
