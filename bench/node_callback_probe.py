@@ -77,16 +77,41 @@ def peer() -> int:
     os._exit(0)  # the spinning thread: no teardown needed for a probe
 
 
+def probe_node():
+    """The node measured, in a context of its own.
+
+    ``DynamicsNode``: Panda, finger locked, forward dynamics in process.
+    """
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    return DynamicsNode(context=context, parameter_overrides=[
+        Parameter("robot", value="panda"), Parameter("forward_dynamics.worker", value=False),
+        Parameter("locked_joints", value=["panda_finger_joint1"]),
+        Parameter("locked_positions", value=[0.02])])
+
+
+def serve_peer(node) -> None:
+    """Spin ``node`` on an EventsExecutor until the peer process has sent its messages."""
+    from rclpy.experimental import EventsExecutor
+
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    process = subprocess.Popen([sys.executable, __file__, "--peer"])
+    while process.poll() is None:
+        executor.spin_once(timeout_sec=0.05)
+
+
 def main() -> int:
     """Run the node until the peer has sent its messages; print the callback's CPU."""
     import numpy as np
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.parameter import Parameter
 
     import robot_dynamics_ros
     from robot_dynamics_ros.ros import raw_transport
-    from robot_dynamics_ros.ros.dynamics_node import DynamicsNode
 
     costs: list[int] = []
     untimed = raw_transport.JointStateInput._raw_callback
@@ -97,17 +122,7 @@ def main() -> int:
         costs.append(clock() - started)
 
     raw_transport.JointStateInput._raw_callback = timed
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = DynamicsNode(context=context, parameter_overrides=[
-        Parameter("robot", value="panda"), Parameter("forward_dynamics.worker", value=False),
-        Parameter("locked_joints", value=["panda_finger_joint1"]),
-        Parameter("locked_positions", value=[0.02])])
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
-    process = subprocess.Popen([sys.executable, __file__, "--peer"])
-    while process.poll() is None:
-        executor.spin_once(timeout_sec=0.05)
+    serve_peer(probe_node())
     values = np.array(costs[WARM_UP:]) / 1e3
     where = Path(robot_dynamics_ros.__file__).parent.parent
     print(f"{where}: {values.size} callbacks, executor-thread CPU median "

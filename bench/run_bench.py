@@ -240,7 +240,6 @@ class Driver:
         self.segment += 1
         segment = self.segment
         send_ns = np.full(count, -1, dtype=np.int64)
-        late_ns = np.zeros(count, dtype=np.int64)  # the driver's own lateness per send
         publish_ns = np.zeros(count, dtype=np.int64)  # how long each publish call took
         for topic in topics:
             self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
@@ -265,7 +264,6 @@ class Driver:
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
                 send_ns[index] = time.perf_counter_ns()
-                late_ns[index] = send_ns[index] - deadline
                 publisher.publish(data)
                 publish_ns[index] = time.perf_counter_ns() - send_ns[index]
             done.set()
@@ -292,7 +290,6 @@ class Driver:
         result = {"messages": count, "rate_hz": rate,
                   "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
                   "cpu_s": cpu, "wall_s": wall, "topics": {},
-                  "driver_late_max_ms": float(late_ns.max()) / 1e6,
                   "driver_publish_max_ms": float(publish_ns.max()) / 1e6}
         for topic in topics:
             received = self.receive_ns.pop(topic)
@@ -387,11 +384,9 @@ def checked_stream(driver: Driver, server, voided: list, *arguments, label: str 
         if graph_nodes(driver) != nodes:
             why.append("a node joined or left the graph")
         if not why:
-            return result
-        last = attempt == DRIVER_STALL_RERUNS
-        voided.append({"label": label, "why": "; ".join(why), "counted": last})
-        if last:
-            return result
+            break
+        voided.append({"label": label, "why": "; ".join(why),
+                       "counted": attempt == DRIVER_STALL_RERUNS})
     return result
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import collections
 import os
 from pathlib import Path
-import subprocess
 import sys
 import time
 
@@ -31,9 +30,6 @@ WARM_UP = 100
 def main() -> int:
     """Run the node with its stages timed until the peer is done; print one line per stage."""
     import numpy as np
-    import rclpy
-    from rclpy.experimental import EventsExecutor
-    from rclpy.parameter import Parameter
 
     from robot_dynamics_ros.core import joint_state_merger
     from robot_dynamics_ros.ros import cdr, dynamics_node, raw_transport
@@ -61,18 +57,9 @@ def main() -> int:
     wrap(cdr.JointStateEncoder, "encode", "5a encode")
     wrap(dynamics_server.DynamicsServer, "record_compute_latency", "6 latency record")
     wrap(dynamics_node.DynamicsTransport, "_stamp_check_clock_ns", "7 stamp clock")
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    node = dynamics_node.DynamicsNode(context=context, parameter_overrides=[
-        Parameter("robot", value="panda"), Parameter("forward_dynamics.worker", value=False),
-        Parameter("locked_joints", value=["panda_finger_joint1"]),
-        Parameter("locked_positions", value=[0.02])])
+    node = node_callback_probe.probe_node()
     wrap(type(node.serving_model.dynamics), "holding_torque_list", "4a Pinocchio gravity")
-    executor = EventsExecutor(context=context)
-    executor.add_node(node)
-    peer = subprocess.Popen([sys.executable, node_callback_probe.__file__, "--peer"])
-    while peer.poll() is None:
-        executor.spin_once(timeout_sec=0.05)
+    node_callback_probe.serve_peer(node)
     for label in sorted(costs):
         values = np.array(costs[label][WARM_UP:]) / 1e3
         print(f"{label:32s} n={values.size:5d} median {np.median(values):6.1f} "
