@@ -31,8 +31,8 @@ from robot_dynamics_ros.ros.spinning import EXECUTORS, run_node
 class EchoNode(Node):
     """Republishes joint_states and forward-dynamics requests with no computation."""
 
-    def __init__(self, outputs: int = 1, depth: int = 10):
-        super().__init__("robot_dynamics")
+    def __init__(self, outputs: int = 1, depth: int = 10, **node_options):
+        super().__init__("robot_dynamics", **node_options)
         # The node's own profiles: the baseline differs from it only in doing no work.
         reliable, keep_all, sensor = stream_qos(depth), request_qos(), joint_states_qos(depth)
         topics = ("~/gravity", "~/inverse_dynamics")[:outputs]

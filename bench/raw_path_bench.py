@@ -484,11 +484,19 @@ def wait_answering(bench, driver, group: Group, message, timeout: float = 90.0) 
 
 
 def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path,
-              kind: str = "cost") -> dict:
-    """Part A (or N with ``kind="node"``): the servers of ``kind`` in alternating rounds."""
+              kind: str = "cost", interleave: tuple[str, ...] = ()) -> tuple[dict, dict]:
+    """Part A (or N with ``kind="node"``): the servers of ``kind`` in alternating rounds.
+
+    ``interleave``: groups also measured in interleaved rounds (:data:`INTERLEAVED`), one
+    after each alternating round, the group sent to first alternating too.
+    :return: the alternating rounds' result and the interleaved ones' (``{}`` without).
+    """
     from sensor_msgs.msg import JointState
 
     groups = selected(build_groups(bench, kind))
+    interleave = tuple(key for key in interleave if key in groups)
+    if len(interleave) < 2:
+        interleave = ()
     try:
         for group in groups.values():
             group.start(log_dir)
@@ -500,6 +508,7 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
             driver.stream(group, message, [f"{group.namespace}/robot_dynamics/gravity"], 500,
                           RATE[0])
         runs = {key: [] for key in groups}
+        mixed = {key: [] for key in interleave}
         for index in range(rounds):
             order = list(groups) if index % 2 == 0 else list(reversed(groups))
             for key in order:
@@ -508,13 +517,28 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
                     driver, group, VOIDED, message,
                     [f"{group.namespace}/robot_dynamics/gravity"], per_round, RATE[0],
                     label=f"part {kind}: {group.label}, round {index + 1}"))
-        return {key: {"pooled": summarise(bench, runs[key]),
-                      "rounds": [summarise(bench, [run])
-                                 for run in runs[key]]}
-                for key in groups}
+            if interleave:
+                order = list(interleave) if index % 2 == 0 else list(reversed(interleave))
+                results = bench.checked_interleaved(
+                    driver, [groups[key] for key in order], VOIDED, message,
+                    [[f"{groups[key].namespace}/robot_dynamics/gravity"] for key in order],
+                    per_round, RATE[0], label=f"part {kind}: interleaved round {index + 1}")
+                for key, result in zip(order, results, strict=True):
+                    mixed[key].append(result)
+        return tuple({key: {"pooled": summarise(bench, series[key]),
+                            "rounds": [summarise(bench, [run]) for run in series[key]]}
+                      for key in series} for series in (runs, mixed))
     finally:
         for group in groups.values():
             group.stop()
+
+
+#: Target 2's servers measured again with their messages interleaved in one stream
+#: (``Driver.stream_interleaved``): the echo's message half a period after the node's, each
+#: server at the full rate, their CPU over the same window. In alternating rounds of 3000
+#: messages, one server's CPU per message moved 66-148 µs within one run (2026-12-24 15:50,
+#: the host's speed): the ratio of one run then moves ±10 %.
+INTERLEAVED = ("node-raw", "echo")
 
 
 #: Part B's first rounds, run and not counted. The first stream measured in a run (the first
@@ -707,12 +731,15 @@ def node_micro(message, repeats: int = 7, number: int = 2000) -> dict:
 
     ``raw``: the bytes handed to the node's raw subscription callback (decode, serve, encode,
     ``publish(bytes)``); ``typed``: rclpy's deserialization, then the typed callback (serve,
-    typed publish, whose serialization rclpy does in C). Nobody subscribes: the publishes go
-    nowhere, as on an idle graph. Each message has a new stamp. Minimum over repeats.
+    typed publish, whose serialization rclpy does in C); ``echo_typed``: the same for the
+    typed echo's callback (``bench/echo_node.py``: copy, typed publish), target 2's baseline.
+    Nobody subscribes: the publishes go nowhere, as on an idle graph. Each message has a new
+    stamp. Minimum over repeats.
     """
     import struct
     import timeit
 
+    from echo_node import EchoNode
     import rclpy
     from rclpy.parameter import Parameter
     from rclpy.serialization import deserialize_message, serialize_message
@@ -727,6 +754,7 @@ def node_micro(message, repeats: int = 7, number: int = 2000) -> dict:
         Parameter("locked_joints", value=list(LOCKED)),
         Parameter("locked_positions", value=list(LOCKED.values())),
         Parameter("raw_transport", value=raw)]) for raw in (True, False)}
+    echo = EchoNode(context=context, namespace="/micro_echo")
     data = serialize_message(message)
     head, tail, stamp, count = data[:4], data[12:], struct.Struct("<iI"), [0]
 
@@ -739,11 +767,18 @@ def node_micro(message, repeats: int = 7, number: int = 2000) -> dict:
         nodes[False].transport._joint_states._typed_callback(
             deserialize_message(head + stamp.pack(1, count[0]) + tail, JointState))
 
+    def echo_typed():
+        count[0] += 1
+        echo.joint_states_callback(
+            deserialize_message(head + stamp.pack(1, count[0]) + tail, JointState))
+
     try:
         result = {name: min(timeit.repeat(stage, number=number, repeat=repeats)) / number * 1e6
-                  for name, stage in (("node_raw", raw), ("node_typed", typed))}
+                  for name, stage in (("node_raw", raw), ("node_typed", typed),
+                                      ("echo_typed", echo_typed))}
         assert not any(node.rejection_counts for node in nodes.values())
     finally:
+        echo.destroy_node()
         for node in nodes.values():
             node.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -925,6 +960,21 @@ def markdown(report: dict) -> str:
         lines += [f"| {target} | {measured} | {'PASS' if passed else 'FAIL'} |"
                   for target, measured, passed in target2(node)]
         lines.append("")
+    interleaved = report.get("node_interleaved")
+    if interleaved:
+        ratios = [raw["cpu_us_per_output"] / echo["cpu_us_per_output"] for raw, echo in zip(
+            interleaved["node-raw"]["rounds"], interleaved["echo"]["rounds"], strict=True)]
+        lines += ["## N2. Target 2 with the node's and the echo's messages interleaved", "",
+                  "The same two servers, one stream each at the full rate, the echo's message "
+                  "half a period after the node's (which goes first alternates by round): "
+                  "both measured over the same seconds of the host. CPU per answered message, "
+                  "node / echo, per round: " + ", ".join(f"{r:.2f}×" for r in ratios)
+                  + f" (median {float(np.median(ratios)):.2f}×).", ""]
+        lines += _cost_table(interleaved)
+        lines += ["", "| target 2, interleaved | measured | result |", "|---|---|---|"]
+        lines += [f"| {target} | {measured} | {'PASS' if passed else 'FAIL'} |"
+                  for target, measured, passed in target2(interleaved)]
+        lines.append("")
     cost = report.get("cost")
     if cost:
         lines += ["## A. joint_states → ~/gravity, Panda, cost per message", ""]
@@ -1070,11 +1120,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if "node" not in options.skip:
             print("[raw-path] N: node raw / node typed / echo ...", flush=True)
-            report["node"] = part_cost(bench, driver, message, rounds, per_round, log_dir,
-                                       "node")
+            report["node"], report["node_interleaved"] = part_cost(
+                bench, driver, message, rounds, per_round, log_dir, "node", INTERLEAVED)
         if "cost" not in options.skip:
             print("[raw-path] A: typed / raw / echo ...", flush=True)
-            report["cost"] = part_cost(bench, driver, message, rounds, per_round, log_dir)
+            report["cost"], _ = part_cost(bench, driver, message, rounds, per_round, log_dir)
         if "isolation" not in options.skip:
             print("[raw-path] B: isolation ...", flush=True)
             report["isolation"] = part_isolation(

@@ -237,38 +237,59 @@ class Driver:
     def stream(self, server: Server, message, topics: list[str], count: int, rate: float,
                measure_cpu: bool = True) -> dict:
         """Publish ``count`` joint_states at ``rate`` Hz to ``server``; RTT, loss and CPU."""
+        return self.stream_interleaved([server], message, [topics], count, rate,
+                                       measure_cpu)[0]
+
+    def stream_interleaved(self, servers: list, message, topics: list[list[str]], count: int,
+                           rate: float, measure_cpu: bool = True) -> list[dict]:
+        """:meth:`stream` to several servers at once, their messages interleaved in time.
+
+        Each server gets ``count`` joint_states at ``rate`` Hz; server ``k`` of ``n`` is sent
+        its message ``k / n`` of a period after server 0's, so the servers' messages alternate
+        (at 1 kHz, two servers: one every 0.5 ms, each 1 ms after its last) and each one's
+        CPU is measured over the same window. Alternating *rounds* of a few seconds compare
+        servers at different moments of a host whose speed moved 2x within one run here;
+        alternating *messages* put both under the same host. ``topics[k]``: server ``k``'s
+        outputs. :return: one result per server, as :meth:`stream`'s (the driver's longest
+        publish call is over all servers).
+        """
         self.segment += 1
         segment = self.segment
-        send_ns = np.full(count, -1, dtype=np.int64)
-        publish_ns = np.zeros(count, dtype=np.int64)  # how long each publish call took
-        for topic in topics:
-            self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
-        publisher = self.publisher(f"{server.namespace}/joint_states", type(message),
-                                   self.best_effort)
+        send_ns = [np.full(count, -1, dtype=np.int64) for _ in servers]
+        publish_ns = np.zeros(count * len(servers), dtype=np.int64)  # each publish call
+        for server_topics in topics:
+            for topic in server_topics:
+                self.receive_ns[topic] = np.full(count, -1, dtype=np.int64)
+        publishers = [self.publisher(f"{server.namespace}/joint_states", type(message),
+                                     self.best_effort) for server in servers]
         period_ns = int(1e9 / rate)
+        offsets_ns = [k * period_ns // len(servers) for k in range(len(servers))]
         done = threading.Event()
 
         outgoing = self.outgoing(message, segment)
 
         def publish_all():
             start = time.perf_counter_ns() + 20_000_000
+            call = 0
             for index in range(count):
                 data = outgoing(index)
-                deadline = start + index * period_ns
-                # Sleep to the deadline, never spin: a busy wait over the last 0.2 ms before
-                # each send was 20 % of a core at 1 kHz, taken from the servers measured on a
-                # 2-core machine. A send is then late by the sleep's overshoot (~0.06-0.1
-                # ms); the RTT is measured from the real send time, and the deadlines are
-                # absolute, so the rate stays the rate.
-                remaining = deadline - time.perf_counter_ns()
-                if remaining > 0:
-                    time.sleep(remaining * 1e-9)
-                send_ns[index] = time.perf_counter_ns()
-                publisher.publish(data)
-                publish_ns[index] = time.perf_counter_ns() - send_ns[index]
+                for k, publisher in enumerate(publishers):
+                    deadline = start + index * period_ns + offsets_ns[k]
+                    # Sleep to the deadline, never spin: a busy wait over the last 0.2 ms
+                    # before each send was 20 % of a core at 1 kHz, taken from the servers
+                    # measured on a 2-core machine. A send is then late by the sleep's
+                    # overshoot (~0.06-0.1 ms); the RTT is measured from the real send time,
+                    # and the deadlines are absolute, so the rate stays the rate.
+                    remaining = deadline - time.perf_counter_ns()
+                    if remaining > 0:
+                        time.sleep(remaining * 1e-9)
+                    sent = send_ns[k][index] = time.perf_counter_ns()
+                    publisher.publish(data)
+                    publish_ns[call] = time.perf_counter_ns() - sent
+                    call += 1
             done.set()
 
-        cpu_before = server.cpu_seconds() if measure_cpu else 0.0
+        cpu_before = [server.cpu_seconds() if measure_cpu else 0.0 for server in servers]
         wall_before = time.perf_counter()
         thread = threading.Thread(target=publish_all, daemon=True)
         # No collection in the driver while it sends and timestamps: a full one took 10-32 ms
@@ -278,27 +299,34 @@ class Driver:
         try:
             thread.start()
             self.spin_until(done.is_set, count / rate * 3 + 30)
-            sent_seconds = (send_ns[-1] - send_ns[0]) * 1e-9 if count > 1 else 0.0
-            self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in topics), 0.5)
-            cpu = server.cpu_seconds() - cpu_before if measure_cpu else float("nan")
+            first, last = send_ns[0][0], send_ns[0][-1]
+            sent_seconds = (last - first) * 1e-9 if count > 1 else 0.0
+            every = [t for server_topics in topics for t in server_topics]
+            self.spin_until(lambda: all((self.receive_ns[t] >= 0).all() for t in every), 0.5)
+            cpu = [server.cpu_seconds() - before if measure_cpu else float("nan")
+                   for server, before in zip(servers, cpu_before, strict=True)]
             wall = time.perf_counter() - wall_before
             thread.join(5.0)
         finally:
             if collecting:
                 gc.enable()
         gc.collect()
-        result = {"messages": count, "rate_hz": rate,
-                  "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
-                  "cpu_s": cpu, "wall_s": wall, "topics": {},
-                  "driver_publish_max_ms": float(publish_ns.max()) / 1e6}
-        for topic in topics:
-            received = self.receive_ns.pop(topic)
-            ok = received >= 0
-            result["topics"][topic.rsplit("/", 1)[-1] if "inverse" in topic else "gravity"] = {
-                "received": int(ok.sum()),
-                "rtt_us": ((received[ok] - send_ns[ok]) / 1e3).tolist(),
-            }
-        return result
+        results = []
+        for k, server_topics in enumerate(topics):
+            result = {"messages": count, "rate_hz": rate,
+                      "achieved_rate_hz": (count - 1) / sent_seconds if sent_seconds else rate,
+                      "cpu_s": cpu[k], "wall_s": wall, "topics": {},
+                      "driver_publish_max_ms": float(publish_ns.max()) / 1e6}
+            for topic in server_topics:
+                received = self.receive_ns.pop(topic)
+                ok = received >= 0
+                result["topics"][topic.rsplit("/", 1)[-1] if "inverse" in topic
+                                 else "gravity"] = {
+                    "received": int(ok.sum()),
+                    "rtt_us": ((received[ok] - send_ns[k][ok]) / 1e3).tolist(),
+                }
+            results.append(result)
+        return results
 
     def close(self) -> None:
         """Tear down executor, node and context from this thread."""
@@ -372,15 +400,29 @@ def checked_stream(driver: Driver, server, voided: list, *arguments, label: str 
     attempt, kept although void). ``before()``, if given, runs before each attempt (part B
     restarts its throughput window there).
     """
-    label = label or server.label
+    return _checked(driver, voided, label or server.label, before,
+                    lambda: driver.stream(server, *arguments, **options),
+                    lambda result: result["driver_publish_max_ms"])
+
+
+def checked_interleaved(driver: Driver, servers: list, voided: list, *arguments,
+                        label: str, before=None, **options) -> list[dict]:
+    """:meth:`Driver.stream_interleaved` under :func:`checked_stream`'s rule (one round, all)."""
+    return _checked(driver, voided, label, before,
+                    lambda: driver.stream_interleaved(servers, *arguments, **options),
+                    lambda results: results[0]["driver_publish_max_ms"])
+
+
+def _checked(driver: Driver, voided: list, label: str, before, stream, publish_max_ms):
+    """Run ``stream()`` until it is not void, at most DRIVER_STALL_RERUNS + 1 times."""
     for attempt in range(DRIVER_STALL_RERUNS + 1):
         if before is not None:
             before()
         nodes = graph_nodes(driver)
-        result = driver.stream(server, *arguments, **options)
+        result = stream()
         why = []
-        if result["driver_publish_max_ms"] > DRIVER_STALL_MS:
-            why.append(f"a publish of the driver took {result['driver_publish_max_ms']:.0f} ms")
+        if publish_max_ms(result) > DRIVER_STALL_MS:
+            why.append(f"a publish of the driver took {publish_max_ms(result):.0f} ms")
         if graph_nodes(driver) != nodes:
             why.append("a node joined or left the graph")
         if not why:

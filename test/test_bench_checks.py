@@ -51,6 +51,11 @@ class FakeDriver:
         return {"driver_publish_max_ms": self.publish_ms.pop(0), "attempt": self.calls}
 
 
+    def stream_interleaved(self, servers, *arguments, **options):
+        result = self.stream(servers[0], *arguments, **options)
+        return [dict(result, server=index) for index in range(len(servers))]
+
+
 class Group:
     label = "node, raw_transport on"
 
@@ -94,6 +99,18 @@ def test_a_round_void_on_every_attempt_is_counted_and_flagged_as_such():
     assert result["attempt"] == run_bench.DRIVER_STALL_RERUNS + 1
     assert [entry["counted"] for entry in voided] == \
         [False] * run_bench.DRIVER_STALL_RERUNS + [True]
+
+
+def test_an_interleaved_round_is_void_for_all_its_servers_and_run_again_once():
+    voided = []
+    driver = FakeDriver([333.2, 0.1])
+    results = run_bench.checked_interleaved(driver, [Group(), Group()], voided, "message",
+                                            [["a"], ["b"]], 3000, 1000.0,
+                                            label="part node: interleaved round 1")
+    assert [result["server"] for result in results] == [0, 1]
+    assert [result["attempt"] for result in results] == [2, 2]  # both from the second try
+    assert voided == [{"label": "part node: interleaved round 1",
+                       "why": "a publish of the driver took 333 ms", "counted": False}]
 
 
 class BlockingPublisher:
@@ -238,3 +255,45 @@ def test_a_stub_publisher_thread_does_not_leak():
                                                           measure_cpu=False)
     time.sleep(0.05)
     assert threading.active_count() == before
+
+
+class CountingServer:
+    """A stand-in server whose CPU clock advances ``step`` s at each reading."""
+
+    def __init__(self, namespace: str, step: float):
+        self.namespace, self.label, self.step, self.clock = namespace, namespace, step, 0.0
+
+    def cpu_seconds(self) -> float:
+        self.clock += self.step
+        return self.clock
+
+
+def test_interleaved_streams_alternate_message_by_message_and_measure_each_server():
+    """Each server gets every message, in turn, and its own CPU and round-trip times."""
+    sends = []
+    driver = stub_stream_driver(None)
+
+    class AnsweringPublisher:  # records the send and answers at once on the server's topic
+        def __init__(self, namespace):
+            self.namespace = namespace
+
+        def publish(self, index):
+            sends.append((self.namespace, index))
+            times = driver.receive_ns[f"{self.namespace}/robot_dynamics/gravity"]
+            times[index] = time.perf_counter_ns()
+
+    driver.publisher = lambda topic, message_type, qos=None: AnsweringPublisher(
+        topic.rsplit("/", 1)[0])
+    servers = [CountingServer("/a", 0.25), CountingServer("/b", 1.5)]
+    count = 30
+    results = driver.stream_interleaved(
+        servers, object(), [[f"{server.namespace}/robot_dynamics/gravity"]
+                            for server in servers], count, 1000.0)
+    assert sends == [(namespace, index) for index in range(count) for namespace in ("/a", "/b")]
+    assert [result["cpu_s"] for result in results] == [0.25, 1.5]  # each its own clock
+    for result in results:
+        gravity = result["topics"]["gravity"]
+        assert result["messages"] == count and gravity["received"] == count
+        # answered after being sent, by the same server's send: never negative
+        assert len(gravity["rtt_us"]) == count and min(gravity["rtt_us"]) >= 0.0
+    assert driver.receive_ns == {}  # every topic's times handed over
