@@ -46,6 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.core.listing import listed
 from robot_dynamics_ros.ros import messages, scheduling
+from robot_dynamics_ros.ros.answer_gate import AnswerGate
 from robot_dynamics_ros.ros.fd_worker import WorkerSupervisor
 from robot_dynamics_ros.ros.messages import RequestError, stamp_ns, trajectory_arrays
 from robot_dynamics_ros.ros.parameters import (
@@ -285,13 +286,15 @@ class DynamicsTransport:
             steady=self.steady_joint_state_callback,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         raw_requests = in_process and settings.forward_dynamics_raw_requests
-        batch = () if raw_requests or not in_process else (  # typed: the reference path
-            (JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all),
-            (JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
-             keep_all))
+        self._trajectory_requests = self._fd_requests = None
+        if in_process and not raw_requests:  # typed: the reference path
+            self._trajectory_requests = node.create_subscription(
+                JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all)
+            self._fd_requests = node.create_subscription(
+                JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
+                keep_all)
         for message_type, topic, callback, qos in (
                 (JointTrajectory, "~/reference", self.reference_callback, stream_qos(depth)),
-                *batch,
                 (WrenchStamped, "~/tip_wrench", self.tip_wrench_callback, stream_qos(depth)),
                 (Imu, "~/base_imu", self.base_imu_callback, joint_states_qos(depth)),
                 (Vector3Stamped, "~/gravity_vector", self.gravity_vector_callback,
@@ -299,10 +302,14 @@ class DynamicsTransport:
                 (String, "robot_description", self.robot_description_callback,
                  robot_description_qos())):
             node.create_subscription(message_type, topic, callback, qos)
+        # Answers wait for their requester's reader (answer_gate: DDS matches the request
+        # and the answer topic apart); the typed path's and BatchRequestBytes' alike.
+        self._answers = None if not in_process else AnswerGate(node, node.get_logger().warning)
         if raw_requests:  # bytes in, bytes out: see raw_requests
             self._batch_requests = BatchRequestBytes(
                 node, self.server, node.get_fully_qualified_name(),
-                (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub))
+                (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub),
+                answers=self._answers)
 
     def _worker_state(self) -> ServingState:
         return serving_state(self.server, self._parameter_values())
@@ -485,7 +492,7 @@ class DynamicsTransport:
             serving, *(request.arrays[field] for field in messages.STATE_FIELDS), now)
         if not isinstance(torques, Rejection):
             messages.set_joint_columns(message, "effort", torques, request)
-            self._trajectory_pub.publish(message)
+            self._answers.publish(self._trajectory_pub, message, self._trajectory_requests)
 
     @guarded
     def base_imu_callback(self, message: Imu) -> None:
@@ -517,7 +524,7 @@ class DynamicsTransport:
         except RequestError as error:
             self._answer_error(message, str(error))
             return
-        self._fd_response_pub.publish(response)
+        self._answers.publish(self._fd_response_pub, response, self._fd_requests)
 
     def forward_dynamics_response(self, message: JointTrajectory) -> JointTrajectory:
         """The request itself with every point's ``accelerations`` (rad/s² / m/s²) filled.
@@ -541,10 +548,10 @@ class DynamicsTransport:
     def _answer_error(self, message: JointTrajectory, reason: str) -> None:
         request_id = message.header.frame_id
         self.server.forward_dynamics_failed(request_id, reason, time.monotonic())
-        self._fd_response_pub.publish(JointTrajectory(header=message.header,
-                                                      joint_names=message.joint_names))
-        self._fd_error_pub.publish(messages.request_error_status(
-            request_id, reason, self.node.get_fully_qualified_name()))
+        self._answers.publish(self._fd_response_pub, JointTrajectory(
+            header=message.header, joint_names=message.joint_names), self._fd_requests)
+        self._answers.publish(self._fd_error_pub, messages.request_error_status(
+            request_id, reason, self.node.get_fully_qualified_name()), self._fd_requests)
 
     # ------------------------------------------------------------------ timers
     def _clock_stamp(self):

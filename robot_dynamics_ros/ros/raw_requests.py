@@ -39,6 +39,7 @@ from rclpy.publisher import Publisher
 from trajectory_msgs.msg import JointTrajectory
 
 from robot_dynamics_ros.ros import cdr, messages
+from robot_dynamics_ros.ros.answer_gate import AnswerGate
 from robot_dynamics_ros.ros.messages import RequestError
 from robot_dynamics_ros.ros.qos import request_qos
 from robot_dynamics_ros.server.dynamics_server import DynamicsServer, Rejection
@@ -174,6 +175,8 @@ class BatchRequestBytes:
         newest state first); False: the message is dropped unanswered (the worker's node is
         gone: its answers must not outlive it). ``on_answered``: after it is handled, before
         the answer is published (the worker sends its counts first).
+    :param answers: the gate answers go through (:mod:`~robot_dynamics_ros.ros.answer_gate`:
+        each waits for its requester's reader); None: one of its own on ``node``.
     """
 
     def __init__(self, node: Node, server: DynamicsServer, hardware_id: str,
@@ -181,8 +184,10 @@ class BatchRequestBytes:
                  topics: BatchTopics = BatchTopics(),
                  clock: Callable[[], float] = time.monotonic,
                  on_receive: Callable[[], bool | None] = lambda: None,
-                 on_answered: Callable[[], None] = lambda: None):
+                 on_answered: Callable[[], None] = lambda: None,
+                 answers: AnswerGate | None = None):
         keep_all = request_qos()
+        self.answers = answers or AnswerGate(node, node.get_logger().warning)
         self.server, self.hardware_id, self._clock = server, hardware_id, clock
         self._on_receive, self._on_answered = on_receive, on_answered
         if publishers is None:
@@ -202,11 +207,12 @@ class BatchRequestBytes:
             return
         answer = forward_dynamics_answer(self.server, data, self._clock())
         self._on_answered()
+        requests = self.subscriptions[0]
         if answer.response is not None:
-            self._response_pub.publish(answer.response)
+            self.answers.publish(self._response_pub, answer.response, requests)
         if answer.error is not None:
-            self._error_pub.publish(messages.request_error_status(
-                answer.request_id, answer.error, self.hardware_id))
+            self.answers.publish(self._error_pub, messages.request_error_status(
+                answer.request_id, answer.error, self.hardware_id), requests)
 
     def on_trajectory(self, data: bytes) -> None:
         """Publish one serialized ``~/trajectory`` with its efforts, unless refused."""
@@ -215,4 +221,4 @@ class BatchRequestBytes:
         answer = trajectory_answer(self.server, data, self._clock())
         self._on_answered()
         if answer is not None:
-            self._trajectory_pub.publish(answer)
+            self.answers.publish(self._trajectory_pub, answer, self.subscriptions[1])

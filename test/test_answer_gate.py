@@ -1,0 +1,248 @@
+"""Answers wait for the requester's reader (``robot_dynamics_ros.ros.answer_gate``).
+
+DDS matches a request topic and its answer topic apart: a request can reach the server before
+the server's answer writer has matched the requester's reader, and an answer published then is
+lost (the topics are volatile). Measured on this machine with a node started anew for each of
+50 first requests under load: 3 were answered with no reader matched and never arrived (the
+suite's "first forward-dynamics request unanswered" failures). Here the race is made certain:
+the requester subscribes to the answers only after its request was answered. Before the gate,
+every such answer was lost (these tests failed on main, each mode); with it, the answer waits
+until the reader matches.
+
+The gate's rule itself (hold, order, limit, log) is checked with stand-ins, no ROS.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+import ros_test_utils
+from test_forward_dynamics_errors import make_request
+from trajectory_msgs.msg import JointTrajectory
+
+from robot_dynamics_ros.core.dynamics import RobotDynamics
+from robot_dynamics_ros.core.model_loading import load_model
+from robot_dynamics_ros.ros.answer_gate import AnswerGate
+
+KEEP_ALL = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+#: s: a worker's start (a Python with rclpy and Pinocchio) on the shared 2-core machine.
+WORKER_START = 30.0
+#: rad/s²: Pinocchio's ABA in the node against the same call here, same inputs (bit-identical
+#: in practice; the slack is for a different BLAS path, ~1e-12 relative).
+FD_TOLERANCE = 1e-9
+
+
+# ------------------------------------------------------------------ the rule, no ROS
+class FakeTimer:
+    def __init__(self):
+        self.canceled = False
+
+    def cancel(self):
+        self.canceled = True
+
+    def reset(self):
+        self.canceled = False
+
+    def is_canceled(self):
+        return self.canceled
+
+
+class FakeNode:
+    def __init__(self):
+        self.timers = []
+
+    def create_timer(self, period, callback, clock=None):
+        self.timers.append(FakeTimer())
+        return self.timers[-1]
+
+
+class FakePublisher:
+    def __init__(self, readers=0, topic_name="/answers"):
+        self.readers, self.topic_name, self.sent = readers, topic_name, []
+
+    def get_subscription_count(self):
+        return self.readers
+
+    def publish(self, message):
+        self.sent.append(message)
+
+
+class FakeRequests:
+    def __init__(self, writers=1):
+        self.writers = writers
+
+    def get_publisher_count(self):
+        return self.writers
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def gate_with(clock=None, logged=None):
+    node = FakeNode()
+    gate = AnswerGate(node, (logged if logged is not None else []).append,
+                      clock=clock or FakeClock(), hold_limit=2.0)
+    return gate, node.timers[0]
+
+
+def test_an_answer_whose_requesters_are_matched_is_sent_at_once_and_no_timer_runs():
+    gate, timer = gate_with()
+    publisher = FakePublisher(readers=1)
+    gate.publish(publisher, "answer", FakeRequests(writers=1))
+    assert publisher.sent == ["answer"] and gate.held == 0 and timer.is_canceled()
+
+
+def test_an_answer_waits_while_fewer_readers_than_requesters_are_matched():
+    gate, timer = gate_with()
+    publisher, requests = FakePublisher(readers=1), FakeRequests(writers=2)  # one new client
+    gate.publish(publisher, "answer", requests)
+    assert publisher.sent == [] and gate.held == 1 and not timer.is_canceled()
+    gate.flush()
+    assert publisher.sent == []  # still one reader short
+    publisher.readers = 2
+    gate.flush()
+    assert publisher.sent == ["answer"] and gate.held == 0 and timer.is_canceled()
+
+
+def test_with_no_requester_left_an_answer_still_needs_one_reader():
+    gate, _ = gate_with()
+    publisher = FakePublisher(readers=0)
+    gate.publish(publisher, "answer", FakeRequests(writers=0))
+    assert publisher.sent == [] and gate.held == 1
+
+
+def test_answers_leave_in_the_order_given_across_topics():
+    gate, _ = gate_with()
+    response, error = FakePublisher(readers=0, topic_name="/r"), FakePublisher(readers=1)
+    requests = FakeRequests(writers=1)
+    gate.publish(response, "empty response", requests)  # held: no reader yet
+    gate.publish(error, "reason", requests)  # matched, but after a held one: waits its turn
+    assert error.sent == [] and gate.held == 2
+    response.readers = 1
+    gate.flush()
+    assert response.sent == ["empty response"] and error.sent == ["reason"]
+
+
+def test_an_answer_is_sent_unmatched_at_the_limit_and_logged_at_most_once_per_limit():
+    clock, logged = FakeClock(), []
+    gate, timer = gate_with(clock, logged)
+    publisher, requests = FakePublisher(readers=0, topic_name="/x/response"), FakeRequests()
+    gate.publish(publisher, "first", requests)  # limit at 102.0
+    clock.now = 100.5
+    gate.publish(publisher, "second", requests)  # limit at 102.5
+    clock.now = 101.999
+    gate.flush()
+    assert publisher.sent == [] and gate.held == 2
+    clock.now = 102.6  # both past their limit
+    gate.flush()
+    assert publisher.sent == ["first", "second"] and gate.sent_unmatched == 2
+    assert len(logged) == 1  # one line for the two
+    assert "/x/response waited 2.0 s" in logged[0]
+    assert "0 of 1 requesters' readers matched" in logged[0]
+    assert timer.is_canceled()
+    gate.publish(publisher, "third", requests)  # limit at 104.6
+    clock.now = 104.7  # 2.1 s after the last line
+    gate.flush()
+    assert publisher.sent[-1] == "third" and len(logged) == 2
+
+
+class BrokenPublisher(FakePublisher):
+    def publish(self, message):
+        raise RuntimeError("publisher destroyed")
+
+
+def test_an_answer_that_cannot_be_sent_is_logged_and_the_next_still_goes():
+    logged = []
+    gate, timer = gate_with(logged=logged)
+    broken, good = BrokenPublisher(readers=0, topic_name="/broken"), FakePublisher(readers=1)
+    requests = FakeRequests()
+    gate.publish(broken, "lost", requests)
+    gate.publish(good, "next", requests)
+    broken.readers = 1
+    gate.flush()  # a timer's callback: must not raise into the executor
+    assert good.sent == ["next"] and gate.held == 0 and timer.is_canceled()
+    assert logged == ["an answer on /broken could not be sent: RuntimeError: publisher "
+                      "destroyed"]
+
+
+# ------------------------------------------------------------------ real nodes
+UR5_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+             "wrist_2_joint", "wrist_3_joint")
+
+
+def answered(node) -> int:
+    """Forward-dynamics requests the node counts (its worker's when it has one)."""
+    values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+    return int(values.get("forward_dynamics_requests", "0"))
+
+
+@pytest.fixture(scope="module")
+def ur5() -> RobotDynamics:
+    return RobotDynamics(load_model(robot="ur5"), (0.0, 0.0, -9.81))
+
+
+@pytest.mark.parametrize("mode", ["in_process_raw", "in_process_typed", "worker"])
+def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_context, ros_rig,
+                                                                       ur5, mode):
+    node = ros_test_utils.dynamics_node(
+        ros_context, robot="ur5", stale_timeout=0.0,
+        forward_dynamics__worker=mode == "worker",
+        forward_dynamics__raw_requests=mode != "in_process_typed")
+    rig = ros_rig(node, "late_reader_probe")
+    base = node.get_fully_qualified_name()
+    requests = rig.probe.create_publisher(JointTrajectory, f"{base}/forward_dynamics/request",
+                                          KEEP_ALL)
+    rig.spin_until_or_fail(lambda: requests.get_subscription_count() >= 1, WORKER_START,
+                           "no request subscription matched")
+    rng = np.random.default_rng(31)
+    q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
+    request = make_request(UR5_NAMES, q, v, tau)
+    request.header.frame_id = "late-reader-1"
+    requests.publish(request)
+    rig.spin_until_or_fail(lambda: answered(node) >= 1, 20.0, "the request was never answered")
+    # Answered while nobody subscribed to the answers: without the gate it was gone by now.
+    responses = {}
+    rig.probe.create_subscription(
+        JointTrajectory, f"{base}/forward_dynamics/response",
+        lambda message: responses.__setitem__(message.header.frame_id, message), KEEP_ALL)
+    rig.spin_until_or_fail(lambda: "late-reader-1" in responses, 10.0,
+                           "the answer never reached the reader that matched late")
+    got = np.array([point.accelerations for point in responses["late-reader-1"].points])
+    expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row]) for row in range(2)])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+
+
+@pytest.mark.parametrize("raw_requests", [True, False], ids=["raw", "typed"])
+def test_a_trajectory_answer_waits_for_a_reader_that_matches_late(ros_context, ros_rig, ur5,
+                                                                 raw_requests):
+    node = ros_test_utils.dynamics_node(ros_context, robot="ur5", stale_timeout=0.0,
+                                        forward_dynamics__raw_requests=raw_requests)
+    rig = ros_rig(node, "late_trajectory_probe")
+    base = node.get_fully_qualified_name()
+    trajectories = rig.probe.create_publisher(JointTrajectory, f"{base}/trajectory", KEEP_ALL)
+    rig.spin_until_or_fail(lambda: trajectories.get_subscription_count() >= 1, 10.0,
+                           "no trajectory subscription matched")
+    q, v, a = (np.full((1, 6), value) for value in (0.3, 0.1, -0.2))
+    message = make_request(UR5_NAMES, q, v, a)
+    for point in message.points:  # a trajectory carries accelerations, not efforts
+        point.accelerations, point.effort = point.effort, []
+    computed = []  # a spy on the server's call, both paths make it once per trajectory
+    server = node.transport.server
+    efforts = server.trajectory_efforts
+    server.trajectory_efforts = lambda *arguments: computed.append(1) or efforts(*arguments)
+    trajectories.publish(message)
+    rig.spin_until_or_fail(lambda: computed, 10.0, "the trajectory was never answered")
+    # Answered while nobody subscribed to the answers: without the gate it was gone by now.
+    answers = []
+    rig.probe.create_subscription(JointTrajectory, f"{base}/trajectory_with_effort",
+                                  answers.append, KEEP_ALL)
+    rig.spin_until_or_fail(lambda: answers, 10.0,
+                           "the answer never reached the reader that matched late")
+    np.testing.assert_allclose(answers[0].points[0].effort,
+                               ur5.inverse_dynamics(q[0], v[0], a[0]), rtol=0, atol=1e-9)
