@@ -3,13 +3,16 @@
 DDS matches a request topic and its answer topic apart: a request can reach the server before
 the server's answer writer has matched the requester's reader, and an answer published then is
 lost (the topics are volatile). Measured on this machine with a node started anew for each of
-50 first requests under load: 3 were answered with no reader matched and never arrived (the
-suite's "first forward-dynamics request unanswered" failures). Here the race is made certain:
-the requester subscribes to the answers only after its request was answered. Before the gate,
-every such answer was lost (these tests failed on main, each mode); with it, the answer waits
-until the reader matches.
+50 first requests under load (``bench/first_answer_probe.py``): 3 were answered with no reader
+matched and never arrived (the suite's rare "first forward-dynamics request unanswered"
+failures). Here the race is made certain: the requester subscribes to the answers only after
+its request was answered, so at that moment the server's writer has matched no reader of it,
+as in the race. Before the gate every such answer was lost (the five tests on real nodes failed
+on main, each with the answer never arriving); with it, the answer waits until the reader
+matches.
 
-The gate's rule itself (hold, order, limit, log) is checked with stand-ins, no ROS.
+The gate's rule itself (hold, order per topic, limit and what it learns, cap, close, log) is
+checked with stand-ins, no ROS.
 """
 
 from __future__ import annotations
@@ -84,10 +87,10 @@ class FakeClock:
         return self.now
 
 
-def gate_with(clock=None, logged=None):
+def gate_with(clock=None, logged=None, hold_max=16):
     node = FakeNode()
     gate = AnswerGate(node, (logged if logged is not None else []).append,
-                      clock=clock or FakeClock(), hold_limit=2.0)
+                      clock=clock or FakeClock(), hold_limit=2.0, hold_max=hold_max)
     return gate, node.timers[0]
 
 
@@ -108,48 +111,89 @@ def test_an_answer_waits_while_fewer_readers_than_requesters_are_matched():
     publisher.readers = 2
     gate.flush()
     assert publisher.sent == ["answer"] and gate.held == 0 and timer.is_canceled()
+    assert gate.sent_unmatched == 0
 
 
-def test_with_no_requester_left_an_answer_still_needs_one_reader():
+def test_without_requesters_or_a_request_topic_an_answer_needs_one_reader():
     gate, _ = gate_with()
-    publisher = FakePublisher(readers=0)
-    gate.publish(publisher, "answer", FakeRequests(writers=0))
-    assert publisher.sent == [] and gate.held == 1
+    gone, pipeline = FakePublisher(readers=0, topic_name="/a"), FakePublisher(readers=0)
+    gate.publish(gone, "answer", FakeRequests(writers=0))  # the requester already left
+    gate.publish(pipeline, "trajectory")  # ~/trajectory_with_effort: any reader will do
+    assert gone.sent == [] and pipeline.sent == [] and gate.held == 2
+    pipeline.readers = 1
+    gate.flush()
+    assert pipeline.sent == ["trajectory"] and gone.sent == []
 
 
-def test_answers_leave_in_the_order_given_across_topics():
+def test_answers_on_one_topic_keep_their_order_and_other_topics_do_not_wait():
     gate, _ = gate_with()
     response, error = FakePublisher(readers=0, topic_name="/r"), FakePublisher(readers=1)
     requests = FakeRequests(writers=1)
     gate.publish(response, "empty response", requests)  # held: no reader yet
-    gate.publish(error, "reason", requests)  # matched, but after a held one: waits its turn
-    assert error.sent == [] and gate.held == 2
+    gate.publish(error, "reason", requests)  # its topic has the requester's reader: goes
+    assert error.sent == ["reason"] and gate.held == 1
+    gate.publish(response, "second response", requests)
     response.readers = 1
     gate.flush()
-    assert response.sent == ["empty response"] and error.sent == ["reason"]
+    assert response.sent == ["empty response", "second response"]
 
 
-def test_an_answer_is_sent_unmatched_at_the_limit_and_logged_at_most_once_per_limit():
+def test_at_the_limit_an_answer_goes_unmatched_and_that_shortfall_holds_no_more():
     clock, logged = FakeClock(), []
     gate, timer = gate_with(clock, logged)
-    publisher, requests = FakePublisher(readers=0, topic_name="/x/response"), FakeRequests()
+    publisher = FakePublisher(readers=1, topic_name="/x/response")
+    requests = FakeRequests(writers=2)  # a client, and a `ros2 topic pub` that never listens
     gate.publish(publisher, "first", requests)  # limit at 102.0
     clock.now = 100.5
-    gate.publish(publisher, "second", requests)  # limit at 102.5
+    gate.publish(publisher, "second", requests)  # behind it
     clock.now = 101.999
     gate.flush()
     assert publisher.sent == [] and gate.held == 2
-    clock.now = 102.6  # both past their limit
+    clock.now = 102.0
     gate.flush()
-    assert publisher.sent == ["first", "second"] and gate.sent_unmatched == 2
-    assert len(logged) == 1  # one line for the two
-    assert "/x/response waited 2.0 s" in logged[0]
-    assert "0 of 1 requesters' readers matched" in logged[0]
-    assert timer.is_canceled()
-    gate.publish(publisher, "third", requests)  # limit at 104.6
-    clock.now = 104.7  # 2.1 s after the last line
+    assert publisher.sent == ["first", "second"] and gate.sent_unmatched == 1
+    assert timer.is_canceled() and len(logged) == 1
+    assert "/x/response waited 2.0 s for its requester, with 1 of 2 readers" in logged[0]
+    gate.publish(publisher, "third", requests)  # the same shortfall: expected, sent at once
+    assert publisher.sent[-1] == "third" and gate.held == 0
+    requests.writers = 3  # a new client: its reader has not matched yet
+    gate.publish(publisher, "fourth", requests)
+    assert publisher.sent[-1] == "third" and gate.held == 1
+    publisher.readers = 2
     gate.flush()
-    assert publisher.sent[-1] == "third" and len(logged) == 2
+    assert publisher.sent[-1] == "fourth" and gate.sent_unmatched == 1
+
+
+def test_a_listener_that_does_not_ask_still_lets_a_new_requester_be_waited_for():
+    gate, _ = gate_with()
+    publisher, requests = FakePublisher(readers=2), FakeRequests(writers=1)  # + ros2 topic echo
+    gate.publish(publisher, "first", requests)  # one reader more than requesters: learnt
+    assert publisher.sent == ["first"]
+    requests.writers = 2  # a new client, its reader not matched: 2 readers for 2 requesters
+    gate.publish(publisher, "second", requests)
+    assert publisher.sent == ["first"] and gate.held == 1  # a count alone would have sent it
+    publisher.readers = 3
+    gate.flush()
+    assert publisher.sent == ["first", "second"]
+
+
+def test_no_more_than_hold_max_answers_wait_per_topic():
+    logged = []
+    gate, _ = gate_with(logged=logged, hold_max=2)
+    publisher, requests = FakePublisher(readers=0, topic_name="/flood"), FakeRequests()
+    for index in range(3):
+        gate.publish(publisher, index, requests)
+    assert publisher.sent == [0] and gate.held == 2 and gate.sent_unmatched == 1
+    assert "/flood was sent early (2 more wait behind it)" in logged[0]
+
+
+def test_closing_sends_every_held_answer():
+    gate, timer = gate_with()
+    publisher = FakePublisher(readers=0)
+    gate.publish(publisher, "a", FakeRequests())
+    gate.publish(publisher, "b", FakeRequests())
+    gate.close()
+    assert publisher.sent == ["a", "b"] and gate.held == 0 and timer.is_canceled()
 
 
 class BrokenPublisher(FakePublisher):
@@ -157,18 +201,29 @@ class BrokenPublisher(FakePublisher):
         raise RuntimeError("publisher destroyed")
 
 
-def test_an_answer_that_cannot_be_sent_is_logged_and_the_next_still_goes():
+class BrokenRequests(FakeRequests):
+    def get_publisher_count(self):
+        raise RuntimeError("subscription destroyed")
+
+
+def test_a_broken_topic_is_logged_and_never_stops_the_others_or_raises_into_the_executor():
     logged = []
     gate, timer = gate_with(logged=logged)
-    broken, good = BrokenPublisher(readers=0, topic_name="/broken"), FakePublisher(readers=1)
-    requests = FakeRequests()
-    gate.publish(broken, "lost", requests)
-    gate.publish(good, "next", requests)
-    broken.readers = 1
-    gate.flush()  # a timer's callback: must not raise into the executor
+    broken, good = BrokenPublisher(readers=0, topic_name="/broken"), FakePublisher(readers=0)
+    gate.publish(broken, "lost", FakeRequests())
+    gate.publish(good, "next", FakeRequests())
+    broken.readers = good.readers = 1
+    gate.flush()
     assert good.sent == ["next"] and gate.held == 0 and timer.is_canceled()
     assert logged == ["an answer on /broken could not be sent: RuntimeError: publisher "
                       "destroyed"]
+    counts = FakePublisher(readers=1, topic_name="/counts")
+    requests = FakeRequests(writers=2)
+    gate.publish(counts, "held", requests)
+    requests.__class__ = BrokenRequests  # its subscription is gone meanwhile
+    gate.flush()
+    assert gate.held == 0 and logged[-1] == ("answers on /counts dropped: RuntimeError: "
+                                             "subscription destroyed")
 
 
 # ------------------------------------------------------------------ real nodes

@@ -14,13 +14,21 @@ service server waits up to 100 ms for the client's response reader, rmw_cycloned
 reader has writers; OMG DDS-RPC 1.0, 7.6.2, describes a full fix that needs discovery data
 ROS topics do not carry.
 
-:class:`AnswerGate` applies rmw_cyclonedds's rule to topics: an answer is published once its
-topic has matched at least as many readers as the request topic has writers (one reader at
-least), or after :data:`HOLD_LIMIT` s, whichever comes first. A requester that asks and listens
+:class:`AnswerGate` applies rmw_cyclonedds's rule to topics, one queue per answer topic: an
+answer waits while its topic has fewer readers than the request topic has writers (one reader
+at least; :meth:`AnswerGate.publish` without a request topic: one reader), at most
+:data:`HOLD_LIMIT` s, then goes out anyway, logged. A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
-publisher and a subscription) is then matched; one that only asks (``ros2 topic pub`` without
-an echo) gets its answers ``HOLD_LIMIT`` s late, logged. Answers leave in the order they were
-given, whichever topic they are on. The counts are rcl calls (~4 µs) per answer, not per
+publisher and a subscription) is then matched. The rule is a count, not the requester itself
+(rclpy does not give a message's publisher), so each queue learns the standing difference
+between the two counts: after an answer went out at the limit (a ``ros2 topic pub`` that never
+listens, a requester gone), that shortfall no longer holds the answers behind it; a surplus
+seen at an answer (``ros2 topic echo``, ``ros2 bag record`` listening without asking) is
+expected from then on, so a new requester still shows as one reader short until its reader
+matches. A difference that changes by itself (a listener leaves) can hold an answer up to the
+limit when nothing was missing: late then, not lost. Answers on one topic keep their order;
+topics do not wait for each other (a refusal's empty response and its reason may arrive in
+either order, as the client expects). The counts are rcl calls (~4 µs) per answer, not per
 joint_states message.
 """
 
@@ -37,6 +45,30 @@ from rclpy.clock import Clock, ClockType
 HOLD_LIMIT = 2.0
 #: How often held answers are looked at, s (a timer that runs only while one is held).
 HOLD_POLL = 0.01
+#: Answers held per topic at most; one more sends the oldest at once (a 10⁵-point answer is
+#: ~20 MB: the queue must not grow with a flood of requests while a reader is missing).
+HOLD_MAX = 16
+
+
+class _Topic:
+    """One answer topic's queue and the reader shortfall it has learnt to expect."""
+
+    def __init__(self, requests):
+        self.requests = requests  # the request subscription, or None (one reader suffices)
+        self.held: deque = deque()  # (deadline, message), oldest first
+        self.expected = 0  # readers short of the requesters that no longer hold answers
+
+    def shortfall(self, publisher) -> int:
+        """Readers short of one per requester (one at least); negative: more readers."""
+        writers = self.requests.get_publisher_count() if self.requests is not None else 0
+        return max(1, writers) - publisher.get_subscription_count()
+
+    def ready(self, publisher) -> bool:
+        """Whether an answer may go now; a smaller shortfall than expected is learnt."""
+        shortfall = self.shortfall(publisher)
+        if shortfall < self.expected:
+            self.expected = shortfall
+        return shortfall <= self.expected
 
 
 class AnswerGate:
@@ -44,18 +76,19 @@ class AnswerGate:
 
     :param node: the node whose timer looks at held answers (steady clock: sim time paused
         must not hold answers forever).
-    :param log: ``log(text)`` for an answer sent without a match (throttled by the caller's
-        logger or not; called at most once per :data:`HOLD_LIMIT`).
+    :param log: ``log(text)`` for an answer sent without a match (at most once per
+        :data:`HOLD_LIMIT`) and for one that could not be sent.
     :param clock: monotonic seconds (tests pass their own).
     """
 
     def __init__(self, node, log: Callable[[str], None] = lambda text: None,
                  clock: Callable[[], float] = time.monotonic, hold_limit: float = HOLD_LIMIT,
-                 poll: float = HOLD_POLL):
-        self._held: deque = deque()  # (deadline, publisher, message, requests)
-        self._log, self._clock, self._hold_limit = log, clock, hold_limit
+                 poll: float = HOLD_POLL, hold_max: int = HOLD_MAX):
+        self._topics: dict = {}  # publisher -> _Topic
+        self._log, self._clock = log, clock
+        self._hold_limit, self._hold_max = hold_limit, hold_max
         self._last_logged = -float("inf")
-        #: Answers sent at the limit without their topic matched (diagnostics, tests).
+        #: Answers sent at the limit (or past HOLD_MAX) without their topic matched.
         self.sent_unmatched = 0
         self._timer = node.create_timer(poll, self.flush,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -63,51 +96,81 @@ class AnswerGate:
 
     @property
     def held(self) -> int:
-        """Answers waiting for a match."""
-        return len(self._held)
+        """Answers waiting for a match, all topics."""
+        return sum(len(topic.held) for topic in self._topics.values())
 
-    def publish(self, publisher, message, requests) -> None:
+    def publish(self, publisher, message, requests=None) -> None:
         """Publish ``message`` on ``publisher`` now if the requesters are matched, else later.
 
-        :param requests: the request subscription; its publisher count is the number of
-            requesters (each should have a reader of ``publisher``'s topic).
+        :param requests: the request subscription: its publisher count is the number of
+            requesters, each with a reader of ``publisher``'s topic. None: the answer's
+            readers need not be its requesters (``~/trajectory_with_effort`` feeds whoever
+            subscribes): one reader suffices.
         """
-        if not self._held and _matched(publisher, requests):
+        topic = self._topics.get(publisher)
+        if topic is None:
+            topic = self._topics[publisher] = _Topic(requests)
+        if not topic.held and topic.ready(publisher):
             publisher.publish(message)
             return
-        self._held.append((self._clock() + self._hold_limit, publisher, message, requests))
+        topic.held.append((self._clock() + self._hold_limit, message))
+        if len(topic.held) > self._hold_max:
+            self._send(publisher, topic, topic.held.popleft()[1],
+                       f"was sent early ({self._hold_max} more wait behind it)")
         if self._timer.is_canceled():
             self._timer.reset()
 
     def flush(self) -> None:
         """Send the held answers whose topic has matched or whose limit has passed, in order."""
-        held = self._held
-        while held:
-            deadline, publisher, message, requests = held[0]
-            if not _matched(publisher, requests):
-                now = self._clock()
-                if now < deadline:
-                    break
-                self.sent_unmatched += 1
-                if now - self._last_logged >= self._hold_limit:
-                    self._last_logged = now
-                    self._log(
-                        f"an answer on {publisher.topic_name} waited {self._hold_limit:.1f} s "
-                        f"for its requester and was sent with "
-                        f"{publisher.get_subscription_count()} of "
-                        f"{requests.get_publisher_count()} requesters' readers matched: a "
-                        "requester without a subscription to the answers (e.g. ros2 topic "
-                        "pub alone), or discovery slower than that")
-            held.popleft()
+        now = self._clock()
+        for publisher, topic in self._topics.items():
             try:
-                publisher.publish(message)
+                while topic.held:
+                    ready = topic.ready(publisher)
+                    if not ready and now < topic.held[0][0]:
+                        break
+                    message = topic.held.popleft()[1]
+                    if ready:
+                        self._publish(publisher, message)
+                    else:
+                        self._send(publisher, topic, message,
+                                   f"waited {self._hold_limit:.1f} s for its requester")
             except Exception as error:  # noqa: BLE001 - a timer's callback: never into spin
-                self._log(f"an answer on {publisher.topic_name} could not be sent: "
-                          f"{type(error).__name__}: {error}")
-        if not held:
+                self._log(f"answers on {_name(publisher)} dropped: {type(error).__name__}: "
+                          f"{error}")
+                topic.held.clear()
+        if not any(topic.held for topic in self._topics.values()):
             self._timer.cancel()
 
+    def close(self) -> None:
+        """Send every held answer now (the node is stopping: late is better than lost)."""
+        for publisher, topic in self._topics.items():
+            while topic.held:
+                self._publish(publisher, topic.held.popleft()[1])
+        self._timer.cancel()
 
-def _matched(publisher, requests) -> bool:
-    """Whether ``publisher`` has matched as many readers as ``requests`` has writers (≥ 1)."""
-    return publisher.get_subscription_count() >= max(1, requests.get_publisher_count())
+    def _send(self, publisher, topic: _Topic, message, why: str) -> None:
+        """Send an answer whose topic has not matched; its shortfall is expected from now on."""
+        shortfall = topic.shortfall(publisher)
+        topic.expected = max(topic.expected, shortfall)
+        self.sent_unmatched += 1
+        now = self._clock()
+        if now - self._last_logged >= self._hold_limit:
+            self._last_logged = now
+            readers = publisher.get_subscription_count()
+            self._log(f"an answer on {_name(publisher)} {why}, with {readers} of "
+                      f"{shortfall + readers} readers matched: a requester that does not "
+                      "subscribe to the answers (e.g. ros2 topic pub alone), or discovery "
+                      "slower than that; answers on this topic no longer wait for it")
+        self._publish(publisher, message)
+
+    def _publish(self, publisher, message) -> None:
+        try:
+            publisher.publish(message)
+        except Exception as error:  # noqa: BLE001 - from a timer's callback: never into spin
+            self._log(f"an answer on {_name(publisher)} could not be sent: "
+                      f"{type(error).__name__}: {error}")
+
+
+def _name(publisher) -> str:
+    return getattr(publisher, "topic_name", "?")

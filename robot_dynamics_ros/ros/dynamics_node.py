@@ -286,10 +286,10 @@ class DynamicsTransport:
             steady=self.steady_joint_state_callback,
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         raw_requests = in_process and settings.forward_dynamics_raw_requests
-        self._trajectory_requests = self._fd_requests = None
+        self._fd_requests = None
         if in_process and not raw_requests:  # typed: the reference path
-            self._trajectory_requests = node.create_subscription(
-                JointTrajectory, "~/trajectory", self.trajectory_callback, keep_all)
+            node.create_subscription(JointTrajectory, "~/trajectory", self.trajectory_callback,
+                                     keep_all)
             self._fd_requests = node.create_subscription(
                 JointTrajectory, "~/forward_dynamics/request", self.forward_dynamics_callback,
                 keep_all)
@@ -310,6 +310,8 @@ class DynamicsTransport:
                 node, self.server, node.get_fully_qualified_name(),
                 (self._fd_response_pub, self._fd_error_pub, self._trajectory_pub),
                 answers=self._answers)
+            # The typed callbacks stay callable (tests, DynamicsFacade): same requesters.
+            self._fd_requests = self._batch_requests.subscriptions[0]
 
     def _worker_state(self) -> ServingState:
         return serving_state(self.server, self._parameter_values())
@@ -328,7 +330,9 @@ class DynamicsTransport:
         return counts
 
     def close(self) -> None:
-        """Stop the forward-dynamics worker, if there is one (before the node is destroyed)."""
+        """Send held answers; stop the forward-dynamics worker (before the node is destroyed)."""
+        if getattr(self, "_answers", None) is not None:
+            self._answers.close()
         if self._worker is not None:
             self._worker.close()
 
@@ -492,7 +496,7 @@ class DynamicsTransport:
             serving, *(request.arrays[field] for field in messages.STATE_FIELDS), now)
         if not isinstance(torques, Rejection):
             messages.set_joint_columns(message, "effort", torques, request)
-            self._answers.publish(self._trajectory_pub, message, self._trajectory_requests)
+            self._answers.publish(self._trajectory_pub, message)  # any reader: a pipeline
 
     @guarded
     def base_imu_callback(self, message: Imu) -> None:

@@ -221,4 +221,4 @@ class BatchRequestBytes:
         answer = trajectory_answer(self.server, data, self._clock())
         self._on_answered()
         if answer is not None:
-            self.answers.publish(self._trajectory_pub, answer, self.subscriptions[1])
+            self.answers.publish(self._trajectory_pub, answer)  # any reader: a pipeline
