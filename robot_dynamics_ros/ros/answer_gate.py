@@ -1,18 +1,19 @@
 """Answers to requests held until the requester can receive them.
 
 The node answers on topics (``~/forward_dynamics/response`` and ``/error``,
-``~/trajectory_with_effort``), and DDS matches the two ends of each topic on its own: a
-request can arrive, because the server's request reader has matched the client's writer,
-before the server's answer writer has matched the client's answer reader. An answer published
-then goes to nobody (the topics are volatile), and the client waits for its timeout. Measured
-here (2026-12-24, ``dynamics_node`` started anew for each of 50 requests, two busy loops on the
-two cores): 3 of 50 first requests were answered with no reader matched and never arrived;
-the suite's rare "first forward-dynamics request unanswered in 10 s" failures had this
-symptom. ROS 2 services meet the same race (ros2/rmw_fastrtps#842, #390): rmw_fastrtps's
-service server waits up to 100 ms for the client's response reader, rmw_cyclonedds's
-(ros2/rmw_cyclonedds#187) until its response writer has matched as many readers as its request
-reader has writers; OMG DDS-RPC 1.0, 7.6.2, describes a full fix that needs discovery data
-ROS topics do not carry.
+``~/trajectory_with_effort``), and DDS matches the two ends of each topic on its own: a request
+can arrive, because the server's request reader has matched the client's writer, before the
+server's answer writer has matched the client's answer reader. An answer published then goes to
+nobody (the topics are volatile), and the client waits for its timeout. Measured here
+(2026-12-24, ``dynamics_node`` started anew for each first request, two shell loops forking
+processes on the two cores; ``bench/first_answer_probe.py``, its record in
+``bench/results/local/first_answer-20261224.md``): 3 and 9 of 50 first requests went unanswered
+(the three so logged answered with no reader matched); with this gate 0 of 150. The suite's
+rare "first forward-dynamics request unanswered in 10 s" failures had this symptom. ROS 2
+services meet the same race (ros2/rmw_fastrtps#842, #390): rmw_fastrtps's service server waits
+up to 100 ms for the client's response reader, rmw_cyclonedds's (ros2/rmw_cyclonedds#187) until
+its response writer has matched as many readers as its request reader has writers; OMG DDS-RPC
+1.0, 7.6.2, describes a full fix that needs discovery data ROS topics do not carry.
 
 :class:`AnswerGate` applies rmw_cyclonedds's rule to topics, one queue per answer topic: an
 answer waits while its topic has fewer readers than the request topic has writers (one reader

@@ -1,0 +1,129 @@
+"""How often a first forward-dynamics request to a node that just started goes unanswered.
+
+Each run starts ``dynamics_node`` (UR5, its forward-dynamics worker by default) in a namespace
+of its own, waits until a ``ForwardDynamicsClient`` made before it sees the server
+(``server_is_ready``), sends one request at once and waits 10 s for the answer. With
+``--load`` two shell loops that fork processes over and over share the two cores meanwhile
+(bounded: they end by themselves), as a build or a test suite would. The race it shows: DDS
+matches the request and the answer topic apart, and an answer published before the node's
+answer writer has matched the client's reader is lost
+(``robot_dynamics_ros/ros/answer_gate.py``). Not a test; its record is
+``bench/results/local/first_answer-20261224.md``.
+
+Run: ``python bench/first_answer_probe.py --runs 50 --load``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # before rclpy is imported
+os.environ.setdefault("ROS_DOMAIN_ID", "78")
+
+BENCH_DIR = Path(__file__).resolve().parent
+sys.path.insert(0, str(BENCH_DIR.parent))
+
+UR5_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
+             "wrist_2_joint", "wrist_3_joint")
+BIN = Path(sys.executable).parent
+
+
+#: The load of ``--load``: a shell loop that forks ``date`` for every test of its deadline, as
+#: a build or a shell script churns processes. Python loops (arithmetic, or starting `true`)
+#: did not show the race here (0 of 90 first requests to the code before the gate); this churn
+#: did (9 of 50; 3 of 50 with an earlier script).
+CHURN = 'end=$(( $(date +%s) + {seconds} )); while [ "$(date +%s)" -lt "$end" ]; do :; done'
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Start a node per run, ask it once, count the answers that never came."""
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_dynamics_ros.ros.forward_dynamics_client import ForwardDynamicsClient
+    from robot_dynamics_ros.ros.qos import request_qos
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--load", action="store_true",
+                        help="two shell loops forking processes meanwhile")
+    parser.add_argument("--worker", choices=("true", "false"), default="true",
+                        help="forward_dynamics.worker of the node")
+    options = parser.parse_args(argv)
+    log_dir = Path(tempfile.mkdtemp(prefix="first-answer-"))
+    hogs = []
+    if options.load:  # each ends by itself at its deadline, even if this process is killed
+        hogs = [subprocess.Popen(["bash", "-c", CHURN.format(seconds=options.runs * 20)],
+                                 start_new_session=True) for _ in range(2)]
+    rclpy.init()
+    executor = SingleThreadedExecutor()
+    host = rclpy.create_node("first_answer_probe")
+    executor.add_node(host)
+
+    def spin_until(condition, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    answered, lost, times = 0, [], []
+    try:
+        for run in range(options.runs):
+            namespace = f"/first_answer_{run}"
+            client = ForwardDynamicsClient(host, server=f"{namespace}/robot_dynamics")
+            # A monitor of the answers beside the client (a second reader, as a logger or
+            # `ros2 topic echo` would be): both are new to the node's worker.
+            seen = set()
+            monitor = host.create_subscription(
+                JointTrajectory, f"{namespace}/robot_dynamics/forward_dynamics/response",
+                lambda message, seen=seen: seen.add(message.header.frame_id), request_qos())
+            with open(log_dir / f"{run}.log", "w") as log:
+                node = subprocess.Popen(
+                    [str(BIN / "dynamics_node"), "--ros-args", "-r", f"__ns:={namespace}",
+                     "-p", "robot:=ur5", "-p", f"forward_dynamics.worker:={options.worker}"],
+                    stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            try:
+                if not spin_until(client.server_is_ready, 60.0):
+                    lost.append((run, "no server within 60 s"))
+                    continue
+                started = time.monotonic()
+                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
+                spin_until(future.done, 12.0)
+                if future.done() and future.exception() is None:
+                    answered += 1
+                    times.append(round(time.monotonic() - started, 3))
+                else:
+                    lost.append((run, str(future.exception()),
+                                 "the monitor got it" if seen else "the monitor neither"))
+            finally:
+                client.destroy()
+                host.destroy_subscription(monitor)
+                os.killpg(node.pid, signal.SIGTERM)
+                node.wait(15)
+    finally:
+        executor.shutdown()
+        host.destroy_node()
+        rclpy.try_shutdown()
+        for hog in hogs:
+            os.killpg(hog.pid, signal.SIGTERM)
+            hog.wait(5)
+    print(json.dumps({"runs": options.runs, "load": options.load, "worker": options.worker,
+                      "answered": answered, "unanswered": lost,
+                      "answer_s_max": max(times, default=None),
+                      "answer_s_median": float(np.median(times)) if times else None,
+                      "logs": str(log_dir)}, indent=1))
+    return 0 if not lost else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
