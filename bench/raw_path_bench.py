@@ -487,8 +487,9 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
               kind: str = "cost", interleave: tuple[str, ...] = ()) -> tuple[dict, dict]:
     """Part A (or N with ``kind="node"``): the servers of ``kind`` in alternating rounds.
 
-    ``interleave``: groups also measured in interleaved rounds (:data:`INTERLEAVED`), one
-    after each alternating round, the group sent to first alternating too.
+    ``interleave``: groups also measured in interleaved rounds (:data:`INTERLEAVED`),
+    :data:`INTERLEAVED_PER_ROUND` after each alternating round, each group sent to first in
+    one of them.
     :return: the alternating rounds' result and the interleaved ones' (``{}`` without).
     """
     from sensor_msgs.msg import JointState
@@ -517,12 +518,13 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
                     driver, group, VOIDED, message,
                     [f"{group.namespace}/robot_dynamics/gravity"], per_round, RATE[0],
                     label=f"part {kind}: {group.label}, round {index + 1}"))
-            if interleave:
-                order = list(interleave) if index % 2 == 0 else list(reversed(interleave))
+            for half in range(INTERLEAVED_PER_ROUND if interleave else 0):
+                order = list(interleave) if half == 0 else list(reversed(interleave))
+                number = index * INTERLEAVED_PER_ROUND + half + 1
                 results = bench.checked_interleaved(
                     driver, [groups[key] for key in order], VOIDED, message,
                     [[f"{groups[key].namespace}/robot_dynamics/gravity"] for key in order],
-                    per_round, RATE[0], label=f"part {kind}: interleaved round {index + 1}")
+                    per_round, RATE[0], label=f"part {kind}: interleaved round {number}")
                 for key, result in zip(order, results, strict=True):
                     mixed[key].append(result)
         return tuple({key: {"pooled": summarise(bench, series[key]),
@@ -539,6 +541,11 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
 #: messages, one server's CPU per message moved 66-148 µs within one run (2026-12-24 15:50,
 #: the host's speed): the ratio of one run then moves ±10 %.
 INTERLEAVED = ("node-raw", "echo")
+#: Interleaved rounds after each alternating one (the node first, then the echo first): 16 of
+#: 3000 messages in an 8-round run. Over ten runs of 8 (2026-12-24) the interleaved CPU ratio
+#: was 0.92-1.001 (standard deviation 0.022; one round's 0.03-0.05): more rounds narrow a run's
+#: own noise, which is what a single run's verdict is made of.
+INTERLEAVED_PER_ROUND = 2
 
 
 #: Part B's first rounds, run and not counted. The first stream measured in a run (the first
@@ -870,6 +877,23 @@ def target2(node: dict) -> list[tuple[str, str, bool]]:
     return rows
 
 
+#: Student t's 97.5 % quantile for 1-30 degrees of freedom.
+_T95 = (12.71, 4.30, 3.18, 2.78, 2.57, 2.45, 2.36, 2.31, 2.26, 2.23, 2.20, 2.18, 2.16, 2.14, 2.13,
+        2.12, 2.11, 2.10, 2.09, 2.09, 2.08, 2.07, 2.07, 2.06, 2.06, 2.06, 2.05, 2.05, 2.05, 2.04)
+
+
+def _mean_interval(values) -> str:
+    """``"m ± h×"``: the mean and the half-width of its 95 % interval (Student t)."""
+    from statistics import mean, stdev
+
+    if len(values) < 2:
+        return f"{mean(values):.3f}×"
+    degrees = len(values) - 1
+    t95 = _T95[degrees - 1] if degrees <= len(_T95) else 2.0  # 2.04-1.96 beyond 30
+    half = t95 * stdev(values) / len(values) ** 0.5
+    return f"{mean(values):.3f} ± {half:.3f}× (95 %)"
+
+
 def _cost_table(cost: dict) -> list[str]:
     lines = ["| server | CPU µs per answered msg (rounds) | CPU µs per sent msg | p50 µs |"
              " p99 µs | max µs | lost |",
@@ -965,11 +989,12 @@ def markdown(report: dict) -> str:
         ratios = [raw["cpu_us_per_output"] / echo["cpu_us_per_output"] for raw, echo in zip(
             interleaved["node-raw"]["rounds"], interleaved["echo"]["rounds"], strict=True)]
         lines += ["## N2. Target 2 with the node's and the echo's messages interleaved", "",
-                  "The same two servers, one stream each at the full rate, the echo's message "
-                  "half a period after the node's (which goes first alternates by round): "
+                  "The same two servers, one stream each at the full rate, one server's message "
+                  "half a period after the other's (each goes first in half of the rounds): "
                   "both measured over the same seconds of the host. CPU per answered message, "
                   "node / echo, per round: " + ", ".join(f"{r:.2f}×" for r in ratios)
-                  + f" (median {float(np.median(ratios)):.2f}×).", ""]
+                  + f" (median {float(np.median(ratios)):.2f}×, mean "
+                  + _mean_interval(ratios) + ").", ""]
         lines += _cost_table(interleaved)
         lines += ["", "| target 2, interleaved | measured | result |", "|---|---|---|"]
         lines += [f"| {target} | {measured} | {'PASS' if passed else 'FAIL'} |"

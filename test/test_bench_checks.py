@@ -297,3 +297,13 @@ def test_interleaved_streams_alternate_message_by_message_and_measure_each_serve
         # answered after being sent, by the same server's send: never negative
         assert len(gravity["rtt_us"]) == count and min(gravity["rtt_us"]) >= 0.0
     assert driver.receive_ns == {}  # every topic's times handed over
+
+
+def test_the_interleaved_ratio_is_reported_with_its_95_percent_interval():
+    assert raw_path_bench._mean_interval([0.95, 0.95, 0.95]) == "0.950 ± 0.000× (95 %)"
+    # two rounds 0.9 and 1.1: mean 1.0, s = 0.1414, t(1 dof) = 12.71: 12.71 * 0.1414 / √2
+    assert raw_path_bench._mean_interval([0.9, 1.1]) == "1.000 ± 1.271× (95 %)"
+    # sixteen rounds (an 8-round run's interleaved ones), t(15 dof) = 2.13
+    values = [0.9, 1.0] * 8
+    assert raw_path_bench._mean_interval(values) == (
+        f"0.950 ± {2.13 * 0.05164 / 4:.3f}× (95 %)")
