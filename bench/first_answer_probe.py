@@ -76,13 +76,13 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.01)
         return condition()
 
-    answered, lost, times = 0, [], []
+    answered, lost, no_server, times = 0, [], [], []
     try:
         for run in range(options.runs):
             namespace = f"/first_answer_{run}"
             client = ForwardDynamicsClient(host, server=f"{namespace}/robot_dynamics")
-            # A monitor of the answers beside the client (a second reader, as a logger or
-            # `ros2 topic echo` would be): both are new to the node's worker.
+            # A second reader of the answers in the client's process (its participant): both
+            # are new to the node's worker. Not a separate listener such as `ros2 topic echo`.
             seen = set()
             monitor = host.create_subscription(
                 JointTrajectory, f"{namespace}/robot_dynamics/forward_dynamics/response",
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                     stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
             try:
                 if not spin_until(client.server_is_ready, 60.0):
-                    lost.append((run, "no server within 60 s"))
+                    no_server.append(run)  # not the race: the node never became ready
                     continue
                 started = time.monotonic()
                 future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
@@ -119,10 +119,11 @@ def main(argv: list[str] | None = None) -> int:
             hog.wait(5)
     print(json.dumps({"runs": options.runs, "load": options.load, "worker": options.worker,
                       "answered": answered, "unanswered": lost,
+                      "no_server_within_60_s": no_server,
                       "answer_s_max": max(times, default=None),
                       "answer_s_median": float(np.median(times)) if times else None,
                       "logs": str(log_dir)}, indent=1))
-    return 0 if not lost else 1
+    return 0 if not lost and not no_server else 1
 
 
 if __name__ == "__main__":

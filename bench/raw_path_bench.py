@@ -8,7 +8,9 @@ noise hits all of them alike:
 N. **Target 2 on the real node** (issue 12): ``dynamics_node`` with ``raw_transport`` on and
    off against ``bench/echo_node.py`` (typed, computing nothing): CPU per answered message, RTT
    p50/p99 and loss in alternating rounds, with PASS/FAIL against the limits (CPU ≤ 1.0×,
-   p50 ≤ 1.0×, p99 ≤ 1.3× the echo, no more loss than the echo).
+   p50 ≤ 1.0×, p99 ≤ 1.3× the echo, no more loss than the echo). N2: the raw node and the
+   echo again in interleaved rounds (one stream to both, their messages alternating, both
+   servers' CPU over the same seconds), the same rows.
 A. **Cost per message** of ``joint_states → g(q) → ~/gravity``:
    ``typed``  (JointState callback → Pinocchio gravity → typed publish),
    ``raw``    (``raw=True`` bytes → :mod:`robot_dynamics_ros.ros.cdr` decode → gravity → CDR
@@ -536,15 +538,15 @@ def part_cost(bench, driver, message, rounds: int, per_round: int, log_dir: Path
 
 
 #: Target 2's servers measured again with their messages interleaved in one stream
-#: (``Driver.stream_interleaved``): the echo's message half a period after the node's, each
-#: server at the full rate, their CPU over the same window. In alternating rounds of 3000
-#: messages, one server's CPU per message moved 66-148 µs within one run (2026-12-24 15:50,
-#: the host's speed): the ratio of one run then moves ±10 %.
+#: (``Driver.stream_interleaved``): one server's message half a period after the other's (each
+#: first in one of a pair of rounds), each at the full rate, their CPU over the same window. In
+#: alternating rounds of 3000 messages, one server's CPU per message moved 66-148 µs within one
+#: run (2026-12-24 15:50, the host's speed): the ratio of one run then moves ±10 %.
 INTERLEAVED = ("node-raw", "echo")
 #: Interleaved rounds after each alternating one (the node first, then the echo first): 16 of
-#: 3000 messages in an 8-round run. Over ten runs of 8 (2026-12-24) the interleaved CPU ratio
-#: was 0.92-1.001 (standard deviation 0.022; one round's 0.03-0.05): more rounds narrow a run's
-#: own noise, which is what a single run's verdict is made of.
+#: 3000 messages in an 8-round run. Over seven recorded runs of 8 (2026-12-24 17:40-18:23) the
+#: interleaved CPU ratio was 0.92-0.97 (one round's standard deviation 0.03-0.07): more rounds
+#: narrow a run's own noise, which is what a single run's verdict is made of.
 INTERLEAVED_PER_ROUND = 2
 
 

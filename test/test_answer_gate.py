@@ -3,13 +3,13 @@
 DDS matches a request topic and its answer topic apart: a request can reach the server before
 the server's answer writer has matched the requester's reader, and an answer published then is
 lost (the topics are volatile). Measured on this machine with a node started anew for each
-first request while processes churned (``bench/first_answer_probe.py``): 3 and 9 of 50 never
-arrived, answered with no reader matched (the suite's rare "first forward-dynamics request
-unanswered" failures). Here the race is made certain: the requester subscribes to the answers
-only after its request was answered, so at that moment the server's writer has matched no
-reader of it, as in the race. Before the gate every such answer was lost (the five tests on
-real nodes failed on main, each with the answer never arriving); with it, the answer waits
-until the reader matches.
+first request while processes churned (``bench/first_answer_probe.py``): 13 of 130 never
+arrived, the three so logged answered with no reader matched (the suite's rare "first
+forward-dynamics request unanswered" failures). Here the race is made certain: the requester
+subscribes to the answers only after its request was answered, so at that moment the server's
+writer has matched no reader of it, as in the race. Before the gate every such answer was lost
+(the five tests on real nodes failed on main, each with the answer never arriving); with it,
+the answer waits until the reader matches.
 
 The gate's rule itself (hold, order per topic, limit and what it learns, cap, close, log) is
 checked with stand-ins, no ROS.

@@ -5,10 +5,11 @@ The node answers on topics (``~/forward_dynamics/response`` and ``/error``,
 can arrive, because the server's request reader has matched the client's writer, before the
 server's answer writer has matched the client's answer reader. An answer published then goes to
 nobody (the topics are volatile), and the client waits for its timeout. Measured here
-(2026-12-24, ``dynamics_node`` started anew for each first request, two shell loops forking
-processes on the two cores; ``bench/first_answer_probe.py``, its record in
-``bench/results/local/first_answer-20261224.md``): 3 and 9 of 50 first requests went unanswered
-(the three so logged answered with no reader matched); with this gate 0 of 150. The suite's
+(2026-12-24, ``dynamics_node`` started anew for each first request while two shell loops forked
+processes; ``bench/first_answer_probe.py`` and an earlier script, the record in
+``bench/results/local/first_answer-20261224.md``): 13 of 130 first requests went unanswered
+(the three so logged were answered with no reader matched; eight of the nine of the probe's
+run came in a row), with this gate 0 of 100 under the same churn. The suite's
 rare "first forward-dynamics request unanswered in 10 s" failures had this symptom. ROS 2
 services meet the same race (ros2/rmw_fastrtps#842, #390): rmw_fastrtps's service server waits
 up to 100 ms for the client's response reader, rmw_cyclonedds's (ros2/rmw_cyclonedds#187) until
