@@ -187,7 +187,8 @@ class BatchRequestBytes:
                  on_answered: Callable[[], None] = lambda: None,
                  answers: AnswerGate | None = None):
         keep_all = request_qos()
-        self.answers = answers or AnswerGate(node, node.get_logger().warning)
+        self.answers = (answers if answers is not None
+                        else AnswerGate(node, node.get_logger().warning))
         self.server, self.hardware_id, self._clock = server, hardware_id, clock
         self._on_receive, self._on_answered = on_receive, on_answered
         if publishers is None:
