@@ -164,17 +164,40 @@ def test_at_the_limit_an_answer_goes_unmatched_and_that_shortfall_holds_no_more(
     assert publisher.sent[-1] == "fourth" and gate.sent_unmatched == 1
 
 
-def test_a_listener_that_does_not_ask_still_lets_a_new_requester_be_waited_for():
+def test_a_listener_that_leaves_does_not_hold_the_next_answer():
+    # A running client plus `ros2 topic echo --once` of the answers: when the echo ends, the
+    # client's next answer must go at once (it waited the 2 s limit when the surplus reader
+    # was counted on: a new user's run, 5 of 5).
     gate, _ = gate_with()
-    publisher, requests = FakePublisher(readers=2), FakeRequests(writers=1)  # + ros2 topic echo
-    gate.publish(publisher, "first", requests)  # one reader more than requesters: learnt
-    assert publisher.sent == ["first"]
-    requests.writers = 2  # a new client, its reader not matched: 2 readers for 2 requesters
-    gate.publish(publisher, "second", requests)
-    assert publisher.sent == ["first"] and gate.held == 1  # a count alone would have sent it
-    publisher.readers = 3
-    gate.flush()
-    assert publisher.sent == ["first", "second"]
+    publisher, requests = FakePublisher(readers=2), FakeRequests(writers=1)
+    gate.publish(publisher, "while the echo runs", requests)
+    publisher.readers = 1  # the echo ended
+    gate.publish(publisher, "after it", requests)
+    assert publisher.sent == ["while the echo runs", "after it"] and gate.held == 0
+
+
+def test_a_new_requester_whose_reader_matched_before_its_writer_is_not_held():
+    gate, _ = gate_with()
+    publisher, requests = FakePublisher(readers=1), FakeRequests(writers=1)
+    publisher.readers = 2  # the new client's reader first
+    gate.publish(publisher, "to the old client", requests)
+    requests.writers = 2  # then its writer
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == ["to the old client", "to the new client"] and gate.held == 0
+
+
+def test_a_learnt_shortfall_is_forgotten_once_a_smaller_one_is_seen():
+    clock = FakeClock()
+    gate, _ = gate_with(clock)
+    publisher, requests = FakePublisher(readers=1), FakeRequests(writers=2)  # + ros2 topic pub
+    gate.publish(publisher, "first", requests)
+    clock.now += 2.0
+    gate.flush()  # sent at the limit: a shortfall of 1 is expected from now on
+    requests.writers = 1  # the pub ended
+    gate.publish(publisher, "second", requests)  # matched: the expectation back to 0
+    requests.writers = 2  # a new client, its reader not matched yet
+    gate.publish(publisher, "third", requests)
+    assert publisher.sent == ["first", "second"] and gate.held == 1
 
 
 def test_no_more_than_hold_max_answers_wait_per_topic():

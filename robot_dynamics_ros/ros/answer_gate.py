@@ -22,13 +22,13 @@ at least; :meth:`AnswerGate.publish` without a request topic: one reader), at mo
 :data:`HOLD_LIMIT` s, then goes out anyway, logged. A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
 publisher and a subscription) is then matched. The rule is a count, not the requester itself
-(rclpy does not give a message's publisher), so each queue learns the standing difference
-between the two counts: after an answer went out at the limit (a ``ros2 topic pub`` that never
-listens, a requester gone), that shortfall no longer holds the answers behind it; a surplus
-seen at an answer (``ros2 topic echo``, ``ros2 bag record`` listening without asking) is
-expected from then on, so a new requester still shows as one reader short until its reader
-matches. A difference that changes by itself (a listener leaves) can hold an answer up to the
-limit when nothing was missing: late then, not lost. Answers on one topic keep their order;
+(rclpy does not give a message's publisher), so each queue learns the standing shortfall:
+after an answer went out at the limit (a ``ros2 topic pub`` that never listens), that
+shortfall no longer holds the answers behind it, until a smaller one is seen. A surplus of
+readers is not counted on: a listener that does not ask (``ros2 topic echo``, ``ros2 bag
+record``) stands in for a new requester whose reader has not matched yet, whose first answer
+can then be lost as before (as with rmw_cyclonedds's rule); counting on the surplus instead
+held the next answer 2 s each time such a listener left. Answers on one topic keep their order;
 topics do not wait for each other (a refusal's empty response and its reason may arrive in
 either order, as the client expects). The counts are rcl calls (~4 µs) per answer, not per
 joint_states message.
@@ -58,7 +58,7 @@ class _Topic:
     def __init__(self, requests):
         self.requests = requests  # the request subscription, or None (one reader suffices)
         self.held: deque = deque()  # (deadline, message), oldest first
-        self.expected = 0  # readers short of the requesters that no longer hold answers
+        self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
 
     def shortfall(self, publisher) -> int:
         """Readers short of one per requester (one at least); negative: more readers."""
@@ -66,10 +66,13 @@ class _Topic:
         return max(1, writers) - publisher.get_subscription_count()
 
     def ready(self, publisher) -> bool:
-        """Whether an answer may go now; a smaller shortfall than expected is learnt."""
+        """Whether an answer may go now; a smaller shortfall than expected is learnt (≥ 0)."""
         shortfall = self.shortfall(publisher)
         if shortfall < self.expected:
-            self.expected = shortfall
+            # Never below 0: a surplus of readers (a listener that does not ask) comes and
+            # goes by itself, and counting on it held the next answer up to the limit each
+            # time a `ros2 topic echo --once` ended (measured: 5 of 5, 2 s each).
+            self.expected = max(0, shortfall)
         return shortfall <= self.expected
 
 
