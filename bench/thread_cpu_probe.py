@@ -29,22 +29,11 @@ BENCH_DIR = Path(__file__).resolve().parent
 sys.path.insert(0, str(BENCH_DIR.parent))
 sys.path.insert(0, str(BENCH_DIR))
 
+import psutil  # noqa: E402
 import raw_path_bench  # noqa: E402
 import run_bench as bench  # noqa: E402
 
 TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
-
-
-def process_tree(pid: int) -> list[int]:
-    """``pid`` and its descendants (the node's worker)."""
-    found = [pid]
-    for parent in found:
-        try:
-            children = Path(f"/proc/{parent}/task/{parent}/children").read_text().split()
-        except OSError:
-            continue
-        found += [int(child) for child in children]
-    return found
 
 
 def thread_ticks(root: int) -> dict[tuple[str, str, int], int]:
@@ -54,7 +43,11 @@ def thread_ticks(root: int) -> dict[tuple[str, str, int], int]:
     keeps its tid (the process's, unique).
     """
     ticks = {}
-    for pid in process_tree(root):
+    try:  # the node and its worker, as run_bench.Server.cpu_seconds counts them
+        tree = [root] + [child.pid for child in psutil.Process(root).children(recursive=True)]
+    except psutil.Error:
+        tree = [root]
+    for pid in tree:
         role = "node" if pid == root else "child"
         try:
             tids = os.listdir(f"/proc/{pid}/task")
@@ -98,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             server.start(log_dir)
             driver.watch(topic(server), JointState)
         for server in servers:
-            raw_path_bench.wait_answering(bench, driver, raw_path_bench.Group(
-                server.label, server.namespace, [server]), message)
+            if bench.wait_for_first_output(driver, server, message, topic(server), 90.0) is None:
+                raise RuntimeError(f"{server.label} never answered; see {server.log}")
         settled = bench.settle_discovery(driver)
         per_thread = {server.label: collections.Counter() for server in servers}
         totals = {server.label: [] for server in servers}
