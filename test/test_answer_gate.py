@@ -72,8 +72,8 @@ class FakePublisher:
 
 
 class FakeRequests:
-    def __init__(self, writers=1):
-        self.writers = writers
+    def __init__(self, writers=1, topic_name="/requests"):
+        self.writers, self.topic_name = writers, topic_name
 
     def get_publisher_count(self):
         return self.writers
@@ -87,11 +87,42 @@ class FakeClock:
         return self.now
 
 
-def gate_with(clock=None, logged=None, hold_max=16):
-    node = FakeNode()
+def gate_with(clock=None, logged=None, hold_max=16, node=None):
+    """A gate on stand-ins; the participant rule only with a ``node`` that has a graph."""
+    node = node or FakeNode()
     gate = AnswerGate(node, (logged if logged is not None else []).append,
-                      clock=clock or FakeClock(), hold_limit=2.0, hold_max=hold_max)
+                      clock=clock or FakeClock(), hold_limit=2.0, hold_max=hold_max,
+                      participants=isinstance(node, FakeGraphNode))
     return gate, node.timers[0]
+
+
+def gid(participant: int, entity: int) -> list[int]:
+    """A 16-byte gid as rclpy gives it: 12 bytes of participant, 4 of entity."""
+    return [1, 15, 0, 0, 0, 0, 0, 0, 0, 0, 0, participant, 0, 0, entity, 3]
+
+
+class Endpoint:
+    def __init__(self, participant, entity):
+        self.endpoint_gid = gid(participant, entity)
+
+
+class FakeGraphNode(FakeNode):
+    """A node whose graph lists ``publishers[topic]`` and ``subscriptions[topic]``."""
+
+    def __init__(self):
+        super().__init__()
+        self.publishers, self.subscriptions = {}, {}
+        self.broken = False
+
+    def get_publishers_info_by_topic(self, topic):
+        if self.broken:
+            raise RuntimeError("node destroyed")
+        return self.publishers.get(topic, [])
+
+    def get_subscriptions_info_by_topic(self, topic):
+        if self.broken:
+            raise RuntimeError("node destroyed")
+        return self.subscriptions.get(topic, [])
 
 
 def test_an_answer_whose_requesters_are_matched_is_sent_at_once_and_no_timer_runs():
@@ -249,6 +280,112 @@ def test_a_broken_topic_is_logged_and_never_stops_the_others_or_raises_into_the_
                                              "subscription destroyed")
 
 
+# ------------------------------------------------------------------ the participant rule
+# Participants: 1 = a running client, 2 = a listener that does not ask (`ros2 topic echo`),
+# 3 = a new client, 4 = a `ros2 topic pub` that never listens.
+def graph_rig():
+    node, clock, logged = FakeGraphNode(), FakeClock(), []
+    gate, timer = gate_with(clock, logged, node=node)
+    publisher, requests = FakePublisher(readers=0, topic_name="/r"), FakeRequests(writers=0)
+    node.publishers["/requests"], node.subscriptions["/r"] = [], []
+
+    def ask(participant):  # its request writer matched and listed
+        requests.writers += 1
+        node.publishers["/requests"].append(Endpoint(participant, 3))
+
+    def listen(participant):  # its answer reader matched and listed
+        publisher.readers += 1
+        node.subscriptions["/r"].append(Endpoint(participant, 4))
+
+    return gate, timer, clock, logged, publisher, requests, node, ask, listen
+
+
+def test_a_listener_that_does_not_ask_does_not_stand_in_for_a_new_requester():
+    gate, timer, _, _, publisher, requests, _, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2)  # a client and an echo of the answers
+    gate.publish(publisher, "to the client", requests)
+    assert publisher.sent == ["to the client"] and timer.is_canceled()
+    ask(3)  # a new client: 3 readers for 2 requesters, but none of them is its own
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == ["to the client"] and gate.held == 1
+    listen(3)
+    gate.flush()
+    assert publisher.sent[-1] == "to the new client" and gate.held == 0
+    assert gate.sent_unmatched == 0
+
+
+def test_a_requester_the_graph_does_not_list_yet_holds_its_answer():
+    gate, _, _, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2)
+    requests.writers += 1  # matched by the request reader, not in the graph yet
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == [] and gate.held == 1
+    node.publishers["/requests"].append(Endpoint(3, 3))  # listed: it has no reader yet
+    gate.flush()
+    assert publisher.sent == []
+    listen(3)
+    gate.flush()
+    assert publisher.sent == ["to the new client"]
+
+
+def test_a_reader_the_graph_lists_before_the_writer_has_matched_it_holds_the_answer():
+    # Seen here: a reader in the graph ~0.1 ms before the answer writer had matched it. The
+    # echo's reader meets the count, so only the graph's lead tells the match is not done.
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(3)
+    node.subscriptions["/r"].append(Endpoint(3, 4))  # listed, not matched
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == [] and gate.held == 1
+    publisher.readers += 1  # matched
+    gate.flush()
+    assert publisher.sent == ["to the new client"] and gate.sent_unmatched == 0
+    node.subscriptions["/r"].append(Endpoint(5, 4))  # a reader whose QoS never matches
+    gate.publish(publisher, "first", requests)
+    clock.now += 2.0
+    gate.flush()  # sent at the limit: that lag is expected from now on
+    gate.publish(publisher, "second", requests)
+    assert publisher.sent[-2:] == ["first", "second"] and gate.sent_unmatched == 1
+
+
+def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forgotten():
+    gate, timer, clock, logged, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(4)  # ros2 topic pub beside a client and an echo
+    gate.publish(publisher, "first", requests)
+    clock.now += 1.999
+    gate.flush()
+    assert publisher.sent == []
+    clock.now += 0.001
+    gate.flush()
+    assert publisher.sent == ["first"] and gate.sent_unmatched == 1 and timer.is_canceled()
+    assert "with 2 of 2 readers matched and 1 requesting participant(s) not subscribed" \
+        in logged[0]
+    gate.publish(publisher, "second", requests)  # participant 4 is expected not to listen
+    assert publisher.sent == ["first", "second"]
+    listen(4)  # it subscribed after all: seen so with the next answer, forgotten as deaf
+    gate.publish(publisher, "third", requests)
+    node.subscriptions["/r"].pop()
+    publisher.readers -= 1  # and unsubscribed again: it holds answers as any requester does
+    gate.publish(publisher, "fourth", requests)
+    assert publisher.sent == ["first", "second", "third"] and gate.held == 1
+
+
+def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():
+    gate, _, _, logged, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(2)  # the count is met by a listener; the participant rule would hold
+    node.broken = True
+    gate.publish(publisher, "first", requests)
+    gate.publish(publisher, "second", requests)
+    assert publisher.sent == ["first", "second"] and gate.held == 0
+    assert len(logged) == 1 and "could not be read (RuntimeError: node destroyed)" in logged[0]
+
+
+def test_without_a_request_topic_only_the_count_applies():
+    gate, _, _, _, publisher, _, _, _, listen = graph_rig()
+    listen(2)  # ~/trajectory_with_effort feeds whoever subscribes
+    gate.publish(publisher, "trajectory")
+    assert publisher.sent == ["trajectory"]
+
+
 # ------------------------------------------------------------------ real nodes
 UR5_NAMES = ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint",
              "wrist_2_joint", "wrist_3_joint")
@@ -294,6 +431,64 @@ def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_cont
     got = np.array([point.accelerations for point in responses["late-reader-1"].points])
     expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row]) for row in range(2)])
     np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+
+
+@pytest.fixture
+def listener_context():
+    """A second rclpy context: a process of its own as DDS sees it (its own participant)."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize("mode", ["in_process_raw", "in_process_typed", "worker"])
+def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matches_late(
+        ros_context, ros_rig, listener_context, ur5, mode):
+    # `ros2 topic echo` of the responses runs in another process: the answer topic has a
+    # reader for the one requester, but not the requester's. On main the answer went to the
+    # echo at once and the requester, subscribing late, never got it (3 of 3 failed).
+    import rclpy
+
+    node = ros_test_utils.dynamics_node(
+        ros_context, robot="ur5", stale_timeout=0.0,
+        forward_dynamics__worker=mode == "worker",
+        forward_dynamics__raw_requests=mode != "in_process_typed")
+    rig = ros_rig(node, "late_reader_beside_echo")
+    base = node.get_fully_qualified_name()
+    echo = rclpy.create_node("answer_echo", context=listener_context)
+    try:
+        echoed = []  # never spun: the reader only has to be matched, as an echo's is
+        echo_reader = echo.create_subscription(
+            JointTrajectory, f"{base}/forward_dynamics/response", echoed.append, KEEP_ALL)
+        requests = rig.probe.create_publisher(
+            JointTrajectory, f"{base}/forward_dynamics/request", KEEP_ALL)
+        rig.spin_until_or_fail(lambda: requests.get_subscription_count() >= 1
+                               and echo_reader.get_publisher_count() >= 1, WORKER_START,
+                               "the request or the echo's subscription never matched")
+        rng = np.random.default_rng(37)
+        q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
+        request = make_request(UR5_NAMES, q, v, tau)
+        request.header.frame_id = "beside-echo-1"
+        requests.publish(request)
+        rig.spin_until_or_fail(lambda: answered(node) >= 1, 20.0,
+                               "the request was never answered")
+        responses = {}
+        rig.probe.create_subscription(
+            JointTrajectory, f"{base}/forward_dynamics/response",
+            lambda message: responses.__setitem__(message.header.frame_id, message), KEEP_ALL)
+        rig.spin_until_or_fail(lambda: "beside-echo-1" in responses, 10.0,
+                               "the answer went to the echo, never to the requester")
+        got = np.array([point.accelerations for point in responses["beside-echo-1"].points])
+        expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row])
+                             for row in range(2)])
+        np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+    finally:
+        echo.destroy_node()
 
 
 @pytest.mark.parametrize("raw_requests", [True, False], ids=["raw", "typed"])

@@ -16,21 +16,35 @@ up to 100 ms for the client's response reader, rmw_cyclonedds's (ros2/rmw_cyclon
 its response writer has matched as many readers as its request reader has writers; OMG DDS-RPC
 1.0, 7.6.2, describes a full fix that needs discovery data ROS topics do not carry.
 
-:class:`AnswerGate` applies rmw_cyclonedds's rule to topics, one queue per answer topic: an
-answer waits while its topic has fewer readers than the request topic has writers (one reader
-at least; :meth:`AnswerGate.publish` without a request topic: one reader), at most
-:data:`HOLD_LIMIT` s, then goes out anyway, logged. A requester that asks and listens
+:class:`AnswerGate` holds an answer, one queue per answer topic, at most :data:`HOLD_LIMIT` s
+(then it goes out anyway, logged), while either of two rules says its requester may not hear
+it yet:
+
+* **the count** (rmw_cyclonedds's rule): the answer topic has matched fewer readers than the
+  request topic has writers (one reader at least; :meth:`AnswerGate.publish` without a request
+  topic: one reader suffices and only this rule applies);
+* **the participants**: some participant (a process's or context's DDS participant: the first
+  12 bytes of its endpoints' gids) that publishes on the request topic has no subscription on
+  the answer topic in the node's graph. The count alone is fooled by a reader that is not a
+  requester's: a listener that does not ask (``ros2 topic echo``, ``ros2 bag record``) or a
+  departed client's reader not yet unmatched stands in for a new requester whose reader has
+  not matched, and that requester's first answer was lost (a test on real nodes failed so on
+  main). rclpy does not give a message's publisher, so the rule asks for every requester's
+  participant, not the sender's. The graph and the matching are apart for a moment (a reader
+  was listed ~0.1 ms before the writer had matched it, seen here): the answer also waits while
+  the graph lists more answer readers than are matched, or fewer request writers. Applied
+  where gids are DDS GUIDs (:data:`GUID_RMWS`).
+
+A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
-publisher and a subscription) is then matched. The rule is a count, not the requester itself
-(rclpy does not give a message's publisher), so each queue learns the standing shortfall:
-after an answer went out at the limit (a ``ros2 topic pub`` that never listens), that
-shortfall no longer holds the answers behind it, until a smaller one is seen. A surplus of
-readers is not counted on: a listener that does not ask (``ros2 topic echo``, ``ros2 bag
-record``) stands in for a new requester whose reader has not matched yet, whose first answer
-can then be lost as before (as with rmw_cyclonedds's rule); counting on the surplus instead
-held the next answer 2 s each time such a listener left. Answers on one topic keep their order;
-topics do not wait for each other (a refusal's empty response and its reason may arrive in
-either order, as the client expects). The counts are rcl calls (~4 µs) per answer, not per
+publisher and a subscription) is then matched. Each queue learns what does not come: after an
+answer went out at the limit, the participants that asked and never subscribed (a ``ros2 topic
+pub`` alone) and that count shortfall no longer hold the answers behind it (a participant is
+forgotten once it subscribes or leaves; a shortfall once a smaller one is seen). A surplus of
+readers is not counted on (counting on it held the next answer 2 s each time such a listener
+left). Answers on one topic keep their order; topics do not wait for each other (a refusal's
+empty response and its reason may arrive in either order, as the client expects). The counts
+are rcl calls (~4 µs) and the graph two queries (5–50 µs each, seen here) per answer, not per
 joint_states message.
 """
 
@@ -41,6 +55,7 @@ from collections.abc import Callable
 import time
 
 from rclpy.clock import Clock, ClockType
+from rclpy.utilities import get_rmw_implementation_identifier
 
 #: Longest an answer waits for its topic to match the requesters, s. A match took well under
 #: a second in the runs that showed the race; a client's timeout is seconds (default 10 s).
@@ -50,50 +65,104 @@ HOLD_POLL = 0.01
 #: Answers held per topic at most; one more sends the oldest at once (a 10⁵-point answer is
 #: ~20 MB: the queue must not grow with a flood of requests while a reader is missing).
 HOLD_MAX = 16
+#: RMW implementations (prefixes) whose endpoint gids are DDS GUIDs, 12 bytes of participant
+#: (GUID prefix) and 4 of entity id: rmw_fastrtps (seen here), rmw_cyclonedds (its
+#: ``convert_guid_to_gid`` copies the GUID). Elsewhere only the count rule applies.
+GUID_RMWS = ("rmw_fastrtps", "rmw_cyclonedds")
+#: Bytes of a gid that name its participant.
+PARTICIPANT_BYTES = 12
+
+
+def participant(gid) -> bytes:
+    """The participant (DDS GUID prefix) of a ``TopicEndpointInfo.endpoint_gid``."""
+    return bytes(gid[:PARTICIPANT_BYTES])
 
 
 class _Topic:
-    """One answer topic's queue and the reader shortfall it has learnt to expect."""
+    """One answer topic's queue and what it has learnt not to wait for."""
 
     def __init__(self, requests):
         self.requests = requests  # the request subscription, or None (one reader suffices)
         self.held: deque = deque()  # (deadline, message), oldest first
         self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
+        self.deaf: set[bytes] = set()  # requesters' participants that never subscribed
+        self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
 
     def shortfall(self, publisher) -> int:
         """Readers short of one per requester (one at least); negative: more readers."""
         writers = self.requests.get_publisher_count() if self.requests is not None else 0
         return max(1, writers) - publisher.get_subscription_count()
 
-    def ready(self, publisher) -> bool:
-        """Whether an answer may go now; a smaller shortfall than expected is learnt (≥ 0)."""
+    def unheard(self, graph, publisher) -> tuple[set[bytes], int]:
+        """(requesters' participants with no answer subscription, discovery lag) in the graph.
+
+        The participants of the request topic's publishers less those of the answer topic's
+        subscriptions (less those learnt deaf); the lag counts the request writers the
+        subscription has matched that the graph does not list yet (a requester the graph has
+        not caught up with) and the answer readers the graph lists that the answer writer has
+        not matched yet (listed ~0.1 ms before, seen here). Without a graph or a request
+        topic: nothing.
+        """
+        endpoints = None if graph is None or self.requests is None else graph.endpoints(
+            self.requests.topic_name, publisher.topic_name)
+        if endpoints is None:
+            return set(), 0
+        writers, readers = endpoints
+        asking = {participant(info.endpoint_gid) for info in writers}
+        listening = {participant(info.endpoint_gid) for info in readers}
+        self.deaf &= asking - listening  # one that subscribed or left is forgotten
+        lag = (max(0, self.requests.get_publisher_count() - len(writers))
+               + max(0, len(readers) - publisher.get_subscription_count()))
+        return asking - listening - self.deaf, lag
+
+    def ready(self, publisher, graph) -> bool:
+        """Whether an answer may go now (both rules); what is seen to be smaller is learnt."""
         shortfall = self.shortfall(publisher)
         if shortfall < self.expected:
             # Never below 0: a surplus of readers (a listener that does not ask) comes and
             # goes by itself, and counting on it held the next answer up to the limit each
             # time a `ros2 topic echo --once` ended (measured: 5 of 5, 2 s each).
             self.expected = max(0, shortfall)
-        return shortfall <= self.expected
+        if shortfall > self.expected:
+            return False
+        missing, lag = self.unheard(graph, publisher)
+        self.lag = min(self.lag, lag)
+        return not missing and lag <= self.lag
+
+    def learn(self, publisher, graph) -> tuple[int, int]:
+        """At the limit: what held this answer holds no more. (count shortfall, deaf ones)."""
+        shortfall = self.shortfall(publisher)
+        self.expected = max(self.expected, shortfall)
+        missing, lag = self.unheard(graph, publisher)
+        self.deaf |= missing
+        self.lag = max(self.lag, lag)  # e.g. a reader listed whose QoS never matches
+        return shortfall, len(missing)
 
 
 class AnswerGate:
-    """Publishes answers once their topic has matched the requesters (or after a limit).
+    """Publishes answers once their requesters can hear them (or after a limit).
 
     :param node: the node whose timer looks at held answers (steady clock: sim time paused
-        must not hold answers forever).
+        must not hold answers forever) and whose graph the participant rule reads.
     :param log: ``log(text)`` for an answer sent without a match (at most once per
         :data:`HOLD_LIMIT`) and for one that could not be sent.
     :param clock: monotonic seconds (tests pass their own).
+    :param participants: apply the participant rule (default: where the RMW's gids are DDS
+        GUIDs, :data:`GUID_RMWS`).
     """
 
     def __init__(self, node, log: Callable[[str], None] = lambda text: None,
                  clock: Callable[[], float] = time.monotonic, hold_limit: float = HOLD_LIMIT,
-                 poll: float = HOLD_POLL, hold_max: int = HOLD_MAX):
+                 poll: float = HOLD_POLL, hold_max: int = HOLD_MAX,
+                 participants: bool | None = None):
         self._topics: dict = {}  # publisher -> _Topic
         self._log, self._clock = log, clock
         self._hold_limit, self._hold_max = hold_limit, hold_max
+        if participants is None:
+            participants = get_rmw_implementation_identifier().startswith(GUID_RMWS)
+        self._graph = _Graph(node, log) if participants else None
         self._last_logged = -float("inf")
-        #: Answers sent at the limit (or past HOLD_MAX) without their topic matched.
+        #: Answers sent at the limit (or past HOLD_MAX) without their requesters matched.
         self.sent_unmatched = 0
         self._timer = node.create_timer(poll, self.flush,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -108,14 +177,15 @@ class AnswerGate:
         """Publish ``message`` on ``publisher`` now if the requesters are matched, else later.
 
         :param requests: the request subscription: its publisher count is the number of
-            requesters, each with a reader of ``publisher``'s topic. None: the answer's
+            requesters, each with a reader of ``publisher``'s topic, and each publishing
+            participant must have one (the participant rule). None: the answer's
             readers need not be its requesters (``~/trajectory_with_effort`` feeds whoever
             subscribes): one reader suffices.
         """
         topic = self._topics.get(publisher)
         if topic is None:
             topic = self._topics[publisher] = _Topic(requests)
-        if not topic.held and topic.ready(publisher):
+        if not topic.held and topic.ready(publisher, self._graph):
             publisher.publish(message)
             return
         topic.held.append((self._clock() + self._hold_limit, message))
@@ -131,7 +201,7 @@ class AnswerGate:
         for publisher, topic in self._topics.items():
             try:
                 while topic.held:
-                    ready = topic.ready(publisher)
+                    ready = topic.ready(publisher, self._graph)
                     if not ready and now < topic.held[0][0]:
                         break
                     message = topic.held.popleft()[1]
@@ -155,18 +225,18 @@ class AnswerGate:
         self._timer.cancel()
 
     def _send(self, publisher, topic: _Topic, message, why: str) -> None:
-        """Send an answer whose topic has not matched; its shortfall is expected from now on."""
-        shortfall = topic.shortfall(publisher)
-        topic.expected = max(topic.expected, shortfall)
+        """Send an answer its requesters may not hear; what held it holds no more."""
+        shortfall, deaf = topic.learn(publisher, self._graph)
         self.sent_unmatched += 1
         now = self._clock()
         if now - self._last_logged >= self._hold_limit:
             self._last_logged = now
             readers = publisher.get_subscription_count()
             self._log(f"an answer on {_name(publisher)} {why}, with {readers} of "
-                      f"{shortfall + readers} readers matched: a requester that does not "
-                      "subscribe to the answers (e.g. ros2 topic pub alone), or discovery "
-                      "slower than that; answers on this topic no longer wait for it")
+                      f"{max(0, shortfall) + readers} readers matched and {deaf} requesting "
+                      "participant(s) not subscribed: a requester that does not subscribe to "
+                      "the answers (e.g. ros2 topic pub alone), or discovery slower than "
+                      "that; answers on this topic no longer wait for it")
         self._publish(publisher, message)
 
     def _publish(self, publisher, message) -> None:
@@ -179,3 +249,27 @@ class AnswerGate:
 
 def _name(publisher) -> str:
     return getattr(publisher, "topic_name", "?")
+
+
+class _Graph:
+    """The node's graph queries; one that fails reads as no graph, logged once.
+
+    The participant rule is a refinement: a graph that cannot be read must not hold answers,
+    so then only the count rule applies.
+    """
+
+    def __init__(self, node, log: Callable[[str], None]):
+        self._node, self._log, self._failed = node, log, False
+
+    def endpoints(self, requests: str, answers: str) -> tuple[list, list] | None:
+        """(publishers of ``requests``, subscriptions of ``answers``), or None if unreadable."""
+        try:
+            return (self._node.get_publishers_info_by_topic(requests),
+                    self._node.get_subscriptions_info_by_topic(answers))
+        except Exception as error:  # noqa: BLE001 - a refinement: never lose the answer
+            if not self._failed:
+                self._failed = True
+                self._log(f"the graph of {requests} / {answers} could not be read "
+                          f"({type(error).__name__}: {error}): answers wait for the reader "
+                          "count only")
+            return None
