@@ -10,7 +10,13 @@ answer writer has matched the client's reader is lost
 (``robot_dynamics_ros/ros/answer_gate.py``). Not a test; its record is
 ``bench/results/local/first_answer-20261224.md``.
 
-Run: ``python bench/first_answer_probe.py --runs 50 --load``.
+``--beside`` asks one node that keeps running instead, from a new participant (an rclpy
+context: what DDS sees of a new process) per run, while a listener that never asks (as
+``ros2 topic echo`` of the responses) and a client asking at 20 Hz run beside it, each in a
+participant of its own: the reader count is then met by readers that are not the new
+requester's.
+
+Run: ``python bench/first_answer_probe.py --runs 50 --load`` (``--beside``).
 """
 
 from __future__ import annotations
@@ -59,7 +65,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="two shell loops forking processes meanwhile")
     parser.add_argument("--worker", choices=("true", "false"), default="true",
                         help="forward_dynamics.worker of the node")
+    parser.add_argument("--beside", action="store_true",
+                        help="one node; a listener and a 20 Hz client beside each new client")
     options = parser.parse_args(argv)
+    if options.beside:
+        return beside(options)
     log_dir = Path(tempfile.mkdtemp(prefix="first-answer-"))
     hogs = []
     if options.load:  # each ends by itself at its deadline, even if this process is killed
@@ -120,6 +130,106 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"runs": options.runs, "load": options.load, "worker": options.worker,
                       "answered": answered, "unanswered": lost,
                       "no_server_within_60_s": no_server,
+                      "answer_s_max": max(times, default=None),
+                      "answer_s_median": float(np.median(times)) if times else None,
+                      "logs": str(log_dir)}, indent=1))
+    return 0 if not lost and not no_server else 1
+
+
+def beside(options) -> int:
+    """One node; per run a new participant asks once beside a listener and a looping client."""
+    import threading
+
+    import numpy as np
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from trajectory_msgs.msg import JointTrajectory
+
+    from robot_dynamics_ros.ros.forward_dynamics_client import ForwardDynamicsClient
+    from robot_dynamics_ros.ros.qos import request_qos
+
+    log_dir = Path(tempfile.mkdtemp(prefix="first-answer-beside-"))
+    namespace, hogs, stop = "/first_answer_beside", [], threading.Event()
+    server = f"{namespace}/robot_dynamics"
+    if options.load:
+        hogs = [subprocess.Popen(["bash", "-c", CHURN.format(seconds=options.runs * 20 + 60)],
+                                 start_new_session=True) for _ in range(2)]
+    with open(log_dir / "node.log", "w") as log:
+        node = subprocess.Popen(
+            [str(BIN / "dynamics_node"), "--ros-args", "-r", f"__ns:={namespace}",
+             "-p", "robot:=ur5", "-p", f"forward_dynamics.worker:={options.worker}"],
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def participant(name):
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        executor = SingleThreadedExecutor(context=context)
+        host = rclpy.create_node(name, context=context)
+        executor.add_node(host)
+        return context, executor, host
+
+    def spin_until(executor, condition, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not condition():
+            executor.spin_once(timeout_sec=0.01)
+        return condition()
+
+    # The listener: never spun, its reader only has to be matched (as an echo's is).
+    listener_context, _, listener = participant("answer_listener")
+    listener.create_subscription(JointTrajectory, f"{server}/forward_dynamics/response",
+                                 lambda message: None, request_qos())
+    looped = [0]
+
+    def loop():  # the client beside: one request at a time, 20 Hz
+        context, executor, host = participant("looping_client")
+        client = ForwardDynamicsClient(host, server=server)
+        try:
+            spin_until(executor, client.server_is_ready, 60.0)
+            while not stop.is_set():
+                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
+                spin_until(executor, future.done, 10.0)
+                looped[0] += future.done() and future.exception() is None
+                spin_until(executor, stop.is_set, 0.05)
+        finally:
+            client.destroy()
+            executor.shutdown()
+            rclpy.try_shutdown(context=context)
+
+    looping = threading.Thread(target=loop, daemon=True)
+    looping.start()
+    answered, lost, no_server, times = 0, [], [], []
+    try:
+        for run in range(options.runs):
+            context, executor, host = participant(f"new_client_{run}")
+            client = ForwardDynamicsClient(host, server=server)
+            try:
+                if not spin_until(executor, client.server_is_ready, 60.0):
+                    no_server.append(run)
+                    continue
+                started = time.monotonic()
+                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
+                spin_until(executor, future.done, 12.0)
+                if future.done() and future.exception() is None:
+                    answered += 1
+                    times.append(round(time.monotonic() - started, 3))
+                else:
+                    lost.append((run, str(future.exception())))
+            finally:
+                client.destroy()
+                executor.shutdown()
+                rclpy.try_shutdown(context=context)
+    finally:
+        stop.set()
+        looping.join(15)
+        rclpy.try_shutdown(context=listener_context)
+        os.killpg(node.pid, signal.SIGTERM)
+        node.wait(15)
+        for hog in hogs:
+            os.killpg(hog.pid, signal.SIGTERM)
+            hog.wait(5)
+    print(json.dumps({"runs": options.runs, "beside": True, "load": options.load,
+                      "worker": options.worker, "answered": answered, "unanswered": lost,
+                      "no_server_within_60_s": no_server, "looping_answered": looped[0],
                       "answer_s_max": max(times, default=None),
                       "answer_s_median": float(np.median(times)) if times else None,
                       "logs": str(log_dir)}, indent=1))
