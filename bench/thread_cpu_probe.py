@@ -10,7 +10,8 @@ names them (``dds.shm.*``: Fast DDS's shared-memory receive threads; ``dds.ev.*`
 thread; the process's own name: the Python main thread, i.e. the executor). Not a test; its
 record is ``bench/results/local/thread_cpu-20261224.md``.
 
-Run: ``python bench/thread_cpu_probe.py [--interleaved] [--rounds 4] [--count 8000]``.
+Run: ``python bench/thread_cpu_probe.py [--interleaved] [--rounds 4] [--count 8000]
+[--node-parameter forward_dynamics.worker:=false]``.
 """
 
 from __future__ import annotations
@@ -75,9 +76,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="one stream, the two servers' messages alternating")
     parser.add_argument("--rounds", type=int, default=4)
     parser.add_argument("--count", type=int, default=8000, help="messages per round and server")
+    parser.add_argument("--node-parameter", action="append", default=[], metavar="NAME:=VALUE",
+                        help="one more parameter of the node (repeatable)")
     options = parser.parse_args(argv)
     log_dir = Path(tempfile.mkdtemp(prefix="thread-cpu-"))
-    node = bench.node_server("/tc_node", "panda", "events", ["-p", "raw_transport:=true"])
+    more = [argument for parameter in options.node_parameter for argument in ("-p", parameter)]
+    node = bench.node_server("/tc_node", "panda", "events",
+                             ["-p", "raw_transport:=true", *more])
     echo = bench.echo_server("/tc_echo", "events", 1)
     servers = (node, echo)
     driver = raw_path_bench.raw_driver(bench)
