@@ -357,8 +357,8 @@ def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forg
     clock.now += 0.001
     gate.flush()
     assert publisher.sent == ["first"] and gate.sent_unmatched == 1 and timer.is_canceled()
-    assert "with 2 of 2 readers matched and 1 requesting participant(s) not subscribed" \
-        in logged[0]
+    assert ("with 2 of 2 readers matched and 1 requesting participant(s) with no subscription "
+            "to it") in logged[0]
     gate.publish(publisher, "second", requests)  # participant 4 is expected not to listen
     assert publisher.sent == ["first", "second"]
     listen(4)  # it subscribed after all: seen so with the next answer, forgotten as deaf
@@ -367,6 +367,62 @@ def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forg
     publisher.readers -= 1  # and unsubscribed again: it holds answers as any requester does
     gate.publish(publisher, "fourth", requests)
     assert publisher.sent == ["first", "second", "third"] and gate.held == 1
+
+
+def test_a_requester_that_began_to_ask_while_an_answer_waited_is_not_learnt_deaf():
+    # A review's case: a `ros2 topic pub` (4) holds an answer beside a client and an echo; a
+    # new client (3) starts just before the limit. Learning it as deaf (or its shortfall as
+    # standing) sent its first answer to a reader not matched yet: lost.
+    gate, _, clock, _, publisher, requests, _, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(4)
+    gate.publish(publisher, "to the pub", requests)
+    clock.now += 1.9
+    ask(3)  # its writer listed and matched, its reader not yet
+    clock.now += 0.1
+    gate.flush()  # the limit: 4 is learnt deaf, 3 is not
+    assert publisher.sent == ["to the pub"]
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == ["to the pub"] and gate.held == 1
+    listen(3)
+    gate.flush()
+    assert publisher.sent == ["to the pub", "to the new client"] and gate.sent_unmatched == 1
+
+
+def test_an_answer_sent_early_by_the_cap_teaches_nothing():
+    # A new client's flood of requests before its reader has matched: the oldest goes out
+    # early (the cap), but the client is not taken for one that never listens, so the rest
+    # still wait for its reader.
+    logged = []
+    node, clock = FakeGraphNode(), FakeClock()
+    gate, _ = gate_with(clock, logged, hold_max=2, node=node)
+    publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
+    node.publishers["/requests"] = [Endpoint(1, 3), Endpoint(3, 3)]
+    node.subscriptions["/r"] = [Endpoint(1, 4)]
+    for index in range(3):
+        gate.publish(publisher, index, requests)
+    assert publisher.sent == [0] and gate.held == 2 and gate.sent_unmatched == 1
+    assert "was sent early (2 more wait behind it)" in logged[0]
+    assert "no longer wait" not in logged[0]
+    gate.flush()
+    assert publisher.sent == [0] and gate.held == 2  # still held for participant 3
+    publisher.readers = 2
+    node.subscriptions["/r"].append(Endpoint(3, 4))
+    gate.flush()
+    assert publisher.sent == [0, 1, 2]
+
+
+def test_a_learnt_lag_is_forgotten_once_graph_and_matching_agree():
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1)
+    node.subscriptions["/r"].append(Endpoint(5, 4))  # a reader whose QoS never matches
+    gate.publish(publisher, "first", requests)
+    clock.now += 2.0
+    gate.flush()  # a lag of 1 is expected from now on
+    node.subscriptions["/r"].pop()  # that reader left: graph and matching agree again
+    gate.publish(publisher, "second", requests)
+    node.subscriptions["/r"].append(Endpoint(3, 4))  # a new reader listed, not matched yet
+    gate.publish(publisher, "third", requests)
+    assert publisher.sent == ["first", "second"] and gate.held == 1
 
 
 def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():
@@ -434,25 +490,49 @@ def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_cont
 
 
 @pytest.fixture
-def listener_context():
-    """A second rclpy context: a process of its own as DDS sees it (its own participant)."""
+def other_contexts():
+    """``make()``: a new rclpy context, a process of its own as DDS sees it (a participant)."""
     import rclpy
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    try:
-        yield context
-    finally:
+    made = []
+
+    def make():
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        made.append(context)
+        return context
+
+    yield make
+    for context in made:
         rclpy.try_shutdown(context=context)
+
+
+class Executors:
+    """Spins several executors in turn, as one for ``ros_test_utils.spin_until_or_fail``."""
+
+    def __init__(self, *executors):
+        self.executors = executors
+
+    def spin_once(self, timeout_sec: float) -> None:
+        for executor in self.executors:
+            executor.spin_once(timeout_sec=timeout_sec / len(self.executors))
+
+
+#: s: the worker's counts reach the node with each answer and with its heartbeat (1 s): an
+#: answer sent unmatched at the gate's limit is counted there within one heartbeat.
+WORKER_COUNTS_LAG = 1.5
 
 
 @pytest.mark.parametrize("mode", ["in_process_raw", "in_process_typed", "worker"])
 def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matches_late(
-        ros_context, ros_rig, listener_context, ur5, mode):
+        ros_context, ros_rig, other_contexts, ur5, mode):
     # `ros2 topic echo` of the responses runs in another process: the answer topic has a
     # reader for the one requester, but not the requester's. On main the answer went to the
-    # echo at once and the requester, subscribing late, never got it (3 of 3 failed).
+    # echo at once and the requester, subscribing late, never got it (3 of 3 failed). The
+    # requester is a process of its own too (a participant apart from the node's), and the
+    # answer must be let go by the rule, not at the gate's 2 s limit: none sent unmatched.
     import rclpy
+    from rclpy.executors import SingleThreadedExecutor
 
     node = ros_test_utils.dynamics_node(
         ros_context, robot="ur5", stale_timeout=0.0,
@@ -460,34 +540,48 @@ def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matche
         forward_dynamics__raw_requests=mode != "in_process_typed")
     rig = ros_rig(node, "late_reader_beside_echo")
     base = node.get_fully_qualified_name()
-    echo = rclpy.create_node("answer_echo", context=listener_context)
+    echo = rclpy.create_node("answer_echo", context=other_contexts())
+    client_context = other_contexts()
+    client = rclpy.create_node("late_requester", context=client_context)
+    client_executor = SingleThreadedExecutor(context=client_context)
+    client_executor.add_node(client)
+    both = Executors(rig.executor, client_executor)
     try:
-        echoed = []  # never spun: the reader only has to be matched, as an echo's is
+        # Never spun: the echo's reader only has to be matched, as an echo's is.
         echo_reader = echo.create_subscription(
-            JointTrajectory, f"{base}/forward_dynamics/response", echoed.append, KEEP_ALL)
-        requests = rig.probe.create_publisher(
+            JointTrajectory, f"{base}/forward_dynamics/response", lambda message: None,
+            KEEP_ALL)
+        requests = client.create_publisher(
             JointTrajectory, f"{base}/forward_dynamics/request", KEEP_ALL)
-        rig.spin_until_or_fail(lambda: requests.get_subscription_count() >= 1
-                               and echo_reader.get_publisher_count() >= 1, WORKER_START,
-                               "the request or the echo's subscription never matched")
+        ros_test_utils.spin_until_or_fail(
+            both, lambda: requests.get_subscription_count() >= 1
+            and echo_reader.get_publisher_count() >= 1, WORKER_START,
+            "the request or the echo's subscription never matched")
         rng = np.random.default_rng(37)
         q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
         request = make_request(UR5_NAMES, q, v, tau)
         request.header.frame_id = "beside-echo-1"
         requests.publish(request)
-        rig.spin_until_or_fail(lambda: answered(node) >= 1, 20.0,
-                               "the request was never answered")
+        ros_test_utils.spin_until_or_fail(both, lambda: answered(node) >= 1, 20.0,
+                                          "the request was never answered")
         responses = {}
-        rig.probe.create_subscription(
+        client.create_subscription(
             JointTrajectory, f"{base}/forward_dynamics/response",
             lambda message: responses.__setitem__(message.header.frame_id, message), KEEP_ALL)
-        rig.spin_until_or_fail(lambda: "beside-echo-1" in responses, 10.0,
-                               "the answer went to the echo, never to the requester")
+        ros_test_utils.spin_until_or_fail(
+            both, lambda: "beside-echo-1" in responses, 10.0,
+            "the answer went to the echo, never to the requester")
         got = np.array([point.accelerations for point in responses["beside-echo-1"].points])
         expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row])
                              for row in range(2)])
         np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+        if mode == "worker":
+            ros_test_utils.spin_until(both, lambda: False, WORKER_COUNTS_LAG)
+        values = {kv.key: kv.value for kv in node.diagnostics_status().values}
+        assert values["answers_sent_unmatched"] == "0"
     finally:
+        client_executor.shutdown()
+        client.destroy_node()
         echo.destroy_node()
 
 

@@ -30,7 +30,9 @@ it yet:
   departed client's reader not yet unmatched stands in for a new requester whose reader has
   not matched, and that requester's first answer was lost (a test on real nodes failed so on
   main). rclpy does not give a message's publisher, so the rule asks for every requester's
-  participant, not the sender's. The graph and the matching are apart for a moment (a reader
+  participant, not the sender's; and it is per participant, not per requester: a process
+  that already subscribes (an old client, a monitor) covers a new client it makes, which then
+  has the count rule only. The graph and the matching are apart for a moment (a reader
   was listed ~0.1 ms before the writer had matched it, seen here): the answer also waits while
   the graph lists more answer readers than are matched, or fewer request writers. Applied
   where gids are DDS GUIDs (:data:`GUID_RMWS`).
@@ -39,13 +41,18 @@ A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
 publisher and a subscription) is then matched. Each queue learns what does not come: after an
 answer went out at the limit, the participants that asked and never subscribed (a ``ros2 topic
-pub`` alone) and that count shortfall no longer hold the answers behind it (a participant is
-forgotten once it subscribes or leaves; a shortfall once a smaller one is seen). A surplus of
-readers is not counted on (counting on it held the next answer 2 s each time such a listener
-left). Answers on one topic keep their order; topics do not wait for each other (a refusal's
-empty response and its reason may arrive in either order, as the client expects). The counts
-are rcl calls (~4 µs) and the graph two queries (5–50 µs each, seen here) per answer, not per
-joint_states message.
+pub``) and that count shortfall no longer hold the answers behind it (a participant is
+forgotten once it subscribes or leaves; a shortfall once a smaller one is seen). Only what held
+that answer since it was queued is learnt: a requester that began to ask meanwhile is not taken
+for one that never listens; an answer sent early by :data:`HOLD_MAX` teaches nothing (a new
+client's flood is not deafness). Each such answer is counted
+(:attr:`AnswerGate.sent_unmatched`, ``answers_sent_unmatched`` in the node's diagnostics). A
+surplus of readers is not counted on (counting on it held the next answer 2 s each time such a
+listener left). Answers on one topic keep their order; topics do not wait for each other (a
+refusal's empty response and its reason may arrive in either order, as the client expects). The
+counts are rcl calls (~4 µs) and the graph two queries per answer, not per joint_states
+message (both together 28 µs with one requesting process and one reader, 270 µs with ten of
+each, seen here; while answers are held, every :data:`HOLD_POLL`).
 """
 
 from __future__ import annotations
@@ -53,8 +60,11 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable
 import time
+from typing import NamedTuple
 
 from rclpy.clock import Clock, ClockType
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.utilities import get_rmw_implementation_identifier
 
 #: Longest an answer waits for its topic to match the requesters, s. A match took well under
@@ -78,12 +88,22 @@ def participant(gid) -> bytes:
     return bytes(gid[:PARTICIPANT_BYTES])
 
 
+class _Held(NamedTuple):
+    """A held answer and what held it when it was queued (only that can be learnt from it)."""
+
+    deadline: float
+    message: object
+    shortfall: int  # readers short of the requesters then
+    missing: frozenset  # requesters' participants not subscribed then
+    lag: int  # graph and matching apart by this much then
+
+
 class _Topic:
     """One answer topic's queue and what it has learnt not to wait for."""
 
     def __init__(self, requests):
         self.requests = requests  # the request subscription, or None (one reader suffices)
-        self.held: deque = deque()  # (deadline, message), oldest first
+        self.held: deque[_Held] = deque()  # oldest first
         self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
         self.deaf: set[bytes] = set()  # requesters' participants that never subscribed
         self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
@@ -108,8 +128,8 @@ class _Topic:
         if endpoints is None:
             return set(), 0
         writers, readers = endpoints
-        asking = {participant(info.endpoint_gid) for info in writers}
-        listening = {participant(info.endpoint_gid) for info in readers}
+        asking = {participant(gid) for gid in writers}
+        listening = {participant(gid) for gid in readers}
         self.deaf &= asking - listening  # one that subscribed or left is forgotten
         lag = (max(0, self.requests.get_publisher_count() - len(writers))
                + max(0, len(readers) - publisher.get_subscription_count()))
@@ -129,13 +149,24 @@ class _Topic:
         self.lag = min(self.lag, lag)
         return not missing and lag <= self.lag
 
-    def learn(self, publisher, graph) -> tuple[int, int]:
-        """At the limit: what held this answer holds no more. (count shortfall, deaf ones)."""
-        shortfall = self.shortfall(publisher)
-        self.expected = max(self.expected, shortfall)
+    def hold(self, publisher, graph, deadline: float, message) -> None:
+        """Queue ``message`` with what holds it now."""
         missing, lag = self.unheard(graph, publisher)
-        self.deaf |= missing
-        self.lag = max(self.lag, lag)  # e.g. a reader listed whose QoS never matches
+        self.held.append(_Held(deadline, message, self.shortfall(publisher), frozenset(missing),
+                               lag))
+
+    def learn(self, publisher, graph, held: _Held) -> tuple[int, int]:
+        """At the limit: what has held ``held`` since it was queued holds no more.
+
+        Only that: a requester that began to ask meanwhile (its reader not matched yet) is
+        not taken for one that never listens, nor its shortfall or lag for a standing one.
+        :return: (count shortfall, deaf participants) now, for the log.
+        """
+        shortfall = self.shortfall(publisher)
+        self.expected = max(self.expected, min(shortfall, held.shortfall))
+        missing, lag = self.unheard(graph, publisher)
+        self.deaf |= missing & held.missing
+        self.lag = max(self.lag, min(lag, held.lag))  # e.g. a listed reader whose QoS differs
         return shortfall, len(missing)
 
 
@@ -188,10 +219,11 @@ class AnswerGate:
         if not topic.held and topic.ready(publisher, self._graph):
             publisher.publish(message)
             return
-        topic.held.append((self._clock() + self._hold_limit, message))
+        topic.hold(publisher, self._graph, self._clock() + self._hold_limit, message)
         if len(topic.held) > self._hold_max:
-            self._send(publisher, topic, topic.held.popleft()[1],
-                       f"was sent early ({self._hold_max} more wait behind it)")
+            # A flood, not a sign of a requester that never listens: nothing is learnt.
+            self._send(publisher, topic, topic.held.popleft(),
+                       f"was sent early ({self._hold_max} more wait behind it)", learn=False)
         if self._timer.is_canceled():
             self._timer.reset()
 
@@ -202,13 +234,13 @@ class AnswerGate:
             try:
                 while topic.held:
                     ready = topic.ready(publisher, self._graph)
-                    if not ready and now < topic.held[0][0]:
+                    if not ready and now < topic.held[0].deadline:
                         break
-                    message = topic.held.popleft()[1]
+                    held = topic.held.popleft()
                     if ready:
-                        self._publish(publisher, message)
+                        self._publish(publisher, held.message)
                     else:
-                        self._send(publisher, topic, message,
+                        self._send(publisher, topic, held,
                                    f"waited {self._hold_limit:.1f} s for its requester")
             except Exception as error:  # noqa: BLE001 - a timer's callback: never into spin
                 self._log(f"answers on {_name(publisher)} dropped: {type(error).__name__}: "
@@ -221,12 +253,15 @@ class AnswerGate:
         """Send every held answer now (the node is stopping: late is better than lost)."""
         for publisher, topic in self._topics.items():
             while topic.held:
-                self._publish(publisher, topic.held.popleft()[1])
+                self._publish(publisher, topic.held.popleft().message)
         self._timer.cancel()
 
-    def _send(self, publisher, topic: _Topic, message, why: str) -> None:
-        """Send an answer its requesters may not hear; what held it holds no more."""
-        shortfall, deaf = topic.learn(publisher, self._graph)
+    def _send(self, publisher, topic: _Topic, held: _Held, why: str, learn: bool = True) -> None:
+        """Send an answer its requesters may not hear; with ``learn``, learn what held it."""
+        if learn:
+            shortfall, deaf = topic.learn(publisher, self._graph, held)
+        else:
+            shortfall, deaf = held.shortfall, len(held.missing)
         self.sent_unmatched += 1
         now = self._clock()
         if now - self._last_logged >= self._hold_limit:
@@ -234,10 +269,11 @@ class AnswerGate:
             readers = publisher.get_subscription_count()
             self._log(f"an answer on {_name(publisher)} {why}, with {readers} of "
                       f"{max(0, shortfall) + readers} readers matched and {deaf} requesting "
-                      "participant(s) not subscribed: a requester that does not subscribe to "
-                      "the answers (e.g. ros2 topic pub alone), or discovery slower than "
-                      "that; answers on this topic no longer wait for it")
-        self._publish(publisher, message)
+                      "participant(s) with no subscription to it (a requester that does not "
+                      "subscribe to the answers, e.g. ros2 topic pub, or discovery slower than "
+                      "that)" + ("; answers on this topic no longer wait for what held it"
+                                 if learn else ""))
+        self._publish(publisher, held.message)
 
     def _publish(self, publisher, message) -> None:
         try:
@@ -252,20 +288,35 @@ def _name(publisher) -> str:
 
 
 class _Graph:
-    """The node's graph queries; one that fails reads as no graph, logged once.
+    """The node's graph: the gids on a topic; a query that fails reads as no graph, logged once.
 
     The participant rule is a refinement: a graph that cannot be read must not hold answers,
-    so then only the count rule applies.
+    so then only the count rule applies. An rclpy node is asked through rclpy's own calls
+    with the names as they are (already remapped: ``Node.get_publishers_info_by_topic``
+    would remap them again) and without a ``TopicEndpointInfo`` per endpoint; anything else
+    (the tests' stand-ins) through ``get_publishers_info_by_topic`` and
+    ``get_subscriptions_info_by_topic``.
     """
 
     def __init__(self, node, log: Callable[[str], None]):
         self._node, self._log, self._failed = node, log, False
+        self._raw = isinstance(node, Node)
 
     def endpoints(self, requests: str, answers: str) -> tuple[list, list] | None:
-        """(publishers of ``requests``, subscriptions of ``answers``), or None if unreadable."""
+        """(gids of ``requests``' publishers, of ``answers``' subscriptions), or None."""
         try:
-            return (self._node.get_publishers_info_by_topic(requests),
-                    self._node.get_subscriptions_info_by_topic(answers))
+            if self._raw:
+                handle = self._node.handle
+                with handle:
+                    writers = _rclpy.rclpy_get_publishers_info_by_topic(handle, requests, False)
+                    readers = _rclpy.rclpy_get_subscriptions_info_by_topic(handle, answers,
+                                                                           False)
+                return ([info["endpoint_gid"] for info in writers],
+                        [info["endpoint_gid"] for info in readers])
+            return ([info.endpoint_gid
+                     for info in self._node.get_publishers_info_by_topic(requests)],
+                    [info.endpoint_gid
+                     for info in self._node.get_subscriptions_info_by_topic(answers)])
         except Exception as error:  # noqa: BLE001 - a refinement: never lose the answer
             if not self._failed:
                 self._failed = True

@@ -581,6 +581,10 @@ class DynamicsTransport:
                                             f"{self.node.get_name()}: dynamics")
         status.values.append(KeyValue(key="scheduling", value=scheduling.summary()
                                       + self._scheduling_refused))
+        # Answers that went out before their requesters could be seen to hear them (at the
+        # gate's limit or past its cap): each may have been lost (answer_gate).
+        status.values.append(KeyValue(key="answers_sent_unmatched", value=str(
+            self._answers.sent_unmatched if self._answers is not None else 0)))
         if self._worker is not None:
             self._worker.decorate(status)
         self.decorate_status(status)

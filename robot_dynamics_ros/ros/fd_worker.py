@@ -71,6 +71,8 @@ BACKOFF_FIRST, BACKOFF_FACTOR, BACKOFF_MAX, RESET_AFTER = 0.5, 2.0, 10.0, 30.0
 #: wake-up of the node (~0.1 ms CPU on the benchmark machine: at 10 Hz, 1 % of the 1 kHz
 #: torque path's CPU, issue 12 target 2). Changes are sent when they are made (``push``).
 BUSY_POLL_PERIOD, STEADY_POLL_PERIOD = 0.1, 1.0
+#: The worker's counts the node adds to its own in its diagnostics.
+COUNTED = ("forward_dynamics_requests", "forward_dynamics_errors", "answers_sent_unmatched")
 #: How long the worker waits for its first state before giving up, s.
 FIRST_STATE_TIMEOUT = 60.0
 #: The worker says it is alive this often, s (its only timer: also its look at the node's
@@ -356,9 +358,10 @@ class WorkerSupervisor:
         """
         if self._connection is not None and not self._closed:
             self._read()
-        total = {"forward_dynamics_requests": 0, "forward_dynamics_errors": 0, "rejected": {}}
+        total = {key: 0 for key in COUNTED}
+        total["rejected"] = {}
         for stats in (self._previous, self.stats):
-            for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
+            for key in COUNTED:
                 total[key] += int(stats.get(key, 0))
             for reason, count in stats.get("rejected", {}).items():
                 total["rejected"][reason] = total["rejected"].get(reason, 0) + count
@@ -396,14 +399,15 @@ class WorkerSupervisor:
     def decorate(self, status: DiagnosticStatus) -> None:
         """Add the worker's counts and state to the node's DiagnosticStatus.
 
-        ``forward_dynamics_requests``, ``forward_dynamics_errors`` and ``rejected.<reason>``
-        become the node's plus the worker's (the worker answers the requests).
+        ``forward_dynamics_requests``, ``forward_dynamics_errors``,
+        ``answers_sent_unmatched`` and ``rejected.<reason>`` become the node's plus the
+        worker's (the worker answers the requests).
         """
         running = self._process is not None and self.ready
         counts = self.counts()
         silent = time.monotonic() - self._heard_at if running else 0.0
         values = {kv.key: kv.value for kv in status.values}
-        for key in ("forward_dynamics_requests", "forward_dynamics_errors"):
+        for key in COUNTED:
             values[key] = str(int(values.get(key, 0)) + counts[key])
         for reason, count in sorted(counts["rejected"].items()):
             key = f"rejected.{reason}"
@@ -559,10 +563,11 @@ class _WorkerNode(Node):
         self._sent_stats = stats
 
     def stats(self) -> dict:
-        """The worker's counts: requests, errors, rejections by reason."""
+        """The worker's counts: requests, errors, answers sent unmatched, rejections by reason."""
         server = self.mirror.server
         requests, errors = server.forward_dynamics_counts
         return {"forward_dynamics_requests": requests, "forward_dynamics_errors": errors,
+                "answers_sent_unmatched": self.batch.answers.sent_unmatched,
                 "rejected": server.rejection_counts}
 
 
