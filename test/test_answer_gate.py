@@ -458,23 +458,41 @@ def ur5() -> RobotDynamics:
     return RobotDynamics(load_model(robot="ur5"), (0.0, 0.0, -9.81))
 
 
-@pytest.mark.parametrize("mode", ["in_process_raw", "in_process_typed", "worker"])
-def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_context, ros_rig,
-                                                                       ur5, mode):
-    node = ros_test_utils.dynamics_node(
+def fd_node(ros_context, mode: str):
+    """A UR5 node answering forward dynamics in ``mode`` (in process raw or typed, worker)."""
+    return ros_test_utils.dynamics_node(
         ros_context, robot="ur5", stale_timeout=0.0,
         forward_dynamics__worker=mode == "worker",
         forward_dynamics__raw_requests=mode != "in_process_typed")
+
+
+def two_point_request(seed: int, request_id: str):
+    """(request, q, v, tau): two random UR5 points, rad, rad/s, N m."""
+    rng = np.random.default_rng(seed)
+    q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
+    request = make_request(UR5_NAMES, q, v, tau)
+    request.header.frame_id = request_id
+    return request, q, v, tau
+
+
+def assert_accelerations(response, ur5, q, v, tau) -> None:
+    """The response's accelerations are Pinocchio's ABA of the request's points."""
+    got = np.array([point.accelerations for point in response.points])
+    expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row]) for row in range(2)])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+
+
+@pytest.mark.parametrize("mode", ["in_process_raw", "in_process_typed", "worker"])
+def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_context, ros_rig,
+                                                                       ur5, mode):
+    node = fd_node(ros_context, mode)
     rig = ros_rig(node, "late_reader_probe")
     base = node.get_fully_qualified_name()
     requests = rig.probe.create_publisher(JointTrajectory, f"{base}/forward_dynamics/request",
                                           KEEP_ALL)
     rig.spin_until_or_fail(lambda: requests.get_subscription_count() >= 1, WORKER_START,
                            "no request subscription matched")
-    rng = np.random.default_rng(31)
-    q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
-    request = make_request(UR5_NAMES, q, v, tau)
-    request.header.frame_id = "late-reader-1"
+    request, q, v, tau = two_point_request(31, "late-reader-1")
     requests.publish(request)
     rig.spin_until_or_fail(lambda: answered(node) >= 1, 20.0, "the request was never answered")
     # Answered while nobody subscribed to the answers: without the gate it was gone by now.
@@ -484,9 +502,7 @@ def test_a_forward_dynamics_answer_waits_for_a_reader_that_matches_late(ros_cont
         lambda message: responses.__setitem__(message.header.frame_id, message), KEEP_ALL)
     rig.spin_until_or_fail(lambda: "late-reader-1" in responses, 10.0,
                            "the answer never reached the reader that matched late")
-    got = np.array([point.accelerations for point in responses["late-reader-1"].points])
-    expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row]) for row in range(2)])
-    np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+    assert_accelerations(responses["late-reader-1"], ur5, q, v, tau)
 
 
 @pytest.fixture
@@ -534,10 +550,7 @@ def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matche
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    node = ros_test_utils.dynamics_node(
-        ros_context, robot="ur5", stale_timeout=0.0,
-        forward_dynamics__worker=mode == "worker",
-        forward_dynamics__raw_requests=mode != "in_process_typed")
+    node = fd_node(ros_context, mode)
     rig = ros_rig(node, "late_reader_beside_echo")
     base = node.get_fully_qualified_name()
     echo = rclpy.create_node("answer_echo", context=other_contexts())
@@ -557,10 +570,7 @@ def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matche
             both, lambda: requests.get_subscription_count() >= 1
             and echo_reader.get_publisher_count() >= 1, WORKER_START,
             "the request or the echo's subscription never matched")
-        rng = np.random.default_rng(37)
-        q, v, tau = (rng.uniform(-1.0, 1.0, (2, 6)) for _ in range(3))
-        request = make_request(UR5_NAMES, q, v, tau)
-        request.header.frame_id = "beside-echo-1"
+        request, q, v, tau = two_point_request(37, "beside-echo-1")
         requests.publish(request)
         ros_test_utils.spin_until_or_fail(both, lambda: answered(node) >= 1, 20.0,
                                           "the request was never answered")
@@ -571,10 +581,7 @@ def test_a_listener_of_the_answers_does_not_stand_in_for_a_requester_that_matche
         ros_test_utils.spin_until_or_fail(
             both, lambda: "beside-echo-1" in responses, 10.0,
             "the answer went to the echo, never to the requester")
-        got = np.array([point.accelerations for point in responses["beside-echo-1"].points])
-        expected = np.array([ur5.forward_dynamics(q[row], v[row], tau[row])
-                             for row in range(2)])
-        np.testing.assert_allclose(got, expected, rtol=0, atol=FD_TOLERANCE)
+        assert_accelerations(responses["beside-echo-1"], ur5, q, v, tau)
         if mode == "worker":
             ros_test_utils.spin_until(both, lambda: False, WORKER_COUNTS_LAG)
         values = {kv.key: kv.value for kv in node.diagnostics_status().values}
