@@ -275,9 +275,12 @@ def test_a_broken_topic_is_logged_and_never_stops_the_others_or_raises_into_the_
     requests = FakeRequests(writers=2)
     gate.publish(counts, "held", requests)
     requests.__class__ = BrokenRequests  # its subscription is gone meanwhile
-    gate.flush()
-    assert gate.held == 0 and logged[-1] == ("answers on /counts dropped: RuntimeError: "
-                                             "subscription destroyed")
+    gate.flush()  # sent unchecked rather than held or dropped: late is better than lost
+    assert counts.sent == ["held"] and gate.held == 0 and gate.sent_unmatched == 1
+    assert logged[-1] == ("an answer on /counts was sent unchecked: the gate could not count "
+                          "its requesters (RuntimeError: subscription destroyed)")
+    gate.publish(counts, "next", requests)  # and so is the next one, at once
+    assert counts.sent == ["held", "next"] and gate.held == 0
 
 
 # ------------------------------------------------------------------ the participant rule
@@ -370,22 +373,86 @@ def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forg
 
 
 def test_a_requester_that_began_to_ask_while_an_answer_waited_is_not_learnt_deaf():
-    # A review's case: a `ros2 topic pub` (4) holds an answer beside a client and an echo; a
-    # new client (3) starts just before the limit. Learning it as deaf (or its shortfall as
-    # standing) sent its first answer to a reader not matched yet: lost.
+    # A review's case: a `ros2 topic pub` (4) holds an answer beside a client and two echoes
+    # (the count is met without the new client's reader); a new client (3) starts just
+    # before the limit. Taking it for deaf with the pub sent its first answer to a reader not
+    # matched yet: lost.
     gate, _, clock, _, publisher, requests, _, ask, listen = graph_rig()
-    ask(1), listen(1), listen(2), ask(4)
+    ask(1), listen(1), listen(2), listen(6), ask(4)
     gate.publish(publisher, "to the pub", requests)
     clock.now += 1.9
     ask(3)  # its writer listed and matched, its reader not yet
     clock.now += 0.1
-    gate.flush()  # the limit: 4 is learnt deaf, 3 is not
-    assert publisher.sent == ["to the pub"]
+    gate.flush()  # 4 has been missing 2 s: learnt deaf; 3 for 0.1 s: not
+    assert publisher.sent == ["to the pub"] and gate.sent_unmatched == 1
     gate.publish(publisher, "to the new client", requests)
     assert publisher.sent == ["to the pub"] and gate.held == 1
     listen(3)
     gate.flush()
     assert publisher.sent == ["to the pub", "to the new client"] and gate.sent_unmatched == 1
+
+
+def test_only_the_part_of_a_shortfall_that_stood_for_the_limit_is_expected():
+    # The count rule alone (another RMW): a client (1 reader) and a pub that never listens
+    # make a shortfall of 1; a new client adds one more just before the limit. Only the 1
+    # that stood is expected from then on.
+    clock = FakeClock()
+    gate, _ = gate_with(clock)
+    publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
+    gate.publish(publisher, "to the pub", requests)
+    clock.now += 1.9
+    requests.writers = 3  # the new client's writer matched, its reader not yet
+    clock.now += 0.1
+    gate.flush()  # the deadline: sent; a shortfall of 1 expected, not 2
+    assert publisher.sent == ["to the pub"] and gate.sent_unmatched == 1
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == ["to the pub"] and gate.held == 1
+    publisher.readers = 2
+    gate.flush()
+    assert publisher.sent == ["to the pub", "to the new client"]
+
+
+def test_only_the_part_of_a_lag_that_stood_for_the_limit_is_expected():
+    # A listed reader whose QoS never matches (5) stands; a new client's reader, listed a
+    # moment before it is matched, comes just before the limit.
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1)
+    node.subscriptions["/r"].append(Endpoint(5, 4))  # listed, never matched
+    gate.publish(publisher, "first", requests)
+    clock.now += 1.9
+    ask(3)
+    publisher.readers += 1  # the count is met (the new client's reader in the count...)
+    node.subscriptions["/r"].append(Endpoint(3, 4))
+    publisher.readers -= 1  # ... no: listed, not matched yet: a lag of 2
+    clock.now += 0.1
+    gate.flush()  # a lag of 1 stood 2 s: expected; the second 0.1 s: not
+    assert publisher.sent == ["first"]
+    gate.publish(publisher, "to the new client", requests)
+    assert publisher.sent == ["first"] and gate.held == 1
+    publisher.readers += 1  # matched
+    gate.flush()
+    assert publisher.sent == ["first", "to the new client"]
+
+
+def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
+    # A review's case: `ros2 topic pub -r 16` beside a client. The cap pushes answers out
+    # before any reaches its deadline; the pub is learnt all the same, by how long it stood,
+    # and after that none waits. (1/16 s steps: exact in binary, so the limit falls on one.)
+    gate, timer, clock, _, publisher, requests, _, ask, listen = graph_rig()
+    ask(1), listen(1), ask(4)
+    sent_at = {}
+    for index in range(64):  # 4 s
+        clock.now = 100.0 + index / 16
+        gate.publish(publisher, index, requests)
+        gate.flush()
+        for message in publisher.sent:
+            sent_at.setdefault(message, clock.now)
+    waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
+    assert max(waits) <= 2.0 and waits[32:] == [0.0] * 32  # none waits once 2 s have passed
+    assert publisher.sent == list(range(64)) and timer.is_canceled()
+    # Counted: the cap's early sends (one per answer past 16 held, until the pub is learnt)
+    # and the one let go by learning.
+    assert gate.sent_unmatched == (32 - 16) + 1
 
 
 def test_an_answer_sent_early_by_the_cap_teaches_nothing():

@@ -39,20 +39,22 @@ it yet:
 
 A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
-publisher and a subscription) is then matched. Each queue learns what does not come: after an
-answer went out at the limit, the participants that asked and never subscribed (a ``ros2 topic
-pub``) and that count shortfall no longer hold the answers behind it (a participant is
-forgotten once it subscribes or leaves; a shortfall once a smaller one is seen). Only what held
-that answer since it was queued is learnt: a requester that began to ask meanwhile is not taken
-for one that never listens; an answer sent early by :data:`HOLD_MAX` teaches nothing (a new
-client's flood is not deafness). Each such answer is counted
-(:attr:`AnswerGate.sent_unmatched`, ``answers_sent_unmatched`` in the node's diagnostics). A
-surplus of readers is not counted on (counting on it held the next answer 2 s each time such a
-listener left). Answers on one topic keep their order; topics do not wait for each other (a
-refusal's empty response and its reason may arrive in either order, as the client expects). The
-counts are rcl calls (~4 µs) and the graph two queries per answer, not per joint_states
-message (both together 28 µs with one requesting process and one reader, 270 µs with ten of
-each, seen here; while answers are held, every :data:`HOLD_POLL`).
+publisher and a subscription) is then matched. Each queue learns what does not come, by how
+long it stands, whichever answer it holds: a participant that has asked without subscribing for
+:data:`HOLD_LIMIT` s (a ``ros2 topic pub``) holds no answer after that, and the part of a count
+shortfall or of the graph's lag that stood that long is expected from then on (a participant is
+forgotten once it subscribes or leaves; a shortfall or lag once a smaller one is seen). So a
+requester that began to ask a moment before is still waited for, and a flood that the cap
+(:data:`HOLD_MAX`) pushes out before any answer reaches its limit is learnt all the same. An
+answer sent at its limit, past the cap, let go by what was just learnt, or unchecked because
+the counts could not be read, is counted (:attr:`AnswerGate.sent_unmatched`,
+``answers_sent_unmatched`` in the node's diagnostics): each may have been lost. A surplus of
+readers is not counted on (counting on it held the next answer 2 s each time such a listener
+left). Answers on one topic keep their order; topics do not wait for each other (a refusal's
+empty response and its reason may arrive in either order, as the client expects). The counts
+are rcl calls (~4 µs) and the graph two queries per answer, not per joint_states message (both
+together 28 µs with one requesting process and one reader, 270 µs with ten of each, seen here;
+while answers are held, every :data:`HOLD_POLL`).
 """
 
 from __future__ import annotations
@@ -89,17 +91,48 @@ def participant(gid) -> bytes:
 
 
 class _Held(NamedTuple):
-    """A held answer and what held it when it was queued (only that can be learnt from it)."""
+    """A held answer: when it goes out anyway (monotonic s), and the message."""
 
     deadline: float
     message: object
-    shortfall: int  # readers short of the requesters then
-    missing: frozenset  # requesters' participants not subscribed then
-    lag: int  # graph and matching apart by this much then
+
+
+class _Standing:
+    """How long a count has stayed above what is expected, and its least value since then.
+
+    What has stood for the limit is what is learnt: the least value over the whole window,
+    so a part that came later (a requester that began to ask meanwhile) is not.
+    """
+
+    def __init__(self):
+        self.since: float | None = None
+        self.floor = 0
+
+    def observe(self, value: int, expected: int, now: float, limit: float) -> int | None:
+        """The value to expect from now on, once ``value > expected`` has stood ``limit`` s."""
+        if value <= expected:
+            self.since = None
+            return None
+        if self.since is None:
+            self.since, self.floor = now, value
+            return None
+        self.floor = min(self.floor, value)
+        if now - self.since < limit:
+            return None
+        learnt, self.since, self.floor = self.floor, now, value  # what is left: a new window
+        return learnt
 
 
 class _Topic:
-    """One answer topic's queue and what it has learnt not to wait for."""
+    """One answer topic's queue and what it has learnt not to wait for.
+
+    What holds answers is learnt by how long it stands, not by which answer it holds: a
+    requester's participant missing from the answer's subscribers for the limit is taken
+    for one that never listens (``ros2 topic pub``), and the part of a count shortfall or of
+    the graph's lag that stood for the limit is expected from then on. So a requester that
+    began to ask a moment ago is still waited for, and a flood that pushes answers out past
+    the cap before any reaches its deadline is learnt all the same.
+    """
 
     def __init__(self, requests):
         self.requests = requests  # the request subscription, or None (one reader suffices)
@@ -107,13 +140,15 @@ class _Topic:
         self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
         self.deaf: set[bytes] = set()  # requesters' participants that never subscribed
         self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
+        self.missing_since: dict[bytes, float] = {}  # participant -> first seen missing
+        self.short, self.lagging = _Standing(), _Standing()
 
     def shortfall(self, publisher) -> int:
         """Readers short of one per requester (one at least); negative: more readers."""
         writers = self.requests.get_publisher_count() if self.requests is not None else 0
         return max(1, writers) - publisher.get_subscription_count()
 
-    def unheard(self, graph, publisher) -> tuple[set[bytes], int]:
+    def unheard(self, graph, publisher, now: float) -> tuple[set[bytes], int]:
         """(requesters' participants with no answer subscription, discovery lag) in the graph.
 
         The participants of the request topic's publishers less those of the answer topic's
@@ -131,43 +166,38 @@ class _Topic:
         asking = {participant(gid) for gid in writers}
         listening = {participant(gid) for gid in readers}
         self.deaf &= asking - listening  # one that subscribed or left is forgotten
+        missing = asking - listening - self.deaf
+        self.missing_since = {key: self.missing_since.get(key, now) for key in missing}
         lag = (max(0, self.requests.get_publisher_count() - len(writers))
                + max(0, len(readers) - publisher.get_subscription_count()))
-        return asking - listening - self.deaf, lag
+        return missing, lag
 
-    def ready(self, publisher, graph) -> bool:
-        """Whether an answer may go now (both rules); what is seen to be smaller is learnt."""
+    def ready(self, publisher, graph, now: float, limit: float) -> tuple[bool, int, int]:
+        """(whether an answer may go now, count shortfall, participants learnt deaf now).
+
+        Both rules; what is seen to be smaller is learnt at once, what has stood for
+        ``limit`` s (see :class:`_Topic`) is learnt then.
+        """
         shortfall = self.shortfall(publisher)
         if shortfall < self.expected:
             # Never below 0: a surplus of readers (a listener that does not ask) comes and
             # goes by itself, and counting on it held the next answer up to the limit each
             # time a `ros2 topic echo --once` ended (measured: 5 of 5, 2 s each).
             self.expected = max(0, shortfall)
-        if shortfall > self.expected:
-            return False
-        missing, lag = self.unheard(graph, publisher)
+        learnt = self.short.observe(shortfall, self.expected, now, limit)
+        if learnt is not None:
+            self.expected = learnt
+        # The graph is read even when the count holds the answer: what stands there is
+        # learnt in its time, not only once the count is met.
+        missing, lag = self.unheard(graph, publisher, now)
+        deaf = {key for key in missing if now - self.missing_since[key] >= limit}
+        self.deaf |= deaf
         self.lag = min(self.lag, lag)
-        return not missing and lag <= self.lag
-
-    def hold(self, publisher, graph, deadline: float, message) -> None:
-        """Queue ``message`` with what holds it now."""
-        missing, lag = self.unheard(graph, publisher)
-        self.held.append(_Held(deadline, message, self.shortfall(publisher), frozenset(missing),
-                               lag))
-
-    def learn(self, publisher, graph, held: _Held) -> tuple[int, int]:
-        """At the limit: what has held ``held`` since it was queued holds no more.
-
-        Only that: a requester that began to ask meanwhile (its reader not matched yet) is
-        not taken for one that never listens, nor its shortfall or lag for a standing one.
-        :return: (count shortfall, deaf participants) now, for the log.
-        """
-        shortfall = self.shortfall(publisher)
-        self.expected = max(self.expected, min(shortfall, held.shortfall))
-        missing, lag = self.unheard(graph, publisher)
-        self.deaf |= missing & held.missing
-        self.lag = max(self.lag, min(lag, held.lag))  # e.g. a listed reader whose QoS differs
-        return shortfall, len(missing)
+        learnt = self.lagging.observe(lag, self.lag, now, limit)
+        if learnt is not None:
+            self.lag = learnt  # e.g. a listed reader whose QoS never matches
+        ready = shortfall <= self.expected and not missing - deaf and lag <= self.lag
+        return ready, shortfall, len(deaf)
 
 
 class AnswerGate:
@@ -216,15 +246,17 @@ class AnswerGate:
         topic = self._topics.get(publisher)
         if topic is None:
             topic = self._topics[publisher] = _Topic(requests)
-        if not topic.held and topic.ready(publisher, self._graph):
+        now = self._clock()
+        if not topic.held and self._ready(publisher, topic, now):
             publisher.publish(message)
             return
-        topic.hold(publisher, self._graph, self._clock() + self._hold_limit, message)
+        topic.held.append(_Held(now + self._hold_limit, message))
+        if len(topic.held) > 1:
+            self._drain(publisher, topic, now)  # what holds the older ones may be learnt now
         if len(topic.held) > self._hold_max:
-            # A flood, not a sign of a requester that never listens: nothing is learnt.
-            self._send(publisher, topic, topic.held.popleft(),
-                       f"was sent early ({self._hold_max} more wait behind it)", learn=False)
-        if self._timer.is_canceled():
+            self._unmatched(publisher, f"was sent early ({self._hold_max} more wait behind it)")
+            self._publish(publisher, topic.held.popleft().message)
+        if topic.held and self._timer.is_canceled():
             self._timer.reset()
 
     def flush(self) -> None:
@@ -232,22 +264,24 @@ class AnswerGate:
         now = self._clock()
         for publisher, topic in self._topics.items():
             try:
-                while topic.held:
-                    ready = topic.ready(publisher, self._graph)
-                    if not ready and now < topic.held[0].deadline:
-                        break
-                    held = topic.held.popleft()
-                    if ready:
-                        self._publish(publisher, held.message)
-                    else:
-                        self._send(publisher, topic, held,
-                                   f"waited {self._hold_limit:.1f} s for its requester")
+                self._drain(publisher, topic, now)
             except Exception as error:  # noqa: BLE001 - a timer's callback: never into spin
                 self._log(f"answers on {_name(publisher)} dropped: {type(error).__name__}: "
                           f"{error}")
                 topic.held.clear()
         if not any(topic.held for topic in self._topics.values()):
             self._timer.cancel()
+
+    def _drain(self, publisher, topic: _Topic, now: float) -> None:
+        """Send ``topic``'s held answers, oldest first, while they may go or are due."""
+        while topic.held:
+            ready = self._ready(publisher, topic, now)
+            if not ready and now < topic.held[0].deadline:
+                return
+            if not ready:
+                self._unmatched(publisher, f"waited {self._hold_limit:.1f} s for its "
+                                "requester and was sent")
+            self._publish(publisher, topic.held.popleft().message)
 
     def close(self) -> None:
         """Send every held answer now (the node is stopping: late is better than lost)."""
@@ -256,24 +290,32 @@ class AnswerGate:
                 self._publish(publisher, topic.held.popleft().message)
         self._timer.cancel()
 
-    def _send(self, publisher, topic: _Topic, held: _Held, why: str, learn: bool = True) -> None:
-        """Send an answer its requesters may not hear; with ``learn``, learn what held it."""
-        if learn:
-            shortfall, deaf = topic.learn(publisher, self._graph, held)
-        else:
-            shortfall, deaf = held.shortfall, len(held.missing)
+    def _ready(self, publisher, topic: _Topic, now: float) -> bool:
+        """Whether ``topic``'s next answer may go; one let go by learning is counted, logged."""
+        expected, lag = topic.expected, topic.lag
+        try:
+            ready, shortfall, deaf = topic.ready(publisher, self._graph, now, self._hold_limit)
+        except Exception as error:  # noqa: BLE001 - a gate that cannot check never loses one
+            self._unmatched(publisher, f"was sent unchecked: the gate could not count its "
+                            f"requesters ({type(error).__name__}: {error})")
+            return True
+        if ready and (deaf or topic.expected > expected or topic.lag > lag):
+            readers = publisher.get_subscription_count()
+            self._unmatched(
+                publisher, f"waited {self._hold_limit:.1f} s for its requester, with {readers} "
+                f"of {max(0, shortfall) + readers} readers matched and {deaf} requesting "
+                "participant(s) with no subscription to it (a requester that does not "
+                "subscribe to the answers, e.g. ros2 topic pub, or discovery slower than "
+                "that), and was sent; answers on this topic no longer wait for it")
+        return ready
+
+    def _unmatched(self, publisher, what: str) -> None:
+        """Count an answer sent before its requesters were seen to hear it; log (throttled)."""
         self.sent_unmatched += 1
         now = self._clock()
         if now - self._last_logged >= self._hold_limit:
             self._last_logged = now
-            readers = publisher.get_subscription_count()
-            self._log(f"an answer on {_name(publisher)} {why}, with {readers} of "
-                      f"{max(0, shortfall) + readers} readers matched and {deaf} requesting "
-                      "participant(s) with no subscription to it (a requester that does not "
-                      "subscribe to the answers, e.g. ros2 topic pub, or discovery slower than "
-                      "that)" + ("; answers on this topic no longer wait for what held it"
-                                 if learn else ""))
-        self._publish(publisher, held.message)
+            self._log(f"an answer on {_name(publisher)} {what}")
 
     def _publish(self, publisher, message) -> None:
         try:
