@@ -354,14 +354,14 @@ def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forg
     gate, timer, clock, logged, publisher, requests, node, ask, listen = graph_rig()
     ask(1), listen(1), listen(2), ask(4)  # ros2 topic pub beside a client and an echo
     gate.publish(publisher, "first", requests)
-    clock.now += 1.999
+    clock.now += 0.499
     gate.flush()
     assert publisher.sent == []
-    clock.now += 0.001
+    clock.now += 0.001  # DEAF_AFTER: the pub is taken for one that never listens
     gate.flush()
     assert publisher.sent == ["first"] and gate.sent_unmatched == 1 and timer.is_canceled()
-    assert ("with 2 of 2 readers matched and 1 requesting participant(s) with no subscription "
-            "to it") in logged[0]
+    assert ("waited 0.5 s for 1 requesting participant(s) with no subscription to it, with 2 "
+            "of 2 readers matched") in logged[0]
     gate.publish(publisher, "second", requests)  # participant 4 is expected not to listen
     assert publisher.sent == ["first", "second"]
     listen(4)  # it subscribed after all: seen so with the next answer, forgotten as deaf
@@ -380,16 +380,16 @@ def test_a_requester_that_began_to_ask_while_an_answer_waited_is_not_learnt_deaf
     gate, _, clock, _, publisher, requests, _, ask, listen = graph_rig()
     ask(1), listen(1), listen(2), listen(6), ask(4)
     gate.publish(publisher, "to the pub", requests)
-    clock.now += 1.9
+    clock.now += 0.4
     ask(3)  # its writer listed and matched, its reader not yet
+    gate.flush()
     clock.now += 0.1
-    gate.flush()  # 4 has been missing 2 s: learnt deaf; 3 for 0.1 s: not
-    assert publisher.sent == ["to the pub"] and gate.sent_unmatched == 1
+    gate.flush()  # 4 has been missing 0.5 s: learnt deaf; 3 for 0.1 s: not, and holds both
     gate.publish(publisher, "to the new client", requests)
-    assert publisher.sent == ["to the pub"] and gate.held == 1
+    assert publisher.sent == [] and gate.held == 2
     listen(3)
     gate.flush()
-    assert publisher.sent == ["to the pub", "to the new client"] and gate.sent_unmatched == 1
+    assert publisher.sent == ["to the pub", "to the new client"] and gate.sent_unmatched == 0
 
 
 def test_only_the_part_of_a_shortfall_that_stood_for_the_limit_is_expected():
@@ -435,9 +435,9 @@ def test_only_the_part_of_a_lag_that_stood_for_the_limit_is_expected():
 
 
 def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
-    # A review's case: `ros2 topic pub -r 16` beside a client. The cap pushes answers out
-    # before any reaches its deadline; the pub is learnt all the same, by how long it stood,
-    # and after that none waits. (1/16 s steps: exact in binary, so the limit falls on one.)
+    # A review's case: `ros2 topic pub -r 16` beside a client: the pub is taken for one that
+    # never listens after DEAF_AFTER, and after that none waits. (1/16 s steps: exact in
+    # binary, so the limit falls on one.)
     gate, timer, clock, _, publisher, requests, _, ask, listen = graph_rig()
     ask(1), listen(1), ask(4)
     sent_at = {}
@@ -448,10 +448,30 @@ def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
         for message in publisher.sent:
             sent_at.setdefault(message, clock.now)
     waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
-    assert max(waits) <= 2.0 and waits[32:] == [0.0] * 32  # none waits once 2 s have passed
+    assert max(waits) <= 0.5 and waits[8:] == [0.0] * 56  # none waits after DEAF_AFTER
     assert publisher.sent == list(range(64)) and timer.is_canceled()
-    # Counted: the cap's early sends (one per answer past 16 held, until the pub is learnt)
-    # and the one let go by learning.
+    assert gate.sent_unmatched == 1  # the one let go by learning
+
+
+def test_a_flood_past_the_cap_is_sent_early_and_still_learnt_by_how_long_it_stood():
+    # The count rule alone (another RMW) and `ros2 topic pub -r 16` beside a client: the cap
+    # pushes answers out before any reaches the 2 s limit; the shortfall is learnt all the
+    # same once it has stood 2 s, and after that none waits.
+    clock = FakeClock()
+    gate, timer = gate_with(clock)
+    publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
+    sent_at = {}
+    for index in range(64):  # 4 s
+        clock.now = 100.0 + index / 16
+        gate.publish(publisher, index, requests)
+        gate.flush()
+        for message in publisher.sent:
+            sent_at.setdefault(message, clock.now)
+    waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
+    assert max(waits) <= 2.0 and waits[32:] == [0.0] * 32
+    assert publisher.sent == list(range(64)) and timer.is_canceled()
+    # Counted: the cap's early sends (one per answer past 16 held, until the shortfall is
+    # learnt) and the one let go by learning.
     assert gate.sent_unmatched == (32 - 16) + 1
 
 

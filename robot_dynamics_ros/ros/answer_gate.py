@@ -41,7 +41,7 @@ A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
 publisher and a subscription) is then matched. Each queue learns what does not come, by how
 long it stands, whichever answer it holds: a participant that has asked without subscribing for
-:data:`HOLD_LIMIT` s (a ``ros2 topic pub``) holds no answer after that, and the part of a count
+:data:`DEAF_AFTER` s (a ``ros2 topic pub``) holds no answer after that, and the part of a count
 shortfall or of the graph's lag that stood that long is expected from then on (a participant is
 forgotten once it subscribes or leaves; a shortfall or lag once a smaller one is seen). So a
 requester that began to ask a moment before is still waited for, and a flood that the cap
@@ -72,6 +72,13 @@ from rclpy.utilities import get_rmw_implementation_identifier
 #: Longest an answer waits for its topic to match the requesters, s. A match took well under
 #: a second in the runs that showed the race; a client's timeout is seconds (default 10 s).
 HOLD_LIMIT = 2.0
+#: How long a participant may ask without subscribing to the answers before it is taken for
+#: one that never will (a ``ros2 topic pub``), s. Shorter than the limit: the answers held
+#: behind such a requester go out together, and an echo or a bag of them (keep-last 10)
+#: lost 11 of 68 to that burst with ``ros2 topic pub -r 10`` at 2 s; at 0.5 s a burst is 10
+#: answers at 20 Hz. A new client's reader is listed with its writer (its process announces
+#: both at once), not seconds later.
+DEAF_AFTER = 0.5
 #: How often held answers are looked at, s (a timer that runs only while one is held).
 HOLD_POLL = 0.01
 #: Answers held per topic at most; one more sends the oldest at once (a 10⁵-point answer is
@@ -143,42 +150,52 @@ class _Topic:
         self.missing_since: dict[bytes, float] = {}  # participant -> first seen missing
         self.short, self.lagging = _Standing(), _Standing()
 
-    def shortfall(self, publisher) -> int:
-        """Readers short of one per requester (one at least); negative: more readers."""
-        writers = self.requests.get_publisher_count() if self.requests is not None else 0
-        return max(1, writers) - publisher.get_subscription_count()
+    def shortfall(self, publisher, deaf_writers: int = 0) -> int:
+        """Readers short of one per requester (one at least); negative: more readers.
 
-    def unheard(self, graph, publisher, now: float) -> tuple[set[bytes], int]:
+        ``deaf_writers``: request writers of participants learnt deaf, not requesters here.
+        """
+        writers = self.requests.get_publisher_count() if self.requests is not None else 0
+        return max(1, writers - deaf_writers) - publisher.get_subscription_count()
+
+    def unheard(self, graph, publisher, now: float) -> tuple[set[bytes], int, list[bytes]]:
         """(requesters' participants with no answer subscription, discovery lag) in the graph.
 
         The participants of the request topic's publishers less those of the answer topic's
         subscriptions (less those learnt deaf); the lag counts the request writers the
         subscription has matched that the graph does not list yet (a requester the graph has
         not caught up with) and the answer readers the graph lists that the answer writer has
-        not matched yet (listed ~0.1 ms before, seen here). Without a graph or a request
-        topic: nothing.
+        not matched yet (listed ~0.1 ms before, seen here); and the participant of each
+        request writer. Without a graph or a request topic: nothing.
         """
         endpoints = None if graph is None or self.requests is None else graph.endpoints(
             self.requests.topic_name, publisher.topic_name)
         if endpoints is None:
-            return set(), 0
+            return set(), 0, []
         writers, readers = endpoints
-        asking = {participant(gid) for gid in writers}
+        writer_participants = [participant(gid) for gid in writers]
+        asking = set(writer_participants)
         listening = {participant(gid) for gid in readers}
         self.deaf &= asking - listening  # one that subscribed or left is forgotten
         missing = asking - listening - self.deaf
         self.missing_since = {key: self.missing_since.get(key, now) for key in missing}
         lag = (max(0, self.requests.get_publisher_count() - len(writers))
                + max(0, len(readers) - publisher.get_subscription_count()))
-        return missing, lag
+        return missing, lag, writer_participants
 
-    def ready(self, publisher, graph, now: float, limit: float) -> tuple[bool, int, int]:
+    def ready(self, publisher, graph, now: float, limit: float,
+              deaf_after: float) -> tuple[bool, int, int]:
         """(whether an answer may go now, count shortfall, participants learnt deaf now).
 
-        Both rules; what is seen to be smaller is learnt at once, what has stood for
-        ``limit`` s (see :class:`_Topic`) is learnt then.
+        Both rules; what is seen to be smaller is learnt at once, a shortfall or lag that
+        has stood for ``limit`` s and a participant missing for ``deaf_after`` s (see
+        :class:`_Topic`) then.
         """
-        shortfall = self.shortfall(publisher)
+        missing, lag, writer_participants = self.unheard(graph, publisher, now)
+        deaf = {key for key in missing if now - self.missing_since[key] >= deaf_after}
+        self.deaf |= deaf
+        # A deaf participant's writers are no requesters for the count either.
+        shortfall = self.shortfall(publisher, sum(key in self.deaf for key in writer_participants))
         if shortfall < self.expected:
             # Never below 0: a surplus of readers (a listener that does not ask) comes and
             # goes by itself, and counting on it held the next answer up to the limit each
@@ -187,11 +204,6 @@ class _Topic:
         learnt = self.short.observe(shortfall, self.expected, now, limit)
         if learnt is not None:
             self.expected = learnt
-        # The graph is read even when the count holds the answer: what stands there is
-        # learnt in its time, not only once the count is met.
-        missing, lag = self.unheard(graph, publisher, now)
-        deaf = {key for key in missing if now - self.missing_since[key] >= limit}
-        self.deaf |= deaf
         self.lag = min(self.lag, lag)
         learnt = self.lagging.observe(lag, self.lag, now, limit)
         if learnt is not None:
@@ -215,10 +227,10 @@ class AnswerGate:
     def __init__(self, node, log: Callable[[str], None] = lambda text: None,
                  clock: Callable[[], float] = time.monotonic, hold_limit: float = HOLD_LIMIT,
                  poll: float = HOLD_POLL, hold_max: int = HOLD_MAX,
-                 participants: bool | None = None):
+                 participants: bool | None = None, deaf_after: float = DEAF_AFTER):
         self._topics: dict = {}  # publisher -> _Topic
         self._log, self._clock = log, clock
-        self._hold_limit, self._hold_max = hold_limit, hold_max
+        self._hold_limit, self._hold_max, self._deaf_after = hold_limit, hold_max, deaf_after
         if participants is None:
             participants = get_rmw_implementation_identifier().startswith(GUID_RMWS)
         self._graph = _Graph(node, log) if participants else None
@@ -294,19 +306,22 @@ class AnswerGate:
         """Whether ``topic``'s next answer may go; one let go by learning is counted, logged."""
         expected, lag = topic.expected, topic.lag
         try:
-            ready, shortfall, deaf = topic.ready(publisher, self._graph, now, self._hold_limit)
+            ready, shortfall, deaf = topic.ready(publisher, self._graph, now, self._hold_limit,
+                                                 self._deaf_after)
         except Exception as error:  # noqa: BLE001 - a gate that cannot check never loses one
             self._unmatched(publisher, f"was sent unchecked: the gate could not count its "
                             f"requesters ({type(error).__name__}: {error})")
             return True
         if ready and (deaf or topic.expected > expected or topic.lag > lag):
             readers = publisher.get_subscription_count()
+            waited = (f"{self._deaf_after:.1f} s for {deaf} requesting participant(s) with no "
+                      "subscription to it" if deaf else
+                      f"{self._hold_limit:.1f} s for its requester")
             self._unmatched(
-                publisher, f"waited {self._hold_limit:.1f} s for its requester, with {readers} "
-                f"of {max(0, shortfall) + readers} readers matched and {deaf} requesting "
-                "participant(s) with no subscription to it (a requester that does not "
-                "subscribe to the answers, e.g. ros2 topic pub, or discovery slower than "
-                "that), and was sent; answers on this topic no longer wait for it")
+                publisher, f"waited {waited}, with {readers} of {max(0, shortfall) + readers} "
+                "readers matched (a requester that does not subscribe to the answers, e.g. "
+                "ros2 topic pub, or discovery slower than that), and was sent; answers on this "
+                "topic no longer wait for it")
         return ready
 
     def _unmatched(self, publisher, what: str) -> None:
