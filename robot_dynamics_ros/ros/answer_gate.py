@@ -74,10 +74,11 @@ from rclpy.utilities import get_rmw_implementation_identifier
 HOLD_LIMIT = 2.0
 #: How long a participant may ask without subscribing to the answers before it is taken for
 #: one that never will (a ``ros2 topic pub``), s. Shorter than the limit: the answers held
-#: behind such a requester go out together, and an echo or a bag of them (keep-last 10)
-#: lost 11 of 68 to that burst with ``ros2 topic pub -r 10`` at 2 s; at 0.5 s a burst is 10
-#: answers at 20 Hz. A new client's reader is listed with its writer (its process announces
-#: both at once), not seconds later.
+#: behind such a requester go out together, and a ``ros2 topic echo`` of them (keep-last
+#: 10) got 60 of 71 answers to a ``ros2 topic pub -r 10`` with 2 s, 70 of 70 with 0.5 s (58
+#: of 58 with the count rule alone; 2026-12-24). At 0.5 s a burst is 10 answers at 20 Hz. A
+#: new client's reader is listed with its writer (its process announces both), not seconds
+#: later.
 DEAF_AFTER = 0.5
 #: How often held answers are looked at, s (a timer that runs only while one is held).
 HOLD_POLL = 0.01
