@@ -87,6 +87,20 @@ class FakeClock:
         return self.now
 
 
+#: s: the stand-in timer's period: 1/128 s, near HOLD_POLL and exact in binary.
+TICK = 1 / 128
+
+
+def advance(gate, clock, seconds: float) -> None:
+    """Let ``seconds`` (a multiple of TICK) pass, the gate's timer firing every TICK.
+
+    As it does while answers are held (every HOLD_POLL).
+    """
+    for _ in range(round(seconds / TICK)):
+        clock.now += TICK
+        gate.flush()
+
+
 def gate_with(clock=None, logged=None, hold_max=16, node=None):
     """A gate on stand-ins; the participant rule only with a ``node`` that has a graph."""
     node = node or FakeNode()
@@ -175,13 +189,11 @@ def test_at_the_limit_an_answer_goes_unmatched_and_that_shortfall_holds_no_more(
     publisher = FakePublisher(readers=1, topic_name="/x/response")
     requests = FakeRequests(writers=2)  # a client, and a `ros2 topic pub` that never listens
     gate.publish(publisher, "first", requests)  # limit at 102.0
-    clock.now = 100.5
+    advance(gate, clock, 0.5)
     gate.publish(publisher, "second", requests)  # behind it
-    clock.now = 101.999
-    gate.flush()
+    advance(gate, clock, 1.5 - TICK)
     assert publisher.sent == [] and gate.held == 2
-    clock.now = 102.0
-    gate.flush()
+    advance(gate, clock, TICK)  # the shortfall has stood 2 s: expected
     assert publisher.sent == ["first", "second"] and gate.sent_unmatched == 1
     assert timer.is_canceled() and len(logged) == 1
     assert "/x/response waited 2.0 s for its requester, with 1 of 2 readers" in logged[0]
@@ -222,8 +234,7 @@ def test_a_learnt_shortfall_is_forgotten_once_a_smaller_one_is_seen():
     gate, _ = gate_with(clock)
     publisher, requests = FakePublisher(readers=1), FakeRequests(writers=2)  # + ros2 topic pub
     gate.publish(publisher, "first", requests)
-    clock.now += 2.0
-    gate.flush()  # sent at the limit: a shortfall of 1 is expected from now on
+    advance(gate, clock, 2.0)  # sent at the limit: a shortfall of 1 is expected from now on
     requests.writers = 1  # the pub ended
     gate.publish(publisher, "second", requests)  # matched: the expectation back to 0
     requests.writers = 2  # a new client, its reader not matched yet
@@ -344,8 +355,7 @@ def test_a_reader_the_graph_lists_before_the_writer_has_matched_it_holds_the_ans
     assert publisher.sent == ["to the new client"] and gate.sent_unmatched == 0
     node.subscriptions["/r"].append(Endpoint(5, 4))  # a reader whose QoS never matches
     gate.publish(publisher, "first", requests)
-    clock.now += 2.0
-    gate.flush()  # sent at the limit: that lag is expected from now on
+    advance(gate, clock, 2.0)  # the lag has stood 2 s: expected from now on
     gate.publish(publisher, "second", requests)
     assert publisher.sent[-2:] == ["first", "second"] and gate.sent_unmatched == 1
 
@@ -354,13 +364,11 @@ def test_a_requester_that_never_listens_holds_one_answer_then_is_learnt_and_forg
     gate, timer, clock, logged, publisher, requests, node, ask, listen = graph_rig()
     ask(1), listen(1), listen(2), ask(4)  # ros2 topic pub beside a client and an echo
     gate.publish(publisher, "first", requests)
-    clock.now += 0.499
-    gate.flush()
+    advance(gate, clock, 1.0 - TICK)
     assert publisher.sent == []
-    clock.now += 0.001  # DEAF_AFTER: the pub is taken for one that never listens
-    gate.flush()
+    advance(gate, clock, TICK)  # DEAF_AFTER: the pub is taken for one that never listens
     assert publisher.sent == ["first"] and gate.sent_unmatched == 1 and timer.is_canceled()
-    assert ("waited 0.5 s for 1 requesting participant(s) with no subscription to it, with 2 "
+    assert ("waited 1.0 s for 1 requesting participant(s) with no subscription to it, with 2 "
             "of 2 readers matched") in logged[0]
     gate.publish(publisher, "second", requests)  # participant 4 is expected not to listen
     assert publisher.sent == ["first", "second"]
@@ -380,11 +388,9 @@ def test_a_requester_that_began_to_ask_while_an_answer_waited_is_not_learnt_deaf
     gate, _, clock, _, publisher, requests, _, ask, listen = graph_rig()
     ask(1), listen(1), listen(2), listen(6), ask(4)
     gate.publish(publisher, "to the pub", requests)
-    clock.now += 0.4
+    advance(gate, clock, 0.875)
     ask(3)  # its writer listed and matched, its reader not yet
-    gate.flush()
-    clock.now += 0.1
-    gate.flush()  # 4 has been missing 0.5 s: learnt deaf; 3 for 0.1 s: not, and holds both
+    advance(gate, clock, 0.125)  # 4 has been missing 1 s: learnt deaf; 3: not, holds both
     gate.publish(publisher, "to the new client", requests)
     assert publisher.sent == [] and gate.held == 2
     listen(3)
@@ -400,10 +406,9 @@ def test_only_the_part_of_a_shortfall_that_stood_for_the_limit_is_expected():
     gate, _ = gate_with(clock)
     publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
     gate.publish(publisher, "to the pub", requests)
-    clock.now += 1.9
+    advance(gate, clock, 1.875)
     requests.writers = 3  # the new client's writer matched, its reader not yet
-    clock.now += 0.1
-    gate.flush()  # the deadline: sent; a shortfall of 1 expected, not 2
+    advance(gate, clock, 0.125)  # the deadline: sent; a shortfall of 1 expected, not 2
     assert publisher.sent == ["to the pub"] and gate.sent_unmatched == 1
     gate.publish(publisher, "to the new client", requests)
     assert publisher.sent == ["to the pub"] and gate.held == 1
@@ -419,13 +424,10 @@ def test_only_the_part_of_a_lag_that_stood_for_the_limit_is_expected():
     ask(1), listen(1)
     node.subscriptions["/r"].append(Endpoint(5, 4))  # listed, never matched
     gate.publish(publisher, "first", requests)
-    clock.now += 1.9
+    advance(gate, clock, 1.875)
     ask(3)
-    publisher.readers += 1  # the count is met (the new client's reader in the count...)
-    node.subscriptions["/r"].append(Endpoint(3, 4))
-    publisher.readers -= 1  # ... no: listed, not matched yet: a lag of 2
-    clock.now += 0.1
-    gate.flush()  # a lag of 1 stood 2 s: expected; the second 0.1 s: not
+    node.subscriptions["/r"].append(Endpoint(3, 4))  # listed, not matched yet: a lag of 2
+    advance(gate, clock, 0.125)  # a lag of 1 stood 2 s: expected; the second: not
     assert publisher.sent == ["first"]
     gate.publish(publisher, "to the new client", requests)
     assert publisher.sent == ["first"] and gate.held == 1
@@ -448,7 +450,7 @@ def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
         for message in publisher.sent:
             sent_at.setdefault(message, clock.now)
     waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
-    assert max(waits) <= 0.5 and waits[8:] == [0.0] * 56  # none waits after DEAF_AFTER
+    assert max(waits) <= 1.0 and waits[16:] == [0.0] * 48  # none waits after DEAF_AFTER
     assert publisher.sent == list(range(64)) and timer.is_canceled()
     assert gate.sent_unmatched == 1  # the one let go by learning
 
@@ -510,6 +512,63 @@ def test_a_learnt_lag_is_forgotten_once_graph_and_matching_agree():
     node.subscriptions["/r"].append(Endpoint(3, 4))  # a new reader listed, not matched yet
     gate.publish(publisher, "third", requests)
     assert publisher.sent == ["first", "second"] and gate.held == 1
+
+
+def test_a_deaf_participant_that_makes_another_request_writer_is_waited_for_again():
+    # A review's case: a process that fired requests without listening (learnt deaf) makes a
+    # real client later, writer first: its first answer must wait for its reader.
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(4)
+    gate.publish(publisher, "to the pub", requests)
+    advance(gate, clock, 1.0)  # 4 learnt deaf
+    assert publisher.sent == ["to the pub"]
+    requests.writers += 1
+    node.publishers["/requests"].append(Endpoint(4, 5))  # 4's new client: a second writer
+    gate.publish(publisher, "to 4's client", requests)
+    assert publisher.sent == ["to the pub"] and gate.held == 1
+    listen(4)
+    gate.flush()
+    assert publisher.sent == ["to the pub", "to 4's client"]
+
+
+def test_a_listed_writer_never_matched_does_not_lower_the_count_when_learnt_deaf():
+    # A review's case: a request writer the subscription never matches (its QoS) is listed,
+    # learnt deaf, and must not be taken off the matched writers: a second client of a
+    # process that already listens is then held by the count as before.
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1)
+    node.publishers["/requests"].append(Endpoint(7, 3))  # listed, not matched
+    gate.publish(publisher, "first", requests)
+    advance(gate, clock, 1.0)  # 7 learnt deaf (and the lag of 1 learnt at 2 s, below)
+    advance(gate, clock, 1.0)
+    assert publisher.sent == ["first"]
+    requests.writers += 1  # participant 1's second client: writer matched, reader not yet
+    node.publishers["/requests"].append(Endpoint(1, 5))
+    gate.publish(publisher, "to the second client", requests)
+    assert publisher.sent == ["first"] and gate.held == 1
+    publisher.readers += 1
+    node.subscriptions["/r"].append(Endpoint(1, 6))
+    gate.flush()
+    assert publisher.sent == ["first", "to the second client"]
+
+
+def test_a_shortfall_seen_again_after_a_gap_is_timed_afresh():
+    # A review's case (the count rule alone): a stretch of standing left open when the queue
+    # emptied must not make a requester that asks much later count as standing since then.
+    clock = FakeClock()
+    gate, _ = gate_with(clock)
+    publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
+    gate.publish(publisher, "a", requests)  # a client and a pub that never listens
+    advance(gate, clock, 1.875)
+    requests.writers = 3  # M's writer matched; M has not asked yet
+    advance(gate, clock, 0.125)  # the pub's 1 learnt; M's part begins a stretch; a goes
+    assert publisher.sent == ["a"] and gate.held == 0
+    clock.now += 46.0  # nothing held, nothing looked
+    gate.publish(publisher, "m", requests)  # M asks: its reader not matched yet
+    assert publisher.sent == ["a"] and gate.held == 1
+    publisher.readers = 2
+    gate.flush()
+    assert publisher.sent == ["a", "m"]
 
 
 def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():

@@ -59,7 +59,7 @@ while answers are held, every :data:`HOLD_POLL`).
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 import time
 from typing import NamedTuple
@@ -74,12 +74,15 @@ from rclpy.utilities import get_rmw_implementation_identifier
 HOLD_LIMIT = 2.0
 #: How long a participant may ask without subscribing to the answers before it is taken for
 #: one that never will (a ``ros2 topic pub``), s. Shorter than the limit: the answers held
-#: behind such a requester go out together, and a ``ros2 topic echo`` of them (keep-last
-#: 10) got 60 of 71 answers to a ``ros2 topic pub -r 10`` with 2 s, 70 of 70 with 0.5 s (58
-#: of 58 with the count rule alone; 2026-12-24). At 0.5 s a burst is 10 answers at 20 Hz. A
-#: new client's reader is listed with its writer (its process announces both), not seconds
-#: later.
-DEAF_AFTER = 0.5
+#: behind such a requester go out together, and a ``ros2 topic echo`` of them (keep-last 10)
+#: got 60 of 71 answers to a ``ros2 topic pub -r 10`` with 2 s, 70 of 70 with 0.5 s (58 of
+#: 58 with the count rule alone; 2026-12-24). Longer than a new client's reader took to
+#: match here under process churn (first answers within 0.04-0.51 s with the gate), twice
+#: over. A burst is then 10 answers at 10 Hz.
+DEAF_AFTER = 1.0
+#: Observations further apart than this do not make one stretch of standing (nothing was
+#: held in between, so nothing looked), s: what stands is timed from the next one.
+STANDING_GAP = 0.25
 #: How often held answers are looked at, s (a timer that runs only while one is held).
 HOLD_POLL = 0.01
 #: Answers held per topic at most; one more sends the oldest at once (a 10⁵-point answer is
@@ -115,13 +118,19 @@ class _Standing:
     def __init__(self):
         self.since: float | None = None
         self.floor = 0
+        self.last = -float("inf")  # the last observation
 
     def observe(self, value: int, expected: int, now: float, limit: float) -> int | None:
-        """The value to expect from now on, once ``value > expected`` has stood ``limit`` s."""
+        """The value to expect from now on, once ``value > expected`` has stood ``limit`` s.
+
+        A gap of more than :data:`STANDING_GAP` between observations starts a new stretch:
+        a count is anonymous, and what stands after a gap may be a newcomer's.
+        """
+        gap, self.last = now - self.last, now
         if value <= expected:
             self.since = None
             return None
-        if self.since is None:
+        if self.since is None or gap > STANDING_GAP:
             self.since, self.floor = now, value
             return None
         self.floor = min(self.floor, value)
@@ -146,9 +155,12 @@ class _Topic:
         self.requests = requests  # the request subscription, or None (one reader suffices)
         self.held: deque[_Held] = deque()  # oldest first
         self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
-        self.deaf: set[bytes] = set()  # requesters' participants that never subscribed
+        # Requesters' participants that never subscribed -> their request writers then (one
+        # that makes another writer may have made a client: it is waited for again).
+        self.deaf: dict[bytes, int] = {}
         self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
         self.missing_since: dict[bytes, float] = {}  # participant -> first seen missing
+        self.last_seen = -float("inf")  # the graph's last reading (see STANDING_GAP)
         self.short, self.lagging = _Standing(), _Standing()
 
     def shortfall(self, publisher, deaf_writers: int = 0) -> int:
@@ -175,11 +187,15 @@ class _Topic:
             return set(), 0, []
         writers, readers = endpoints
         writer_participants = [participant(gid) for gid in writers]
-        asking = set(writer_participants)
+        asking = Counter(writer_participants)
         listening = {participant(gid) for gid in readers}
-        self.deaf &= asking - listening  # one that subscribed or left is forgotten
-        missing = asking - listening - self.deaf
-        self.missing_since = {key: self.missing_since.get(key, now) for key in missing}
+        # Forgotten: one that subscribed or left, or made another request writer.
+        self.deaf = {key: count for key, count in self.deaf.items()
+                     if key not in listening and 0 < asking[key] <= count}
+        missing = set(asking) - listening - set(self.deaf)
+        since = self.missing_since if now - self.last_seen <= STANDING_GAP else {}
+        self.missing_since = {key: since.get(key, now) for key in missing}
+        self.last_seen = now
         lag = (max(0, self.requests.get_publisher_count() - len(writers))
                + max(0, len(readers) - publisher.get_subscription_count()))
         return missing, lag, writer_participants
@@ -194,9 +210,15 @@ class _Topic:
         """
         missing, lag, writer_participants = self.unheard(graph, publisher, now)
         deaf = {key for key in missing if now - self.missing_since[key] >= deaf_after}
-        self.deaf |= deaf
-        # A deaf participant's writers are no requesters for the count either.
-        shortfall = self.shortfall(publisher, sum(key in self.deaf for key in writer_participants))
+        for key in deaf:
+            self.deaf[key] = writer_participants.count(key)
+            del self.missing_since[key]  # timed afresh if it is forgotten as deaf
+        # A deaf participant's writers are no requesters for the count either: those of them
+        # that are matched (listed writers the subscription has not matched may be theirs).
+        unmatched = max(0, len(writer_participants) - self.requests.get_publisher_count()) \
+            if self.requests is not None else 0
+        deaf_writers = sum(key in self.deaf for key in writer_participants)
+        shortfall = self.shortfall(publisher, max(0, deaf_writers - unmatched))
         if shortfall < self.expected:
             # Never below 0: a surplus of readers (a listener that does not ask) comes and
             # goes by itself, and counting on it held the next answer up to the limit each
@@ -314,7 +336,10 @@ class AnswerGate:
                             f"requesters ({type(error).__name__}: {error})")
             return True
         if ready and (deaf or topic.expected > expected or topic.lag > lag):
-            readers = publisher.get_subscription_count()
+            try:
+                readers = publisher.get_subscription_count()
+            except Exception:  # noqa: BLE001 - only for the log
+                readers = 0
             waited = (f"{self._deaf_after:.1f} s for {deaf} requesting participant(s) with no "
                       "subscription to it" if deaf else
                       f"{self._hold_limit:.1f} s for its requester")
