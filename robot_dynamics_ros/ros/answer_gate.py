@@ -75,10 +75,11 @@ HOLD_LIMIT = 2.0
 #: How long a participant may ask without subscribing to the answers before it is taken for
 #: one that never will (a ``ros2 topic pub``), s. Shorter than the limit: the answers held
 #: behind such a requester go out together, and a ``ros2 topic echo`` of them (keep-last 10)
-#: got 60 of 71 answers to a ``ros2 topic pub -r 10`` with 2 s, 70 of 70 with 0.5 s (58 of
-#: 58 with the count rule alone; 2026-12-24). Longer than a new client's reader took to
-#: match here under process churn (first answers within 0.04-0.51 s with the gate), twice
-#: over. A burst is then 10 answers at 10 Hz.
+#: beside a ``ros2 topic pub -r 10`` got 60 of 71 with 2 s, 44 of 48 with 1 s (the suite
+#: running meanwhile), 70 of 70 with 0.5 s; 58 of 58 with the count rule alone, 62 of 62 with
+#: 1 s and ``--qos-depth 100`` (2026-12-24). Not shorter: a new client's reader took up to
+#: ~0.5 s to match here under process churn (first answers within 0.04-0.51 s with the gate),
+#: and one taken for deaf would lose its first answer.
 DEAF_AFTER = 1.0
 #: Observations further apart than this do not make one stretch of standing (nothing was
 #: held in between, so nothing looked), s: what stands is timed from the next one.
