@@ -571,6 +571,36 @@ def test_a_shortfall_seen_again_after_a_gap_is_timed_afresh():
     assert publisher.sent == ["a", "m"]
 
 
+def test_a_busy_executor_whose_polls_come_late_still_learns_a_deaf_requester():
+    # A review's case: batches computed in the executor's thread delay the gate's timer by
+    # 0.3-0.4 s; a hold timed by the gaps between looks never learnt, and every answer to a
+    # deaf requester waited the 2 s limit for ever.
+    gate, timer, clock, _, publisher, requests, _, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(4)
+    gate.publish(publisher, "first", requests)
+    for _ in range(3):  # polls 0.375 s apart
+        clock.now += 0.375
+        gate.flush()
+    assert publisher.sent == ["first"] and timer.is_canceled()  # learnt at 1.125 s
+    gate.publish(publisher, "second", requests)
+    assert publisher.sent == ["first", "second"]
+
+
+def test_a_deaf_participant_that_swaps_its_writer_for_a_client_is_waited_for_again():
+    # A review's case: while nothing is held, the process that fired requests without
+    # listening destroys that publisher and makes a client: same writer count, a new writer.
+    gate, _, clock, _, publisher, requests, node, ask, listen = graph_rig()
+    ask(1), listen(1), listen(2), ask(4)
+    gate.publish(publisher, "to the pub", requests)
+    advance(gate, clock, 1.0)  # 4 learnt deaf
+    node.publishers["/requests"][-1] = Endpoint(4, 9)  # its client's writer, matched
+    gate.publish(publisher, "to 4's client", requests)
+    assert publisher.sent == ["to the pub"] and gate.held == 1
+    listen(4)
+    gate.flush()
+    assert publisher.sent == ["to the pub", "to 4's client"]
+
+
 def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():
     gate, _, _, logged, publisher, requests, node, ask, listen = graph_rig()
     ask(1), listen(2)  # the count is met by a listener; the participant rule would hold

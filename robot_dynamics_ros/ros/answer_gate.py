@@ -59,7 +59,7 @@ while answers are held, every :data:`HOLD_POLL`).
 
 from __future__ import annotations
 
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable
 import time
 from typing import NamedTuple
@@ -81,9 +81,6 @@ HOLD_LIMIT = 2.0
 #: ~0.5 s to match here under process churn (first answers within 0.04-0.51 s with the gate),
 #: and one taken for deaf would lose its first answer.
 DEAF_AFTER = 1.0
-#: Observations further apart than this do not make one stretch of standing (nothing was
-#: held in between, so nothing looked), s: what stands is timed from the next one.
-STANDING_GAP = 0.25
 #: How often held answers are looked at, s (a timer that runs only while one is held).
 HOLD_POLL = 0.01
 #: Answers held per topic at most; one more sends the oldest at once (a 10⁵-point answer is
@@ -119,19 +116,13 @@ class _Standing:
     def __init__(self):
         self.since: float | None = None
         self.floor = 0
-        self.last = -float("inf")  # the last observation
 
     def observe(self, value: int, expected: int, now: float, limit: float) -> int | None:
-        """The value to expect from now on, once ``value > expected`` has stood ``limit`` s.
-
-        A gap of more than :data:`STANDING_GAP` between observations starts a new stretch:
-        a count is anonymous, and what stands after a gap may be a newcomer's.
-        """
-        gap, self.last = now - self.last, now
+        """The value to expect from now on, once ``value > expected`` has stood ``limit`` s."""
         if value <= expected:
             self.since = None
             return None
-        if self.since is None or gap > STANDING_GAP:
+        if self.since is None:
             self.since, self.floor = now, value
             return None
         self.floor = min(self.floor, value)
@@ -156,13 +147,22 @@ class _Topic:
         self.requests = requests  # the request subscription, or None (one reader suffices)
         self.held: deque[_Held] = deque()  # oldest first
         self.expected = 0  # readers short of the requesters that no longer hold answers (≥ 0)
-        # Requesters' participants that never subscribed -> their request writers then (one
-        # that makes another writer may have made a client: it is waited for again).
-        self.deaf: dict[bytes, int] = {}
+        # Requesters' participants that never subscribed -> the gids of their request writers
+        # (one that makes a writer not among them may have made a client: waited for again).
+        self.deaf: dict[bytes, frozenset] = {}
         self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
         self.missing_since: dict[bytes, float] = {}  # participant -> first seen missing
-        self.last_seen = -float("inf")  # the graph's last reading (see STANDING_GAP)
+        self.asking: dict[bytes, frozenset] = {}  # participant -> request writers' gids, last read
         self.short, self.lagging = _Standing(), _Standing()
+
+    def emptied(self) -> None:
+        """The queue is empty: nothing holds answers, nothing is looked at until the next one.
+
+        What was standing stops standing: a count is anonymous, and what stands when the
+        next answer is held may be a newcomer's (timed from then, not from before).
+        """
+        self.short.since = self.lagging.since = None
+        self.missing_since = {}
 
     def shortfall(self, publisher, deaf_writers: int = 0) -> int:
         """Readers short of one per requester (one at least); negative: more readers.
@@ -180,7 +180,8 @@ class _Topic:
         subscription has matched that the graph does not list yet (a requester the graph has
         not caught up with) and the answer readers the graph lists that the answer writer has
         not matched yet (listed ~0.1 ms before, seen here); and the participant of each
-        request writer. Without a graph or a request topic: nothing.
+        request writer (a list, three results in all). Without a graph or a request topic:
+        nothing.
         """
         endpoints = None if graph is None or self.requests is None else graph.endpoints(
             self.requests.topic_name, publisher.topic_name)
@@ -188,15 +189,16 @@ class _Topic:
             return set(), 0, []
         writers, readers = endpoints
         writer_participants = [participant(gid) for gid in writers]
-        asking = Counter(writer_participants)
+        asking: dict[bytes, set] = {}
+        for key, gid in zip(writer_participants, writers, strict=True):
+            asking.setdefault(key, set()).add(bytes(gid))
         listening = {participant(gid) for gid in readers}
-        # Forgotten: one that subscribed or left, or made another request writer.
-        self.deaf = {key: count for key, count in self.deaf.items()
-                     if key not in listening and 0 < asking[key] <= count}
+        # Forgotten: one that subscribed or left, or made a request writer it did not have.
+        self.deaf = {key: frozenset(asking[key]) for key, gids in self.deaf.items()
+                     if key not in listening and key in asking and asking[key] <= gids}
         missing = set(asking) - listening - set(self.deaf)
-        since = self.missing_since if now - self.last_seen <= STANDING_GAP else {}
-        self.missing_since = {key: since.get(key, now) for key in missing}
-        self.last_seen = now
+        self.missing_since = {key: self.missing_since.get(key, now) for key in missing}
+        self.asking = {key: frozenset(gids) for key, gids in asking.items()}
         lag = (max(0, self.requests.get_publisher_count() - len(writers))
                + max(0, len(readers) - publisher.get_subscription_count()))
         return missing, lag, writer_participants
@@ -212,7 +214,7 @@ class _Topic:
         missing, lag, writer_participants = self.unheard(graph, publisher, now)
         deaf = {key for key in missing if now - self.missing_since[key] >= deaf_after}
         for key in deaf:
-            self.deaf[key] = writer_participants.count(key)
+            self.deaf[key] = self.asking[key]
             del self.missing_since[key]  # timed afresh if it is forgotten as deaf
         # A deaf participant's writers are no requesters for the count either: those of them
         # that are matched (listed writers the subscription has not matched may be theirs).
@@ -318,6 +320,7 @@ class AnswerGate:
                 self._unmatched(publisher, f"waited {self._hold_limit:.1f} s for its "
                                 "requester and was sent")
             self._publish(publisher, topic.held.popleft().message)
+        topic.emptied()
 
     def close(self) -> None:
         """Send every held answer now (the node is stopping: late is better than lost)."""
