@@ -601,6 +601,38 @@ def test_a_deaf_participant_that_swaps_its_writer_for_a_client_is_waited_for_aga
     assert publisher.sent == ["to the pub", "to 4's client"]
 
 
+class FailingOnce(FakeRequests):
+    def __init__(self, writers):
+        super().__init__(writers)
+        self.fail = True
+
+    def get_publisher_count(self):
+        if self.fail:
+            self.fail = False
+            raise RuntimeError("subscription busy")
+        return super().get_publisher_count()
+
+
+def test_an_answer_sent_unchecked_leaves_nothing_standing():
+    # A review's case: a count that failed after the graph was read sent the answer at once
+    # (unchecked), leaving a participant's "missing since" behind; much later that process's
+    # new client was taken for deaf at once and its first answer went to nobody.
+    gate, _, clock, logged, publisher, _, node, ask, listen = graph_rig()
+    requests = FailingOnce(writers=0)
+    node.publishers["/requests"] = [Endpoint(1, 3), Endpoint(5, 3)]
+    requests.writers, publisher.readers = 2, 1
+    node.subscriptions["/r"] = [Endpoint(1, 4)]  # 5 asks and does not listen (yet)
+    gate.publish(publisher, "x", requests)  # the count fails: sent unchecked
+    assert publisher.sent == ["x"] and "sent unchecked" in logged[0]
+    clock.now += 48.0
+    gate.publish(publisher, "to 5's client", requests)  # 5's reader not listed yet
+    assert publisher.sent == ["x"] and gate.held == 1
+    publisher.readers += 1
+    node.subscriptions["/r"].append(Endpoint(5, 4))
+    gate.flush()
+    assert publisher.sent == ["x", "to 5's client"]
+
+
 def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():
     gate, _, _, logged, publisher, requests, node, ask, listen = graph_rig()
     ask(1), listen(2)  # the count is met by a listener; the participant rule would hold

@@ -285,9 +285,11 @@ class AnswerGate:
         if topic is None:
             topic = self._topics[publisher] = _Topic(requests)
         now = self._clock()
-        if not topic.held and self._ready(publisher, topic, now):
-            publisher.publish(message)
-            return
+        if not topic.held:
+            topic.emptied()  # whatever ended the last hold, nothing stands from before it
+            if self._ready(publisher, topic, now):
+                publisher.publish(message)
+                return
         topic.held.append(_Held(now + self._hold_limit, message))
         if len(topic.held) > 1:
             self._drain(publisher, topic, now)  # what holds the older ones may be learnt now
@@ -307,6 +309,7 @@ class AnswerGate:
                 self._log(f"answers on {_name(publisher)} dropped: {type(error).__name__}: "
                           f"{error}")
                 topic.held.clear()
+                topic.emptied()
         if not any(topic.held for topic in self._topics.values()):
             self._timer.cancel()
 
