@@ -40,21 +40,23 @@ it yet:
 A requester that asks and listens
 (:class:`~robot_dynamics_ros.ros.forward_dynamics_client.ForwardDynamicsClient`, a probe with a
 publisher and a subscription) is then matched. Each queue learns what does not come, by how
-long it stands, whichever answer it holds: a participant that has asked without subscribing for
-:data:`DEAF_AFTER` s (a ``ros2 topic pub``) holds no answer after that, and the part of a count
-shortfall or of the graph's lag that stood that long is expected from then on (a participant is
-forgotten once it subscribes or leaves; a shortfall or lag once a smaller one is seen). So a
-requester that began to ask a moment before is still waited for, and a flood that the cap
-(:data:`HOLD_MAX`) pushes out before any answer reaches its limit is learnt all the same. An
-answer sent at its limit, past the cap, let go by what was just learnt, or unchecked because
-the counts could not be read, is counted (:attr:`AnswerGate.sent_unmatched`,
-``answers_sent_unmatched`` in the node's diagnostics): each may have been lost. A surplus of
-readers is not counted on (counting on it held the next answer 2 s each time such a listener
-left). Answers on one topic keep their order; topics do not wait for each other (a refusal's
-empty response and its reason may arrive in either order, as the client expects). The counts
-are rcl calls (~4 µs) and the graph two queries per answer, not per joint_states message (both
-together 28 µs with one requesting process and one reader, 270 µs with ten of each, seen here;
-while answers are held, every :data:`HOLD_POLL`).
+long it stands while answers are held (a stretch ends when the queue empties), whichever answer
+it holds: a participant that has asked without subscribing for :data:`DEAF_AFTER` s (a ``ros2
+topic pub``) holds no answer after that and its matched request writers leave the count, and
+the part of a count shortfall or of the graph's lag that stood :data:`HOLD_LIMIT` s is expected
+from then on (a participant is forgotten once it subscribes, leaves or makes a request writer
+it did not have; a shortfall or lag once a smaller one is seen). So a requester that began to
+ask a moment before is still waited for, and a flood that the cap (:data:`HOLD_MAX`) pushes out
+before any answer reaches its limit is learnt all the same. An answer sent at its limit, past
+the cap, let go by what was just learnt, or unchecked because the counts could not be read, is
+counted (:attr:`AnswerGate.sent_unmatched`, ``answers_sent_unmatched`` in the node's
+diagnostics): each may have been lost. A surplus of readers is not counted on (counting on it
+held the next answer 2 s each time such a listener left). Answers on one topic keep their
+order; topics do not wait for each other (a refusal's empty response and its reason may arrive
+in either order, as the client expects). The counts are rcl calls (~4 µs) and the graph two
+queries per answer, not per joint_states message (both together 28 µs with one requesting
+process and one reader, 270 µs with ten of each, seen here; while answers are held, every
+:data:`HOLD_POLL`).
 """
 
 from __future__ import annotations
@@ -135,12 +137,12 @@ class _Standing:
 class _Topic:
     """One answer topic's queue and what it has learnt not to wait for.
 
-    What holds answers is learnt by how long it stands, not by which answer it holds: a
-    requester's participant missing from the answer's subscribers for the limit is taken
-    for one that never listens (``ros2 topic pub``), and the part of a count shortfall or of
-    the graph's lag that stood for the limit is expected from then on. So a requester that
-    began to ask a moment ago is still waited for, and a flood that pushes answers out past
-    the cap before any reaches its deadline is learnt all the same.
+    What holds answers is learnt by how long it stands while answers are held, not by which
+    answer it holds: a requester's participant missing from the answer's subscribers for
+    ``deaf_after`` s is taken for one that never listens (``ros2 topic pub``), and the part of
+    a count shortfall or of the graph's lag that stood for the limit is expected from then
+    on. So a requester that began to ask a moment ago is still waited for, and a flood that
+    pushes answers out past the cap before any reaches its deadline is learnt all the same.
     """
 
     def __init__(self, requests):
