@@ -294,6 +294,16 @@ def test_a_broken_topic_is_logged_and_never_stops_the_others_or_raises_into_the_
     assert counts.sent == ["held", "next"] and gate.held == 0
 
 
+def assert_held_until_heard(gate, publisher, requests, message, heard) -> None:
+    """``message`` is held (nothing more sent) until ``heard()`` makes its requester hear."""
+    before = list(publisher.sent)
+    gate.publish(publisher, message, requests)
+    assert publisher.sent == before and gate.held == 1
+    heard()
+    gate.flush()
+    assert publisher.sent == [*before, message] and gate.held == 0
+
+
 # ------------------------------------------------------------------ the participant rule
 # Participants: 1 = a running client, 2 = a listener that does not ask (`ros2 topic echo`),
 # 3 = a new client, 4 = a `ros2 topic pub` that never listens.
@@ -410,11 +420,8 @@ def test_only_the_part_of_a_shortfall_that_stood_for_the_limit_is_expected():
     requests.writers = 3  # the new client's writer matched, its reader not yet
     advance(gate, clock, 0.125)  # the deadline: sent; a shortfall of 1 expected, not 2
     assert publisher.sent == ["to the pub"] and gate.sent_unmatched == 1
-    gate.publish(publisher, "to the new client", requests)
-    assert publisher.sent == ["to the pub"] and gate.held == 1
-    publisher.readers = 2
-    gate.flush()
-    assert publisher.sent == ["to the pub", "to the new client"]
+    assert_held_until_heard(gate, publisher, requests, "to the new client",
+                            lambda: setattr(publisher, "readers", 2))
 
 
 def test_only_the_part_of_a_lag_that_stood_for_the_limit_is_expected():
@@ -429,19 +436,15 @@ def test_only_the_part_of_a_lag_that_stood_for_the_limit_is_expected():
     node.subscriptions["/r"].append(Endpoint(3, 4))  # listed, not matched yet: a lag of 2
     advance(gate, clock, 0.125)  # a lag of 1 stood 2 s: expected; the second: not
     assert publisher.sent == ["first"]
-    gate.publish(publisher, "to the new client", requests)
-    assert publisher.sent == ["first"] and gate.held == 1
-    publisher.readers += 1  # matched
-    gate.flush()
-    assert publisher.sent == ["first", "to the new client"]
+    assert_held_until_heard(gate, publisher, requests, "to the new client",
+                            lambda: setattr(publisher, "readers", publisher.readers + 1))
 
 
-def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
-    # A review's case: `ros2 topic pub -r 16` beside a client: the pub is taken for one that
-    # never listens after DEAF_AFTER, and after that none waits. (1/16 s steps: exact in
-    # binary, so the limit falls on one.)
-    gate, timer, clock, _, publisher, requests, _, ask, listen = graph_rig()
-    ask(1), listen(1), ask(4)
+def flood_waits(gate, clock, publisher, requests) -> list[float]:
+    """Answers 0..63 published at 16 Hz from t = 100 s (polled with each): their waits, s.
+
+    1/16 s steps are exact in binary, so a limit falls on one.
+    """
     sent_at = {}
     for index in range(64):  # 4 s
         clock.now = 100.0 + index / 16
@@ -449,7 +452,15 @@ def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
         gate.flush()
         for message in publisher.sent:
             sent_at.setdefault(message, clock.now)
-    waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
+    return [sent_at[index] - (100.0 + index / 16) for index in range(64)]
+
+
+def test_a_requester_that_never_listens_and_floods_is_learnt_within_the_limit():
+    # A review's case: `ros2 topic pub -r 16` beside a client: the pub is taken for one that
+    # never listens after DEAF_AFTER, and after that none waits.
+    gate, timer, clock, _, publisher, requests, _, ask, listen = graph_rig()
+    ask(1), listen(1), ask(4)
+    waits = flood_waits(gate, clock, publisher, requests)
     assert max(waits) <= 1.0 and waits[16:] == [0.0] * 48  # none waits after DEAF_AFTER
     assert publisher.sent == list(range(64)) and timer.is_canceled()
     assert gate.sent_unmatched == 1  # the one let go by learning
@@ -462,14 +473,7 @@ def test_a_flood_past_the_cap_is_sent_early_and_still_learnt_by_how_long_it_stoo
     clock = FakeClock()
     gate, timer = gate_with(clock)
     publisher, requests = FakePublisher(readers=1, topic_name="/r"), FakeRequests(writers=2)
-    sent_at = {}
-    for index in range(64):  # 4 s
-        clock.now = 100.0 + index / 16
-        gate.publish(publisher, index, requests)
-        gate.flush()
-        for message in publisher.sent:
-            sent_at.setdefault(message, clock.now)
-    waits = [sent_at[index] - (100.0 + index / 16) for index in range(64)]
+    waits = flood_waits(gate, clock, publisher, requests)
     assert max(waits) <= 2.0 and waits[32:] == [0.0] * 32
     assert publisher.sent == list(range(64)) and timer.is_canceled()
     # Counted: the cap's early sends (one per answer past 16 held, until the shortfall is
@@ -524,11 +528,8 @@ def test_a_deaf_participant_that_makes_another_request_writer_is_waited_for_agai
     assert publisher.sent == ["to the pub"]
     requests.writers += 1
     node.publishers["/requests"].append(Endpoint(4, 5))  # 4's new client: a second writer
-    gate.publish(publisher, "to 4's client", requests)
-    assert publisher.sent == ["to the pub"] and gate.held == 1
-    listen(4)
-    gate.flush()
-    assert publisher.sent == ["to the pub", "to 4's client"]
+    assert_held_until_heard(gate, publisher, requests, "to 4's client",
+                            lambda: listen(4))
 
 
 def test_a_listed_writer_never_matched_does_not_lower_the_count_when_learnt_deaf():
@@ -564,11 +565,8 @@ def test_a_shortfall_seen_again_after_a_gap_is_timed_afresh():
     advance(gate, clock, 0.125)  # the pub's 1 learnt; M's part begins a stretch; a goes
     assert publisher.sent == ["a"] and gate.held == 0
     clock.now += 46.0  # nothing held, nothing looked
-    gate.publish(publisher, "m", requests)  # M asks: its reader not matched yet
-    assert publisher.sent == ["a"] and gate.held == 1
-    publisher.readers = 2
-    gate.flush()
-    assert publisher.sent == ["a", "m"]
+    assert_held_until_heard(gate, publisher, requests, "m",
+                            lambda: setattr(publisher, "readers", 2))  # M asks, its reader late
 
 
 def test_a_busy_executor_whose_polls_come_late_still_learns_a_deaf_requester():
@@ -594,11 +592,8 @@ def test_a_deaf_participant_that_swaps_its_writer_for_a_client_is_waited_for_aga
     gate.publish(publisher, "to the pub", requests)
     advance(gate, clock, 1.0)  # 4 learnt deaf
     node.publishers["/requests"][-1] = Endpoint(4, 9)  # its client's writer, matched
-    gate.publish(publisher, "to 4's client", requests)
-    assert publisher.sent == ["to the pub"] and gate.held == 1
-    listen(4)
-    gate.flush()
-    assert publisher.sent == ["to the pub", "to 4's client"]
+    assert_held_until_heard(gate, publisher, requests, "to 4's client",
+                            lambda: listen(4))
 
 
 class FailingOnce(FakeRequests):
