@@ -611,7 +611,8 @@ class FailingOnce(FakeRequests):
 def test_an_answer_sent_unchecked_leaves_nothing_standing():
     # A review's case: a count that failed after the graph was read sent the answer at once
     # (unchecked), leaving a participant's "missing since" behind; much later that process's
-    # new client was taken for deaf at once and its first answer went to nobody.
+    # new client was taken for deaf at once and its first answer went to nobody. (The counts
+    # are now read before the graph, and publish times afresh on an empty queue.)
     gate, _, clock, logged, publisher, _, node, ask, listen = graph_rig()
     requests = FailingOnce(writers=0)
     node.publishers["/requests"] = [Endpoint(1, 3), Endpoint(5, 3)]

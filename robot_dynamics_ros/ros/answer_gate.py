@@ -154,7 +154,6 @@ class _Topic:
         self.deaf: dict[bytes, frozenset] = {}
         self.lag = 0  # graph and matching apart by this much no longer holds (≥ 0)
         self.missing_since: dict[bytes, float] = {}  # participant -> first seen missing
-        self.asking: dict[bytes, frozenset] = {}  # participant -> request writers' gids, last read
         self.short, self.lagging = _Standing(), _Standing()
 
     def emptied(self) -> None:
@@ -166,44 +165,42 @@ class _Topic:
         self.short.since = self.lagging.since = None
         self.missing_since = {}
 
-    def shortfall(self, publisher, deaf_writers: int = 0) -> int:
+    def shortfall(self, writers: int, readers: int, deaf_writers: int = 0) -> int:
         """Readers short of one per requester (one at least); negative: more readers.
 
+        ``writers``, ``readers``: the request writers and answer readers matched now;
         ``deaf_writers``: request writers of participants learnt deaf, not requesters here.
         """
-        writers = self.requests.get_publisher_count() if self.requests is not None else 0
-        return max(1, writers - deaf_writers) - publisher.get_subscription_count()
+        return max(1, writers - deaf_writers) - readers
 
-    def unheard(self, graph, publisher, now: float) -> tuple[set[bytes], int, list[bytes]]:
-        """(requesters' participants with no answer subscription, discovery lag) in the graph.
+    def unheard(self, graph, publisher, now: float, writers: int,
+                readers: int) -> tuple[set[bytes], int, dict[bytes, frozenset]]:
+        """(requesters' participants with no answer subscription, discovery lag, writers).
 
-        The participants of the request topic's publishers less those of the answer topic's
-        subscriptions (less those learnt deaf); the lag counts the request writers the
-        subscription has matched that the graph does not list yet (a requester the graph has
-        not caught up with) and the answer readers the graph lists that the answer writer has
-        not matched yet (listed ~0.1 ms before, seen here); and the participant of each
-        request writer (a list, three results in all). Without a graph or a request topic:
-        nothing.
+        From the graph: the participants of the request topic's publishers less those of the
+        answer topic's subscriptions (less those learnt deaf); the lag counts the request
+        writers matched (``writers``) that the graph does not list yet (a requester the graph
+        has not caught up with) and the answer readers the graph lists beyond those matched
+        (``readers``: listed ~0.1 ms before, seen here); and each requesting participant's
+        listed request writers (gids). Without a graph or a request topic: nothing.
         """
         endpoints = None if graph is None or self.requests is None else graph.endpoints(
             self.requests.topic_name, publisher.topic_name)
         if endpoints is None:
-            return set(), 0, []
-        writers, readers = endpoints
-        writer_participants = [participant(gid) for gid in writers]
-        asking: dict[bytes, set] = {}
-        for key, gid in zip(writer_participants, writers, strict=True):
-            asking.setdefault(key, set()).add(bytes(gid))
-        listening = {participant(gid) for gid in readers}
+            return set(), 0, {}
+        listed_writers, listed_readers = endpoints
+        gids: dict[bytes, set] = {}
+        for gid in listed_writers:
+            gids.setdefault(participant(gid), set()).add(bytes(gid))
+        asking = {key: frozenset(value) for key, value in gids.items()}
+        listening = {participant(gid) for gid in listed_readers}
         # Forgotten: one that subscribed or left, or made a request writer it did not have.
-        self.deaf = {key: frozenset(asking[key]) for key, gids in self.deaf.items()
-                     if key not in listening and key in asking and asking[key] <= gids}
+        self.deaf = {key: asking[key] for key, known in self.deaf.items()
+                     if key not in listening and key in asking and asking[key] <= known}
         missing = set(asking) - listening - set(self.deaf)
         self.missing_since = {key: self.missing_since.get(key, now) for key in missing}
-        self.asking = {key: frozenset(gids) for key, gids in asking.items()}
-        lag = (max(0, self.requests.get_publisher_count() - len(writers))
-               + max(0, len(readers) - publisher.get_subscription_count()))
-        return missing, lag, writer_participants
+        lag = max(0, writers - len(listed_writers)) + max(0, len(listed_readers) - readers)
+        return missing, lag, asking
 
     def ready(self, publisher, graph, now: float, limit: float,
               deaf_after: float) -> tuple[bool, int, int]:
@@ -213,17 +210,18 @@ class _Topic:
         has stood for ``limit`` s and a participant missing for ``deaf_after`` s (see
         :class:`_Topic`) then.
         """
-        missing, lag, writer_participants = self.unheard(graph, publisher, now)
+        writers = self.requests.get_publisher_count() if self.requests is not None else 0
+        readers = publisher.get_subscription_count()
+        missing, lag, asking = self.unheard(graph, publisher, now, writers, readers)
         deaf = {key for key in missing if now - self.missing_since[key] >= deaf_after}
         for key in deaf:
-            self.deaf[key] = self.asking[key]
+            self.deaf[key] = asking[key]
             del self.missing_since[key]  # timed afresh if it is forgotten as deaf
         # A deaf participant's writers are no requesters for the count either: those of them
         # that are matched (listed writers the subscription has not matched may be theirs).
-        unmatched = max(0, len(writer_participants) - self.requests.get_publisher_count()) \
-            if self.requests is not None else 0
-        deaf_writers = sum(key in self.deaf for key in writer_participants)
-        shortfall = self.shortfall(publisher, max(0, deaf_writers - unmatched))
+        unmatched = max(0, sum(map(len, asking.values())) - writers)
+        deaf_writers = sum(len(asking[key]) for key in self.deaf if key in asking)
+        shortfall = self.shortfall(writers, readers, max(0, deaf_writers - unmatched))
         if shortfall < self.expected:
             # Never below 0: a surplus of readers (a listener that does not ask) comes and
             # goes by itself, and counting on it held the next answer up to the limit each
