@@ -49,9 +49,63 @@ BIN = Path(sys.executable).parent
 CHURN = 'end=$(( $(date +%s) + {seconds} )); while [ "$(date +%s)" -lt "$end" ]; do :; done'
 
 
+def spin_until(executor, condition, timeout: float) -> bool:
+    """Spin ``executor`` until ``condition()`` or ``timeout`` s; whether it holds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not condition():
+        executor.spin_once(timeout_sec=0.01)
+    return condition()
+
+
+def start_hogs(load: bool, seconds: float) -> list:
+    """With ``load``, two churning shell loops (each ends by itself after ``seconds``)."""
+    return [subprocess.Popen(["bash", "-c", CHURN.format(seconds=seconds)],
+                             start_new_session=True) for _ in range(2)] if load else []
+
+
+def start_node(namespace: str, worker: str, log_path: Path) -> subprocess.Popen:
+    """``dynamics_node`` (UR5) in ``namespace``, its output to ``log_path``."""
+    with open(log_path, "w") as log:
+        return subprocess.Popen(
+            [str(BIN / "dynamics_node"), "--ros-args", "-r", f"__ns:={namespace}",
+             "-p", "robot:=ur5", "-p", f"forward_dynamics.worker:={worker}"],
+            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def stop_sessions(processes, timeout: float) -> None:
+    """SIGTERM each process's session and wait for it."""
+    for process in processes:
+        os.killpg(process.pid, signal.SIGTERM)
+        process.wait(timeout)
+
+
+def ask_once(executor, client):
+    """One zero request, answered within 12 s: (seconds to the answer, None) or (None, why)."""
+    import numpy as np
+
+    started = time.monotonic()
+    future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
+    spin_until(executor, future.done, 12.0)
+    if future.done() and future.exception() is None:
+        return round(time.monotonic() - started, 3), None
+    return None, str(future.exception())
+
+
+def report(options, times, lost, no_server, log_dir, **extra) -> int:
+    """Print the runs' summary (JSON); 0 when every first request was answered."""
+    import numpy as np
+
+    print(json.dumps({"runs": options.runs, **extra.pop("first", {}), "load": options.load,
+                      "worker": options.worker, "answered": len(times), "unanswered": lost,
+                      "no_server_within_60_s": no_server, **extra,
+                      "answer_s_max": max(times, default=None),
+                      "answer_s_median": float(np.median(times)) if times else None,
+                      "logs": str(log_dir)}, indent=1))
+    return 0 if not lost and not no_server else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Start a node per run, ask it once, count the answers that never came."""
-    import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from trajectory_msgs.msg import JointTrajectory
@@ -71,22 +125,12 @@ def main(argv: list[str] | None = None) -> int:
     if options.beside:
         return beside(options)
     log_dir = Path(tempfile.mkdtemp(prefix="first-answer-"))
-    hogs = []
-    if options.load:  # each ends by itself at its deadline, even if this process is killed
-        hogs = [subprocess.Popen(["bash", "-c", CHURN.format(seconds=options.runs * 20)],
-                                 start_new_session=True) for _ in range(2)]
+    hogs = start_hogs(options.load, options.runs * 20)
     rclpy.init()
     executor = SingleThreadedExecutor()
     host = rclpy.create_node("first_answer_probe")
     executor.add_node(host)
-
-    def spin_until(condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            executor.spin_once(timeout_sec=0.01)
-        return condition()
-
-    answered, lost, no_server, times = 0, [], [], []
+    lost, no_server, times = [], [], []
     try:
         for run in range(options.runs):
             namespace = f"/first_answer_{run}"
@@ -97,50 +141,33 @@ def main(argv: list[str] | None = None) -> int:
             monitor = host.create_subscription(
                 JointTrajectory, f"{namespace}/robot_dynamics/forward_dynamics/response",
                 lambda message, seen=seen: seen.add(message.header.frame_id), request_qos())
-            with open(log_dir / f"{run}.log", "w") as log:
-                node = subprocess.Popen(
-                    [str(BIN / "dynamics_node"), "--ros-args", "-r", f"__ns:={namespace}",
-                     "-p", "robot:=ur5", "-p", f"forward_dynamics.worker:={options.worker}"],
-                    stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            node = start_node(namespace, options.worker, log_dir / f"{run}.log")
             try:
-                if not spin_until(client.server_is_ready, 60.0):
+                if not spin_until(executor, client.server_is_ready, 60.0):
                     no_server.append(run)  # not the race: the node never became ready
                     continue
-                started = time.monotonic()
-                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
-                spin_until(future.done, 12.0)
-                if future.done() and future.exception() is None:
-                    answered += 1
-                    times.append(round(time.monotonic() - started, 3))
+                seconds, why = ask_once(executor, client)
+                if why is None:
+                    times.append(seconds)
                 else:
-                    lost.append((run, str(future.exception()),
+                    lost.append((run, why,
                                  "the monitor got it" if seen else "the monitor neither"))
             finally:
                 client.destroy()
                 host.destroy_subscription(monitor)
-                os.killpg(node.pid, signal.SIGTERM)
-                node.wait(15)
+                stop_sessions([node], 15)
     finally:
         executor.shutdown()
         host.destroy_node()
         rclpy.try_shutdown()
-        for hog in hogs:
-            os.killpg(hog.pid, signal.SIGTERM)
-            hog.wait(5)
-    print(json.dumps({"runs": options.runs, "load": options.load, "worker": options.worker,
-                      "answered": answered, "unanswered": lost,
-                      "no_server_within_60_s": no_server,
-                      "answer_s_max": max(times, default=None),
-                      "answer_s_median": float(np.median(times)) if times else None,
-                      "logs": str(log_dir)}, indent=1))
-    return 0 if not lost and not no_server else 1
+        stop_sessions(hogs, 5)
+    return report(options, times, lost, no_server, log_dir)
 
 
 def beside(options) -> int:
     """One node; per run a new participant asks once beside a listener and a looping client."""
     import threading
 
-    import numpy as np
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from trajectory_msgs.msg import JointTrajectory
@@ -149,16 +176,10 @@ def beside(options) -> int:
     from robot_dynamics_ros.ros.qos import request_qos
 
     log_dir = Path(tempfile.mkdtemp(prefix="first-answer-beside-"))
-    namespace, hogs, stop = "/first_answer_beside", [], threading.Event()
+    namespace, stop = "/first_answer_beside", threading.Event()
     server = f"{namespace}/robot_dynamics"
-    if options.load:
-        hogs = [subprocess.Popen(["bash", "-c", CHURN.format(seconds=options.runs * 20 + 60)],
-                                 start_new_session=True) for _ in range(2)]
-    with open(log_dir / "node.log", "w") as log:
-        node = subprocess.Popen(
-            [str(BIN / "dynamics_node"), "--ros-args", "-r", f"__ns:={namespace}",
-             "-p", "robot:=ur5", "-p", f"forward_dynamics.worker:={options.worker}"],
-            stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    hogs = start_hogs(options.load, options.runs * 20 + 60)
+    node = start_node(namespace, options.worker, log_dir / "node.log")
 
     def participant(name):
         context = rclpy.Context()
@@ -167,12 +188,6 @@ def beside(options) -> int:
         host = rclpy.create_node(name, context=context)
         executor.add_node(host)
         return context, executor, host
-
-    def spin_until(executor, condition, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and not condition():
-            executor.spin_once(timeout_sec=0.01)
-        return condition()
 
     # The listener: never spun, its reader only has to be matched (as an echo's is).
     listener_context, _, listener = participant("answer_listener")
@@ -186,9 +201,7 @@ def beside(options) -> int:
         try:
             spin_until(executor, client.server_is_ready, 60.0)
             while not stop.is_set():
-                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
-                spin_until(executor, future.done, 10.0)
-                looped[0] += future.done() and future.exception() is None
+                looped[0] += ask_once(executor, client)[1] is None
                 spin_until(executor, stop.is_set, 0.05)
         finally:
             client.destroy()
@@ -197,7 +210,7 @@ def beside(options) -> int:
 
     looping = threading.Thread(target=loop, daemon=True)
     looping.start()
-    answered, lost, no_server, times = 0, [], [], []
+    lost, no_server, times = [], [], []
     try:
         for run in range(options.runs):
             context, executor, host = participant(f"new_client_{run}")
@@ -206,14 +219,11 @@ def beside(options) -> int:
                 if not spin_until(executor, client.server_is_ready, 60.0):
                     no_server.append(run)
                     continue
-                started = time.monotonic()
-                future = client.call_async(UR5_NAMES, np.zeros(6), None, np.zeros(6), 10.0)
-                spin_until(executor, future.done, 12.0)
-                if future.done() and future.exception() is None:
-                    answered += 1
-                    times.append(round(time.monotonic() - started, 3))
+                seconds, why = ask_once(executor, client)
+                if why is None:
+                    times.append(seconds)
                 else:
-                    lost.append((run, str(future.exception())))
+                    lost.append((run, why))
             finally:
                 client.destroy()
                 executor.shutdown()
@@ -222,18 +232,10 @@ def beside(options) -> int:
         stop.set()
         looping.join(15)
         rclpy.try_shutdown(context=listener_context)
-        os.killpg(node.pid, signal.SIGTERM)
-        node.wait(15)
-        for hog in hogs:
-            os.killpg(hog.pid, signal.SIGTERM)
-            hog.wait(5)
-    print(json.dumps({"runs": options.runs, "beside": True, "load": options.load,
-                      "worker": options.worker, "answered": answered, "unanswered": lost,
-                      "no_server_within_60_s": no_server, "looping_answered": looped[0],
-                      "answer_s_max": max(times, default=None),
-                      "answer_s_median": float(np.median(times)) if times else None,
-                      "logs": str(log_dir)}, indent=1))
-    return 0 if not lost and not no_server else 1
+        stop_sessions([node], 15)
+        stop_sessions(hogs, 5)
+    return report(options, times, lost, no_server, log_dir, first={"beside": True},
+                  looping_answered=looped[0])
 
 
 if __name__ == "__main__":
