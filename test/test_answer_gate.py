@@ -545,12 +545,8 @@ def test_a_listed_writer_never_matched_does_not_lower_the_count_when_learnt_deaf
     assert publisher.sent == ["first"]
     requests.writers += 1  # participant 1's second client: writer matched, reader not yet
     node.publishers["/requests"].append(Endpoint(1, 5))
-    gate.publish(publisher, "to the second client", requests)
-    assert publisher.sent == ["first"] and gate.held == 1
-    publisher.readers += 1
-    node.subscriptions["/r"].append(Endpoint(1, 6))
-    gate.flush()
-    assert publisher.sent == ["first", "to the second client"]
+    assert_held_until_heard(gate, publisher, requests, "to the second client",
+                            lambda: listen(1))  # its reader matched and listed
 
 
 def test_a_shortfall_seen_again_after_a_gap_is_timed_afresh():
@@ -621,12 +617,8 @@ def test_an_answer_sent_unchecked_leaves_nothing_standing():
     gate.publish(publisher, "x", requests)  # the count fails: sent unchecked
     assert publisher.sent == ["x"] and "sent unchecked" in logged[0]
     clock.now += 48.0
-    gate.publish(publisher, "to 5's client", requests)  # 5's reader not listed yet
-    assert publisher.sent == ["x"] and gate.held == 1
-    publisher.readers += 1
-    node.subscriptions["/r"].append(Endpoint(5, 4))
-    gate.flush()
-    assert publisher.sent == ["x", "to 5's client"]
+    assert_held_until_heard(gate, publisher, requests, "to 5's client",  # 5's reader late
+                            lambda: listen(5))
 
 
 def test_a_graph_that_cannot_be_read_leaves_the_count_rule_logged_once():
